@@ -1,10 +1,13 @@
 #!/usr/bin/env python3
 """Set up the project on a fresh machine and run its main jobs: `python3 tools/dev.py demo|test|…`.
 
-Needs only Python >= 3.10. On first use it creates `.venv/`, makes sure the CycloneDDS **0.10.x**
-C library is present (the robot's DDS; PyPI has cyclonedds 0.10 wheels only for CPython <= 3.10 on
-x86_64, so elsewhere pip builds it against the C library), and installs the project with its
-extras. Later calls reuse the environment until `pyproject.toml` changes.
+Needs only Python 3.11 (the interpreter the lock was made for). On first use it creates `.venv/`,
+makes sure the CycloneDDS **0.10.x** C library is present (the robot's DDS; PyPI has no cyclonedds
+0.10 wheel for CPython >= 3.11, so pip builds it against the C library), and installs exactly
+`requirements.lock` (versions and sha256 hashes, `--require-hashes --no-deps`, no build isolation:
+nothing is resolved at install time), then the project itself, editable. Later calls reuse the
+environment until the lock changes. `python3 tools/dev.py lock` re-resolves the lock from
+`pyproject.toml` (see tools/lockfile.py).
 
 C library lookup, in order: `$CYCLONEDDS_HOME`; Debian/Ubuntu's `cyclonedds-dev` under /usr;
 installing `cyclonedds-dev` with apt when running as root (or with passwordless sudo). Anything
@@ -14,19 +17,23 @@ talk to the robot.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import platform
 import re
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import lockfile  # noqa: E402  (a sibling module; tools/ is not a package)
+
+ROOT = lockfile.ROOT
 VENV = Path(os.environ.get("G1_VENV", ROOT / ".venv"))
 REQUIRED_DDS = (0, 10)
-TRAIN_TORCH = "torch==2.13.0"
-TEST_EXTRAS = "dev,train"
 
 
 class SetupError(RuntimeError):
@@ -125,30 +132,90 @@ def _venv_python() -> Path:
     return VENV / "bin" / "python"
 
 
-def ensure_env(extras: str = "dev") -> Path:
-    """Create/refresh the virtual environment; return its python."""
-    stamp = VENV / f".installed-{extras}"
-    pyproject = ROOT / "pyproject.toml"
-    if stamp.exists() and stamp.stat().st_mtime >= pyproject.stat().st_mtime:
-        return _venv_python()
-    if sys.version_info < (3, 10):
-        raise SetupError(f"Python >= 3.10 is needed, this is {platform.python_version()}")
+def _pip(python: Path) -> list[str]:
+    return [str(python), "-m", "pip", "install", "-q", "--disable-pip-version-check"]
+
+
+def _build_env() -> dict[str, str]:
     env = dict(os.environ)
     if _needs_c_library():
         env["CYCLONEDDS_HOME"] = str(cyclonedds_home())
-    if not _venv_python().exists():
+    return env
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes() if path.is_file() else b"").hexdigest()
+
+
+def _stamped(stamp: Path, digest: str) -> bool:
+    return stamp.is_file() and stamp.read_text().strip() == digest
+
+
+def ensure_env() -> Path:
+    """Create/refresh the virtual environment from the lock; return its python.
+
+    A changed lock rebuilds the environment from scratch (so it stays exactly the lock); a changed
+    pyproject.toml only re-installs the project itself (new console scripts, package data).
+    """
+    lock_stamp, project_stamp = VENV / ".installed-lock", VENV / ".installed-project"
+    lock_digest, project_digest = _digest(lockfile.LOCK_PATH), _digest(lockfile.PYPROJECT)
+    if _venv_python().exists() and _stamped(lock_stamp, lock_digest) and _stamped(project_stamp, project_digest):
+        return _venv_python()
+    env = _build_env()
+    if not _stamped(lock_stamp, lock_digest):
+        lock = lockfile.load()
+        if lock.target != lockfile.target():
+            raise SetupError(
+                f"requirements.lock is for {lock.target}, this interpreter ({sys.executable}) is "
+                f"{lockfile.target()}. Run tools/dev.py with the interpreter the lock names, or make a lock "
+                "for this one with `python3 tools/dev.py lock` and review the diff."
+            )
+        if VENV.exists():
+            _log(f"requirements.lock changed or the last install did not finish: rebuilding {VENV}")
+            for sub in ("bin", "lib", "lib64", "include", "pyvenv.cfg"):
+                target = VENV / sub
+                if target.is_dir() and not target.is_symlink():
+                    shutil.rmtree(target)
+                elif target.exists() or target.is_symlink():
+                    target.unlink()
+            project_stamp.unlink(missing_ok=True)
         _log(f"creating {VENV}")
         subprocess.run([sys.executable, "-m", "venv", str(VENV)], check=True)
-    _log(f"installing g1runtime[{extras}] (first run takes a few minutes)")
-    pip = [str(_venv_python()), "-m", "pip", "install", "-q", "--disable-pip-version-check"]
-    subprocess.run(pip + ["cyclonedds>=0.10.2,<0.11"], env=env, check=True)
-    if "train" in extras.split(","):
-        # The trainer runs on the CPU. Pin the torch release whose CPU build these machines keep on
-        # disk; an open range would let pip pick a newer, several-GB CUDA build.
-        subprocess.run(pip + [TRAIN_TORCH], env=env, check=True)
-    subprocess.run(pip + ["-e", f"{ROOT}[{extras}]"], env=env, check=True)
-    stamp.touch()
+        _log("installing requirements.lock (first run takes a few minutes)")
+        pip = _pip(_venv_python()) + ["--require-hashes", "--no-deps"]
+        with tempfile.TemporaryDirectory() as tmp:
+            for section, extra in (("build", []), ("runtime", ["--no-build-isolation"])):
+                req = Path(tmp) / f"{section}.txt"
+                req.write_text(lock.section_text(section))
+                subprocess.run(pip + extra + ["-r", str(req)], env=env, check=True)
+        lock_stamp.write_text(lock_digest + "\n")
+    _log("installing the project (editable, no dependencies: they are the lock's)")
+    subprocess.run(_pip(_venv_python()) + ["--no-deps", "--no-build-isolation", "-e", str(ROOT)], env=env, check=True)
+    project_stamp.write_text(project_digest + "\n")
     return _venv_python()
+
+
+def refresh_lock() -> int:
+    """Re-resolve requirements.lock from pyproject.toml with pip's resolver, in a scratch venv."""
+    with tempfile.TemporaryDirectory() as tmp:
+        venv = Path(tmp) / "venv"
+        subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+        python = venv / "bin" / "python"
+        constraints = Path(tmp) / "pins.txt"
+        constraints.write_text("".join(p + "\n" for p in lockfile.PINS))
+        report_path = Path(tmp) / "report.json"
+        extras = ",".join(lockfile.LOCKED_EXTRAS)
+        _log(f"resolving g1runtime[{extras}] + {', '.join(lockfile.BUILD_PACKAGES)} with {', '.join(lockfile.PINS)}")
+        subprocess.run(
+            _pip(python) + ["--dry-run", "--ignore-installed", "--report", str(report_path), "-c", str(constraints),
+                            f"{ROOT}[{extras}]", *lockfile.BUILD_PACKAGES, *lockfile.PINS],
+            env=_build_env(), check=True,
+        )
+        lock = lockfile.from_pip_report(json.loads(report_path.read_text()), target_name=lockfile.target(),
+                                        digest=lockfile.pyproject_digest())
+    lockfile.LOCK_PATH.write_text(lock.render())
+    _log(f"wrote {lockfile.LOCK_PATH.name}: {len(lock.pins)} distributions for {lock.target}")
+    return 0
 
 
 def main(argv: list[str]) -> int:
@@ -156,15 +223,18 @@ def main(argv: list[str]) -> int:
         "setup": None,
         "demo": ["-m", "g1runtime.cli.run", "--backend", "mujoco", "--autostart", "--duration", "20"],
         "test": ["-m", "pytest", "-q"],
-        "bench": ["tools/bench.py"],
+        "bench": ["-m", "g1runtime.bench.suite"],
+        "lock": None,
     }
     if not argv or argv[0] not in commands:
         print(f"usage: python3 tools/dev.py {{{'|'.join(commands)}}} [args…]", file=sys.stderr)
         return 2
     name, rest = argv[0], argv[1:]
     try:
-        python = ensure_env(TEST_EXTRAS)
-    except (SetupError, subprocess.CalledProcessError) as exc:
+        if name == "lock":
+            return refresh_lock()
+        python = ensure_env()
+    except (SetupError, lockfile.LockError, subprocess.CalledProcessError) as exc:
         print(f"[dev] setup failed: {exc}", file=sys.stderr)
         return 1
     if commands[name] is None:

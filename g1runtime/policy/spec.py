@@ -21,10 +21,7 @@ from firmware_msgs import g1_joints as gj
 from g1runtime.observations import ImuSource, TermSpec, canonical_term, observation_width
 from g1runtime.policy.metadata import PolicyMetadata
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+import tomllib
 
 log = logging.getLogger(__name__)
 

@@ -25,6 +25,7 @@ import torch
 
 from g1runtime.policy import load_policy
 from g1runtime.policy.export import attach_metadata, contract_metadata, save
+from g1runtime.train.compat import onnx_wrapper
 from g1runtime.train.config import EnvConfig
 
 log = logging.getLogger(__name__)
@@ -55,7 +56,7 @@ def export_actor(actor, path: str | Path, *, env_cfg: EnvConfig, run_path: str =
 
     path = Path(path)
     spec_text = trained_spec_text(Path(env_cfg.spec_path).read_text(), env_cfg)
-    wrapper = actor.as_onnx(verbose=False)
+    wrapper = onnx_wrapper(actor)
     wrapper.to("cpu")
     wrapper.eval()
     width = int(wrapper.input_size)
@@ -85,7 +86,7 @@ def check_parity(actor, path: Path, n: int = 16, seed: int = 0) -> float:
     rng = np.random.default_rng(seed)
     width = loaded.actor.input_width
     obs = rng.normal(size=(n, width)).astype(np.float32)
-    wrapper = actor.as_onnx(verbose=False).eval()
+    wrapper = onnx_wrapper(actor).eval()
     with torch.no_grad():
         expected = wrapper(torch.from_numpy(obs)).numpy()
     got = np.stack([loaded.actor(o) for o in obs])

@@ -41,6 +41,7 @@ from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
 from g1runtime.train import symmetry as sym
+from g1runtime.train.compat import check_rsl_rl
 from g1runtime.train.config import PpoConfig, TrainConfig, from_dict, to_dict
 from g1runtime.train.env import ACTOR_WIDTH, PRIVILEGED_WIDTH, SeatedLocomotionEnv
 
@@ -565,6 +566,7 @@ def main(argv: list[str] | None = None) -> int:
         record = write_report(args.run_dir)
         print(json.dumps(record["final_metrics_last_20_iterations"], indent=2))
         return 0
+    check_rsl_rl()
     if args.resume:
         saved = json.loads((args.run_dir / CONFIG_FILE).read_text())
         cfg = from_dict(TrainConfig, saved)
