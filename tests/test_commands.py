@@ -10,7 +10,7 @@ import time
 import pytest
 
 from firmware_msgs.remote import RemoteState
-from g1runtime.commands import FixedCommand, KeyboardCommand, RemoteSticks, ZenohCommand
+from g1runtime.runtime.commands import FixedCommand, KeyboardCommand, RemoteSticks, ZenohCommand
 from g1runtime.policy.spec import CommandRanges
 
 

@@ -9,10 +9,10 @@ from onnx_factory import linear_actor, mjlab_metadata
 
 from firmware_msgs import g1_joints as gj
 from firmware_msgs.remote import Key
-from g1runtime.commands import FixedCommand
-from g1runtime.loop import ControlLoop, LoopConfig, LoopError
+from g1runtime.runtime.commands import FixedCommand
+from g1runtime.runtime.loop import ControlLoop, LoopConfig, LoopError
 from g1runtime.policy import DEFAULT_POLICY, POLICIES_DIR, load_policy
-from g1runtime.state_machine import Event, StateMachineConfig
+from g1runtime.runtime.state_machine import Event, StateMachineConfig
 from g1runtime.transport.base import Role
 from g1runtime.transport.inproc import InprocBus
 

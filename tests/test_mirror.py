@@ -15,7 +15,7 @@ from firmware_msgs import unitree_hg as hg
 from firmware_msgs.codec import BMSSTATE, TRUTH, LowCmdEncoder, decode_lowstate
 from firmware_msgs.g1_joints import KD_MJLAB, KP_MJLAB
 from firmware_msgs.remote import Key
-from g1runtime.power_fields import bms_fields_from, power_from_bms
+from firmware_msgs.bms import bms_fields_from, power_from_bms
 from g1runtime.sim.battery import Battery
 from g1runtime.sim.mirror import Mirror, MirrorConfig
 from g1runtime.sim.model import SEATED, build_model
@@ -300,10 +300,10 @@ def test_real_time_pacing_catches_up_physics_and_never_bursts_states(model):
 
 def test_the_real_control_loop_runs_against_the_mirror_in_one_thread(model):
     """What an evaluator does: g1runtime's ControlLoop in lockstep, the mirror inside its publish."""
-    from g1runtime.commands import FixedCommand
-    from g1runtime.loop import ControlLoop, LoopConfig
+    from g1runtime.runtime.commands import FixedCommand
+    from g1runtime.runtime.loop import ControlLoop, LoopConfig
     from g1runtime.policy import DEFAULT_POLICY, load_policy
-    from g1runtime.state_machine import StateMachineConfig
+    from g1runtime.runtime.state_machine import StateMachineConfig
 
     bus = InprocBus()
     loop = ControlLoop(

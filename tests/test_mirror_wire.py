@@ -27,7 +27,7 @@ from firmware_msgs import crc
 from firmware_msgs import unitree_hg as hg
 from firmware_msgs.codec import LowCmdEncoder, decode_lowstate
 from firmware_msgs.g1_joints import KD_MJLAB, KP_MJLAB
-from g1runtime.power_fields import power_from_bms
+from firmware_msgs.bms import power_from_bms
 from g1runtime.sim.model import SEATED
 from g1runtime.transport import Role, Topic
 from g1runtime.transport.dds import open_dds

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from g1runtime.observations import (
+from g1runtime.runtime.observations import (
     ImuSource,
     ObservationBuilder,
     Proprioception,
@@ -120,7 +120,7 @@ def test_missing_torso_imu_is_a_clear_error():
 def test_torso_imu_computed_from_the_pelvis_imu_and_waist_matches_the_simulated_torso_imu():
     import mujoco
 
-    from g1runtime.observations import torso_from_pelvis
+    from g1runtime.runtime.observations import torso_from_pelvis
     from g1runtime.sim.physics import SeatedG1Sim
 
     sim = SeatedG1Sim.from_config()
@@ -143,7 +143,7 @@ def test_torso_imu_computed_from_the_pelvis_imu_and_waist_matches_the_simulated_
 
 
 def test_scalar_tilt_equals_the_array_path():
-    from g1runtime.loop import pelvis_tilt_rad
+    from g1runtime.runtime.loop import pelvis_tilt_rad
 
     rng = np.random.default_rng(3)
     for _ in range(50):

@@ -7,7 +7,7 @@ import pytest
 from onnx_factory import TERMS_96, linear_actor, mjlab_metadata
 
 from firmware_msgs import g1_joints as gj
-from g1runtime.observations import ImuSource
+from g1runtime.runtime.observations import ImuSource
 from g1runtime.policy import DEFAULT_POLICY, POLICIES_DIR, PolicyError, load_policy
 from g1runtime.policy.metadata import parse
 

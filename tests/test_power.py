@@ -12,7 +12,7 @@ import pytest
 from firmware_msgs.codec import BMSSTATE, TRUTH
 from g1runtime import power
 from g1runtime.cli.power import CompareConfig, run_compare
-from g1runtime.power_fields import bms_fields_from
+from firmware_msgs.bms import bms_fields_from
 from g1runtime.sim.battery import Battery
 from g1runtime.transport.base import Sample
 

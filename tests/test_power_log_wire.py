@@ -15,7 +15,7 @@ from transport_peer import ROOT, fresh_domain, free_port
 from firmware_msgs.codec import BMSSTATE
 from g1runtime import power
 from g1runtime.cli.power import LogConfig, run_log
-from g1runtime.power_fields import bms_fields_from
+from firmware_msgs.bms import bms_fields_from
 from g1runtime.sim.battery import BatteryReading
 from g1runtime.transport import Role, Topic, open_transport
 

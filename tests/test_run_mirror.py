@@ -20,11 +20,11 @@ from transport_peer import fresh_domain
 
 from firmware_msgs.codec import decode_lowcmd
 from firmware_msgs.g1_joints import JOINT_NAMES
-from g1runtime.backends import Backend, BackendConfig, PreflightError, WireConfig
-from g1runtime.commands import FixedCommand
-from g1runtime.loop import ControlLoop, LoopConfig
+from g1runtime.backends import MirrorConfig, PreflightError, RealConfig, WireConfig, make_backend
+from g1runtime.runtime.commands import FixedCommand
+from g1runtime.runtime.loop import ControlLoop, LoopConfig
 from g1runtime.policy import DEFAULT_POLICY, load_policy
-from g1runtime.state_machine import StateMachineConfig
+from g1runtime.runtime.state_machine import StateMachineConfig
 from g1runtime.transport import Role, Topic, open_transport
 
 PY = sys.executable
@@ -74,7 +74,7 @@ def test_seated_hold_dry_run_stays_seated(tmp_path):
 def _kill_mirror_mid_run() -> tuple[dict, dict, list]:
     """Run the loop against a mirror process and SIGKILL the mirror while the policy drives."""
     domain = _domain()
-    backend = Backend(BackendConfig(kind="mujoco", wire=WireConfig(domain=domain), headless=True))
+    backend = make_backend(MirrorConfig(wire=WireConfig(domain=domain), headless=True))
     spy = LowCmdSpy(domain)
     killed: dict = {}
     try:
@@ -169,22 +169,22 @@ def test_bad_policy_is_refused_and_nothing_reaches_the_wire(tmp_path, robot_mirr
 def test_real_backend_refuses_while_a_builtin_controller_is_active_and_can_release_it(robot_mirror):
     domain = robot_mirror("--builtin-mode", "ai")
     wire_cfg = WireConfig(iface="lo", domain=domain)
-    with Backend(BackendConfig(kind="real", wire=wire_cfg, assume_yes=True)) as backend:
+    with make_backend(RealConfig(wire=wire_cfg, assume_yes=True)) as backend:
         wire = backend.open()
         with pytest.raises(PreflightError, match="built-in controller 'ai' owns the robot"):
             backend.preflight(wire, confirm=lambda _: True)
-    with Backend(BackendConfig(kind="real", wire=wire_cfg, assume_yes=False, release=True)) as backend:
+    with make_backend(RealConfig(wire=wire_cfg, assume_yes=False, release=True)) as backend:
         wire = backend.open()
         with pytest.raises(PreflightError, match="not confirmed"):
             backend.preflight(wire, confirm=lambda prompt: False)  # released, but the operator says no
-    with Backend(BackendConfig(kind="real", wire=wire_cfg, assume_yes=True)) as backend:
+    with make_backend(RealConfig(wire=wire_cfg, assume_yes=True)) as backend:
         facts = backend.preflight(backend.open(), confirm=lambda _: True)
         assert facts["motion_switcher"] == "released" and facts["mode_machine"] == 5
 
 
 def test_real_backend_needs_an_interface_and_a_known_one():
     with pytest.raises(ValueError, match="needs --iface"):
-        BackendConfig(kind="real")
+        RealConfig()
     result = _g1run("--backend", "real", "--iface", "eth9")
     assert result.returncode == 2
     assert "interface 'eth9' not found; available:" in result.stderr

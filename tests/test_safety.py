@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from firmware_msgs import g1_joints as gj
-from g1runtime.safety import SafetyConfig, TargetBounds, all_finite, bound_gains, clamp_targets
+from g1runtime.runtime.safety import SafetyConfig, TargetBounds, all_finite, bound_gains, clamp_targets
 
 CFG = SafetyConfig()
 KP = gj.KP_MJLAB

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from g1runtime.cycle import DeadlineSchedule
-from g1runtime.state_machine import Event, State, StateMachine, StateMachineConfig, smoothstep
+from g1runtime.runtime.cycle import DeadlineSchedule
+from g1runtime.runtime.state_machine import Event, State, StateMachine, StateMachineConfig, smoothstep
 
 CFG = StateMachineConfig(ramp_s=2.0, blend_s=0.5, stop_hold_s=1.0, damping_exit_s=1.0)
 
@@ -81,7 +81,7 @@ def test_deadlines_skip_missed_ticks_without_bursts():
 
 
 def test_stats_ring_keeps_constant_memory_and_the_true_max():
-    from g1runtime.cycle import Stats
+    from g1runtime.runtime.cycle import Stats
 
     s = Stats(capacity=100)
     for k in range(1000):

@@ -12,13 +12,13 @@ from fake_robot import FakeRobot
 
 from firmware_msgs.codec import BMSSTATE, TRUTH
 from firmware_msgs.g1_joints import JOINT_NAMES
-from g1runtime.commands import FixedCommand
-from g1runtime.loop import ControlLoop, LoopConfig, TickRecord
+from g1runtime.runtime.commands import FixedCommand
+from g1runtime.runtime.loop import ControlLoop, LoopConfig, TickRecord
 from g1runtime.policy import DEFAULT_POLICY, load_policy
-from g1runtime.power_fields import bms_fields_from
+from firmware_msgs.bms import bms_fields_from
 from g1runtime.sim.battery import Battery
 from g1runtime.sim.model import SEATED
-from g1runtime.state_machine import StateMachineConfig
+from g1runtime.runtime.state_machine import StateMachineConfig
 from g1runtime.telemetry import Telemetry, TelemetryConfig, open_telemetry, parse_spec
 from g1runtime.transport.base import Role, Sample, Topic
 from g1runtime.transport.inproc import InprocBus

@@ -13,7 +13,7 @@ pytest.importorskip("rsl_rl")
 
 import torch
 
-from g1runtime.observations import ObservationBuilder, Proprioception, TermContext
+from g1runtime.runtime.observations import ObservationBuilder, Proprioception, TermContext
 from g1runtime.train.config import EnvConfig, NoiseConfig
 from g1runtime.train.env import (
     ACTOR_WIDTH,
@@ -62,7 +62,7 @@ def test_returned_observations_are_fresh_tensors(clean_env):
 
 
 def test_actor_observation_is_what_the_runtime_builder_makes(clean_env):
-    """Same sensors → same 96 floats as g1runtime.observations builds from each robot's LowState."""
+    """Same sensors → same 96 floats as g1runtime.runtime.observations builds from each robot's LowState."""
     env = clean_env
     env.step(_random_actions(2))
     env.step(_random_actions(3))

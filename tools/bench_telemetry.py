@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from g1runtime.loop import TickRecord
+from g1runtime.runtime.loop import TickRecord
 from g1runtime.sim.model import SEATED
 from g1runtime.telemetry import Telemetry, TelemetryConfig
 from g1runtime.telemetry.rerun_sink import RerunSink
@@ -172,8 +172,8 @@ def bench_loop(seconds: float, tmp: Path) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
     from fake_robot import FakeRobot
 
-    from g1runtime.commands import FixedCommand
-    from g1runtime.loop import ControlLoop, LoopConfig
+    from g1runtime.runtime.commands import FixedCommand
+    from g1runtime.runtime.loop import ControlLoop, LoopConfig
     from g1runtime.policy import DEFAULT_POLICY, load_policy
     from g1runtime.transport.base import Role
     from g1runtime.transport.inproc import InprocBus

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from firmware_msgs.codec import TRUTH
-from g1runtime.backends import stop_process
+from g1runtime.system.process import stop_process
 from g1runtime.policy import POLICIES_DIR
 from g1runtime.transport import Role, Topic, open_transport
 

@@ -19,11 +19,11 @@ import sys
 import time
 from pathlib import Path
 
-from g1runtime.backends import Backend, BackendConfig, WireConfig
-from g1runtime.commands import FixedCommand
-from g1runtime.loop import ControlLoop, LoopConfig
+from g1runtime.backends import MirrorConfig, WireConfig, make_backend
+from g1runtime.runtime.commands import FixedCommand
+from g1runtime.runtime.loop import ControlLoop, LoopConfig
 from g1runtime.policy import DEFAULT_POLICY, load_policy
-from g1runtime.safety import SafetyConfig
+from g1runtime.runtime.safety import SafetyConfig
 
 
 def rss_mb(pid: int | str = "self") -> float:
@@ -46,7 +46,7 @@ def main() -> int:
 
     policy = load_policy(args.policy)
     samples: list[dict] = []
-    with Backend(BackendConfig(kind="mujoco", wire=WireConfig(transport=args.transport), headless=True)) as backend:
+    with make_backend(MirrorConfig(wire=WireConfig(transport=args.transport), headless=True)) as backend:
         wire = backend.open()
         backend.preflight(wire, confirm=lambda _: True)
         mirror_pid = backend.mirror_process.pid

@@ -32,12 +32,12 @@ log = logging.getLogger("g1bench")
 
 def lockstep(seconds: float = 20.0) -> dict:
     """Closed loop in one process: the numbers of the loop itself, free of OS scheduling."""
-    from g1runtime.loop import ControlLoop, LoopConfig
-    from g1runtime.commands import FixedCommand
+    from g1runtime.runtime.loop import ControlLoop, LoopConfig
+    from g1runtime.runtime.commands import FixedCommand
     from g1runtime.policy import DEFAULT_POLICY, load_policy
     from g1runtime.sim.mirror import Mirror, MirrorConfig
     from g1runtime.sim.physics import SeatedG1Sim
-    from g1runtime.state_machine import StateMachineConfig
+    from g1runtime.runtime.state_machine import StateMachineConfig
     from g1runtime.transport import InprocBus, Role
 
     sim = SeatedG1Sim.from_config()
@@ -89,13 +89,13 @@ def mirror_lockstep(steps: int = 2000) -> dict:
 
 def realtime(transport: str, seconds: float) -> dict:
     """g1run's own path against a g1sim subprocess on loopback."""
-    from g1runtime.backends import Backend, BackendConfig, WireConfig
-    from g1runtime.commands import FixedCommand
-    from g1runtime.loop import ControlLoop, LoopConfig
+    from g1runtime.backends import MirrorConfig, WireConfig, make_backend
+    from g1runtime.runtime.commands import FixedCommand
+    from g1runtime.runtime.loop import ControlLoop, LoopConfig
     from g1runtime.policy import DEFAULT_POLICY, load_policy
 
     policy = load_policy(DEFAULT_POLICY)
-    with Backend(BackendConfig(kind="mujoco", wire=WireConfig(transport=transport), headless=True)) as backend:
+    with make_backend(MirrorConfig(wire=WireConfig(transport=transport), headless=True)) as backend:
         wire = backend.open()
         backend.preflight(wire, confirm=lambda _: True)
         loop = ControlLoop(transport=wire, policy=policy, commands=FixedCommand(),

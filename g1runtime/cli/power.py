@@ -6,7 +6,7 @@
 
 `log` is a read-only observer (it publishes nothing): it subscribes to rt/lf/bmsstate and writes
 t_s,voltage_v,current_a,power_w,soc_pct (+ pack_temp_c, label) per sample; power is volts × amps,
-positive while discharging (g1runtime.power_fields; --discharge-sign -1 for a BMS that reports
+positive while discharging (firmware_msgs.bms; --discharge-sign -1 for a BMS that reports
 discharge as negative current). `compare` prints mean ± std power per file, the difference
 (second − first), and the constant-power runtime of a full pack (default 421.2 Wh).
 Exit status: 0 ok, 1 error (no samples, unusable CSV), 2 bad usage.
@@ -151,7 +151,7 @@ def run_log(cfg: LogConfig, *, stderr: TextIO = sys.stderr) -> int:
                 "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                 "source": f"{Topic.BMS.value} over {cfg.wire_description()}",
                 "convention": "power_w = voltage_v * current_a, positive while discharging "
-                              f"(g1runtime.power_fields; discharge_sign={cfg.discharge_sign})",
+                              f"(firmware_msgs.bms; discharge_sign={cfg.discharge_sign})",
                 "t_s": t_note,
             })
             result = power.record_trial(

@@ -22,9 +22,9 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from g1runtime.backends import Backend, BackendConfig, PreflightError, WireConfig
+from g1runtime.backends import BackendConfig, MirrorConfig, PreflightError, RealConfig, WireConfig, make_backend
 from g1runtime.cli.keyboard import KeyReader
-from g1runtime.commands import (
+from g1runtime.runtime.commands import (
     DEFAULT_COMMAND_ENDPOINT,
     DEFAULT_COMMAND_KEY,
     CommandSource,
@@ -33,12 +33,12 @@ from g1runtime.commands import (
     RemoteSticks,
     ZenohCommand,
 )
-from g1runtime.loop import ControlLoop, LoopConfig, LoopError
+from g1runtime.runtime.loop import ControlLoop, LoopConfig, LoopError
 from g1runtime.policy import DEFAULT_POLICY, PolicyError, load_policy
-from g1runtime.safety import SafetyConfig
-from g1runtime.state_machine import Event, StateMachineConfig
+from g1runtime.runtime.safety import SafetyConfig
+from g1runtime.runtime.state_machine import Event, StateMachineConfig
 from g1runtime.telemetry import TelemetryError, open_telemetry, parse_spec
-from g1runtime.transport import Topic, TransportError
+from g1runtime.transport import TransportError
 
 log = logging.getLogger("g1run")
 
@@ -53,7 +53,7 @@ class RunConfig:
 
     policy: Path = DEFAULT_POLICY
     spec: Path | None = None
-    backend: BackendConfig = field(default_factory=BackendConfig)
+    backend: BackendConfig = field(default_factory=MirrorConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     command: FixedCommand | None = None
     """A fixed command; None takes the remote's sticks and the keyboard."""
@@ -115,15 +115,16 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
         zenoh_listen=tuple(args.zenoh_listen),
         zenoh_mode="client" if args.backend == "real" and args.zenoh_connect else "peer",
     )
-    backend = BackendConfig(
-        kind=args.backend,
-        wire=wire,
-        release=args.release,
-        assume_yes=args.yes,
-        headless=args.headless,
-        sim_args=tuple(args.sim_arg),
-        lockstep=args.lockstep,
-    )
+    if args.backend == "real" and args.lockstep:
+        p.error("--lockstep is only for the MuJoCo mirror")
+    backend: BackendConfig
+    try:
+        if args.backend == "real":
+            backend = RealConfig(wire=wire, release=args.release, assume_yes=args.yes)
+        else:
+            backend = MirrorConfig(wire=wire, headless=args.headless, sim_args=tuple(args.sim_arg), lockstep=args.lockstep)
+    except ValueError as exc:
+        p.error(str(exc))
     loop = LoopConfig(
         duration_s=args.duration,
         send_rate_hz=args.send_rate_hz,
@@ -182,7 +183,8 @@ class _CombinedCommand:
 
 def main_with(config: RunConfig) -> int:
     """Run one session; returns the exit status."""
-    summary: dict = {"backend": config.backend.kind, "policy": str(config.policy)}
+    backend = make_backend(config.backend)
+    summary: dict = {"backend": backend.name, "policy": str(config.policy)}
     try:
         policy = load_policy(config.policy, config.spec)
     except PolicyError as exc:
@@ -208,11 +210,9 @@ def main_with(config: RunConfig) -> int:
     commands: CommandSource = (
         config.command or zenoh_command or _CombinedCommand(RemoteSticks(ranges=spec.commands), keyboard)
     )
-    backend = Backend(config.backend)
     keys: KeyReader | None = None
     loop: ControlLoop | None = None
-    seat_stats = None
-    monitor = None
+    extras = None
     telemetry = None
     previous_handlers = {}
     try:
@@ -224,15 +224,9 @@ def main_with(config: RunConfig) -> int:
             _write_summary(config.summary_path, {**summary, "final_state": "REFUSED", "error": str(exc)})
             return EXIT_REFUSED
         summary["preflight"] = facts
-        mirror = config.backend.kind == "mujoco"
-        if mirror:
-            from g1runtime.sim.truth_stats import SeatStats
-
-            seat_stats = SeatStats()
-            monitor = backend.monitor()
-            monitor.add_listener(Topic.SIM_TRUTH, seat_stats.on_sample)
+        extras = backend.extras(transport)
         try:
-            telemetry = open_telemetry(config.rerun, monitor=monitor if mirror else transport, sim_scene=mirror)
+            telemetry = open_telemetry(config.rerun, monitor=extras.telemetry_source, sim_scene=extras.sim_scene)
         except (TelemetryError, ValueError) as exc:
             log.error("refusing to start: telemetry: %s", exc)
             _write_summary(config.summary_path, {**summary, "final_state": "REFUSED", "error": str(exc)})
@@ -280,14 +274,12 @@ def main_with(config: RunConfig) -> int:
         if telemetry is not None:
             telemetry.close()
             summary["telemetry"] = telemetry.stats()
-        if monitor is not None:
-            monitor.close()
         if zenoh_command is not None:
             zenoh_command.close()
         backend.close()
     summary.update(loop.summary())
-    if seat_stats is not None:
-        summary["sim"] = seat_stats.summary()
+    if extras is not None and extras.summary is not None:
+        summary["sim"] = extras.summary()
     _write_summary(config.summary_path, summary)
     log.info(
         "ended in %s after %.1f s: %d ticks, %d faults, %d missed deadlines, tick p99 %s µs",

@@ -21,10 +21,10 @@ import numpy as np
 
 from firmware_msgs.codec import TRUTH
 from g1runtime.eval.metrics import SEAT_LOSS_TERMINATION_S, TILT_TERMINATION_RAD, Series
-from g1runtime.loop import ControlLoop, LoopConfig, TickRecord
+from g1runtime.runtime.loop import ControlLoop, LoopConfig, TickRecord
 from g1runtime.policy import LoadedPolicy, load_policy
-from g1runtime.safety import SafetyConfig
-from g1runtime.state_machine import Event, State, StateMachine, StateMachineConfig
+from g1runtime.runtime.safety import SafetyConfig
+from g1runtime.runtime.state_machine import Event, State, StateMachine, StateMachineConfig
 from g1runtime.transport import InprocBus, Role, Topic
 
 # Eval preamble: ramp (trivial: the mirror starts in the seated default), a short hold, then the policy.

@@ -11,14 +11,13 @@ from __future__ import annotations
 
 import logging
 import re
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from firmware_msgs import g1_joints as gj
-from g1runtime.observations import ImuSource, TermSpec, canonical_term, observation_width
+from g1runtime.runtime.observations import ImuSource, TermSpec, canonical_term, observation_width
 from g1runtime.policy.metadata import PolicyMetadata
 
 import tomllib

@@ -25,7 +25,7 @@ import numpy as np
 
 from firmware_msgs.codec import BMSSTATE, IMUSTATE, LOWSTATE, TRUTH, Record
 from firmware_msgs.g1_joints import NUM_JOINTS
-from g1runtime.power_fields import BatteryLike, bms_fields_from
+from firmware_msgs.bms import BatteryLike, bms_fields_from
 from g1runtime.sim.motors import MotorCommand
 from g1runtime.sim.physics import GroundTruth, SeatedG1Sim
 
@@ -185,7 +185,7 @@ class StateWriter:
         return TRUTH.encode(r)
 
     def bms_bytes(self, reading: BatteryLike, *, cycle: int = 0) -> bytes:
-        """Framed BmsState_ of a battery reading (convention: g1runtime.power_fields)."""
+        """Framed BmsState_ of a battery reading (convention: firmware_msgs.bms)."""
         for name, value in bms_fields_from(reading, cycle=cycle).items():
             self.bms[name] = value
         return BMSSTATE.encode(self.bms)

@@ -34,8 +34,8 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from firmware_msgs.codec import BMSSTATE, TRUTH, WireFormatError
-from g1runtime.loop import TickRecord
-from g1runtime.power_fields import power_from_bms
+from g1runtime.runtime.loop import TickRecord
+from firmware_msgs.bms import power_from_bms
 from g1runtime.transport.base import Sample
 
 if TYPE_CHECKING:  # MuJoCo is loaded only by a process that draws the 3D scene
@@ -60,7 +60,7 @@ class TelemetryConfig:
     close_timeout_s: float = 5.0
     """`close()` waits this long for the worker to drain, then this long for the sink to flush."""
     discharge_sign: int = 1
-    """Battery current sign convention (see g1runtime.power_fields)."""
+    """Battery current sign convention (see firmware_msgs.bms)."""
 
     def __post_init__(self):
         if self.queue_size < 1:

@@ -13,7 +13,7 @@ Entities (timelines `loop_time` and `wall_time`):
     base/velocity/measured        [vx, vy, wz] from the mirror's truth (heading frame), if any
     base/gravity                  (3,) projected gravity, pelvis IMU   base/tilt_deg
     loop/timing_us                [period error, tick compute, inference] µs      loop/faults
-    state/code                    index in g1runtime.state_machine.State    state/log (text, on change)
+    state/code                    index in g1runtime.runtime.state_machine.State    state/log (text, on change)
     battery/{power_w, voltage_v, current_a, soc_pct}   from BmsState_ (power_fields convention)
     telemetry/dropped             items the hand-off dropped so far
     world/{capsules, spheres, boxes, cylinders}        the mirror's scene, ~10 Hz (scene.py)
@@ -28,7 +28,7 @@ import numpy as np
 import rerun as rr
 
 from firmware_msgs.g1_joints import JOINT_NAMES
-from g1runtime.state_machine import State
+from g1runtime.runtime.state_machine import State
 from g1runtime.telemetry.pipeline import Batch
 from g1runtime.telemetry.scene import SceneGeometry, ScenePose, capsule_base
 

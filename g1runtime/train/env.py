@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from g1runtime.observations import (
+from g1runtime.runtime.observations import (
     TERMS,
     ObservationBuilder,
     Proprioception,

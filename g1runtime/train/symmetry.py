@@ -20,7 +20,7 @@ import enum
 import numpy as np
 
 from firmware_msgs.g1_joints import mirror_permutation
-from g1runtime.observations import TERMS, TermSpec, canonical_term
+from g1runtime.runtime.observations import TERMS, TermSpec, canonical_term
 
 
 class Mirror(str, enum.Enum):

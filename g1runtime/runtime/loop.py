@@ -36,12 +36,12 @@ from firmware_msgs import g1_joints as gj
 from firmware_msgs import remote as remote_bytes
 from firmware_msgs.codec import IMUSTATE, LowCmdEncoder, WireFormatError, decode_lowstate, lowstate_tick
 from firmware_msgs.remote import Key, KeyEdges, RemoteState
-from g1runtime.commands import CommandSource
-from g1runtime.cycle import DeadlineSchedule, Stats
-from g1runtime.observations import ObservationBuilder, Proprioception, TermContext, projected_gravity, tilt_rad
+from g1runtime.runtime.commands import CommandSource
+from g1runtime.runtime.cycle import DeadlineSchedule, Stats
+from g1runtime.runtime.observations import ObservationBuilder, Proprioception, TermContext, projected_gravity, tilt_rad
 from g1runtime.policy import LoadedPolicy
-from g1runtime.safety import SafetyConfig, TargetBounds, all_finite, bound_gains, clamp_targets
-from g1runtime.state_machine import Event, State, StateMachine, StateMachineConfig
+from g1runtime.runtime.safety import SafetyConfig, TargetBounds, all_finite, bound_gains, clamp_targets
+from g1runtime.runtime.state_machine import Event, State, StateMachine, StateMachineConfig
 from g1runtime.transport.base import Topic, Transport
 
 log = logging.getLogger(__name__)

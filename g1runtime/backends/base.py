@@ -1,0 +1,146 @@
+"""What every backend gives the control loop, and the wire settings they share.
+
+A backend owns everything that differs between the real robot and the MuJoCo mirror: how the
+controller-side `Transport` is opened, the checks before the first command, what else a session
+may observe (the mirror's ground truth), and what it must stop at the end. Nothing outside
+`g1runtime.backends` asks which kind it has.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import numpy as np
+
+from firmware_msgs.codec import decode_lowstate
+from g1runtime.transport import Role, Topic, Transport, open_transport
+
+
+class PreflightError(RuntimeError):
+    """A check before the first command failed: nothing was sent."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class WireConfig:
+    """How to reach the robot (or mirror)."""
+
+    transport: str = "dds"
+    """"dds" (the robot's own) or "zenoh" (e.g. through a zenoh–DDS bridge)."""
+    iface: str | None = None
+    """DDS network interface; required for the real robot (its NIC on 192.168.123.x)."""
+    domain: int | None = None
+    """DDS domain id: 0 on the real robot; the mirror gets a private one when None."""
+    zenoh_connect: tuple[str, ...] = ()
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_mode: str = "peer"
+
+    def __post_init__(self):
+        if self.transport not in ("dds", "zenoh"):
+            raise ValueError(f"transport must be 'dds' or 'zenoh', got '{self.transport}'")
+
+
+@dataclass(frozen=True)
+class SessionExtras:
+    """What a backend adds to a session beyond the controller's transport."""
+
+    telemetry_source: Transport
+    """Where telemetry reads robot state (the controller's transport, or a monitor of the mirror)."""
+    sim_scene: bool = False
+    """Whether the telemetry can draw the simulated scene (ground truth exists)."""
+    summary: Callable[[], dict] | None = None
+    """Extra facts for the run summary (the mirror's seat statistics), read at the end."""
+
+
+class Backend(Protocol):
+    """One kind of robot behind the transport: `open` → `preflight` → `extras` → … → `close`."""
+
+    name: str
+    """"real" or "mujoco": for logs and summaries only, never for decisions outside the backend."""
+
+    def open(self) -> Transport: ...
+
+    def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False) -> dict:
+        """Checks before the first command; facts for the log. Raises PreflightError."""
+        ...
+
+    def monitor(self) -> Transport:
+        """A read-only endpoint on the same wire (for loggers)."""
+        ...
+
+    def extras(self, transport: Transport) -> SessionExtras: ...
+
+    def close(self) -> None: ...
+
+    def __enter__(self) -> Backend: ...
+
+    def __exit__(self, *exc) -> None: ...
+
+
+class WireBackend:
+    """Shared plumbing: the transport opened with this backend's wire settings, closed at the end."""
+
+    name = ""
+
+    def __init__(self, wire: WireConfig):
+        self.wire = wire
+        self._wire_kwargs: dict = {}
+        self._transport: Transport | None = None
+        self._monitors: list[Transport] = []
+
+    def _open(self) -> Transport:
+        self._transport = open_transport(self.wire.transport, Role.CONTROLLER, **self._wire_kwargs)
+        return self._transport
+
+    def monitor(self) -> Transport:
+        kwargs = dict(self._wire_kwargs)
+        kwargs.pop("listen", None)  # only one endpoint may listen on a given port
+        monitor = open_transport(self.wire.transport, Role.MONITOR, **kwargs)
+        self._monitors.append(monitor)
+        return monitor
+
+    def extras(self, transport: Transport) -> SessionExtras:
+        return SessionExtras(telemetry_source=transport)
+
+    def close(self) -> None:
+        for monitor in self._monitors:
+            monitor.close()
+        self._monitors.clear()
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def wait_for_state(transport: Transport, timeout_s: float) -> np.ndarray:
+    """The first CRC-valid LowState_ as decoded fields, or PreflightError."""
+    deadline = time.monotonic() + timeout_s
+    seq, bad = 0, 0
+    while time.monotonic() < deadline:
+        sample = transport.wait_newer(Topic.LOWSTATE, seq, min(0.2, max(deadline - time.monotonic(), 0)))
+        if sample is None:
+            continue
+        seq = sample.seq
+        rec = decode_lowstate(sample.data)
+        if rec.crc_ok:
+            return rec
+        bad += 1
+    raise PreflightError(
+        f"no valid LowState_ on {Topic.LOWSTATE.value} within {timeout_s:g} s ({bad} with a bad CRC); "
+        "check the interface, the domain id, and that the robot (or mirror) is on; nothing was sent"
+    )
+
+
+def check_torso_imu(transport: Transport, timeout_s: float) -> None:
+    if transport.wait_newer(Topic.SECONDARY_IMU, 0, timeout_s) is None:
+        raise PreflightError(
+            f"the policy observes the torso IMU but nothing arrives on {Topic.SECONDARY_IMU.value}; if this "
+            "robot does not publish it, set angular_velocity_source = \"torso_from_pelvis\" in the policy "
+            "spec (computed from the pelvis IMU and the waist joints); nothing was sent"
+        )

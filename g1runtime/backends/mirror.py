@@ -1,0 +1,126 @@
+"""The MuJoCo mirror (`g1sim`) as a separate process on loopback, behind the same wire.
+
+It gets a private DDS domain (or a private zenoh port), so the dry run exercises the real wire;
+it is stopped with the session. An evaluator can instead run the mirror in-process
+(`g1runtime.sim.mirror`).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import random
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from g1runtime.backends.base import PreflightError, SessionExtras, WireBackend, WireConfig, check_torso_imu, wait_for_state
+from g1runtime.runtime.observations import projected_gravity, tilt_rad
+from g1runtime.system.process import stop_process
+from g1runtime.transport import Topic, Transport
+
+log = logging.getLogger(__name__)
+
+MIRROR_NICE = -10
+"""The mirror stands in for a robot that has a computer of its own: where allowed (root or
+CAP_SYS_NICE) it runs at a higher priority than ordinary processes, so a busy host starves it less
+often (a starved mirror is a silent robot to the watchdog)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class MirrorConfig:
+    """The simulated robot on the chair."""
+
+    wire: WireConfig = field(default_factory=WireConfig)
+    headless: bool = True
+    """No viewer window."""
+    sim_args: tuple[str, ...] = ()
+    """Extra `g1sim` arguments (pose, seed, remote script…)."""
+    lockstep: bool = False
+    """Advance one control period per command (faster than real time)."""
+    state_timeout_s: float = 20.0
+    """The mirror builds its model first: a first state takes longer than on the robot."""
+
+
+def _prefer_the_mirror() -> None:
+    try:
+        os.nice(MIRROR_NICE)
+    except (PermissionError, OSError):
+        pass  # an ordinary user keeps the default priority
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _private_domain() -> int:
+    """A DDS domain for this dry run only (0 is the robot's, 1 the sim convention; max is 232)."""
+    return random.Random(os.getpid() ^ time.monotonic_ns()).randint(100, 232)
+
+
+class MirrorBackend(WireBackend):
+    name = "mujoco"
+
+    def __init__(self, config: MirrorConfig):
+        super().__init__(config.wire)
+        self.config = config
+        self._sim: subprocess.Popen | None = None
+
+    def open(self) -> Transport:
+        self._start_mirror()
+        return self._open()
+
+    def _start_mirror(self) -> None:
+        cfg, wire = self.config, self.wire
+        cmd = [sys.executable, "-m", "g1runtime.cli.sim", "--transport", wire.transport]
+        if wire.transport == "dds":
+            domain = _private_domain() if wire.domain is None else wire.domain
+            iface = wire.iface or "lo"
+            cmd += ["--iface", iface, "--domain", str(domain)]
+            self._wire_kwargs = {"iface": iface, "domain": domain}
+        else:
+            endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
+            cmd += ["--zenoh-listen", endpoint]
+            self._wire_kwargs = {"mode": "peer", "connect": [endpoint]}
+        if cfg.headless:
+            cmd.append("--headless")
+        if cfg.lockstep:
+            cmd.append("--lockstep")
+        cmd += list(cfg.sim_args)
+        log.info("starting the MuJoCo mirror: %s", " ".join(cmd[1:]))
+        self._sim = subprocess.Popen(cmd, start_new_session=True, preexec_fn=_prefer_the_mirror)
+
+    def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False) -> dict:
+        if self._sim is not None and self._sim.poll() is not None:
+            raise PreflightError(f"the MuJoCo mirror exited at start (status {self._sim.returncode})")
+        timeout = self.config.state_timeout_s
+        state = wait_for_state(transport, timeout)
+        tilt = float(np.degrees(tilt_rad(projected_gravity(state["imu_state"]["quaternion"].astype(float)))))
+        if needs_torso_imu:
+            check_torso_imu(transport, timeout)
+        return {"mode_machine": int(state["mode_machine"]), "pelvis_tilt_deg": round(tilt, 1)}
+
+    def extras(self, transport: Transport) -> SessionExtras:
+        from g1runtime.sim.truth_stats import SeatStats
+
+        seat_stats = SeatStats()
+        monitor = self.monitor()
+        monitor.add_listener(Topic.SIM_TRUTH, seat_stats.on_sample)
+        return SessionExtras(telemetry_source=monitor, sim_scene=True, summary=seat_stats.summary)
+
+    @property
+    def mirror_process(self) -> subprocess.Popen | None:
+        return self._sim
+
+    def close(self) -> None:
+        super().close()
+        sim, self._sim = self._sim, None
+        if sim is not None:
+            stop_process(sim, timeout_s=5.0)

@@ -1,0 +1,107 @@
+"""The real G1: its named network interface, domain 0, the motion switcher, an operator's yes."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from g1runtime.backends.base import PreflightError, WireBackend, WireConfig, check_torso_imu, wait_for_state
+from g1runtime.runtime.observations import projected_gravity, tilt_rad
+from g1runtime.transport import Transport
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RealConfig:
+    """The robot, and what to check before commanding it."""
+
+    wire: WireConfig = field(default_factory=WireConfig)
+    release: bool = False
+    """Release an active built-in controller via the motion switcher."""
+    assume_yes: bool = False
+    """Skip the typed confirmation."""
+    state_timeout_s: float = 5.0
+
+    def __post_init__(self):
+        if self.wire.transport == "dds" and not self.wire.iface:
+            raise ValueError(
+                "the real robot needs --iface: the network interface on the robot's subnet "
+                "(192.168.123.x), e.g. --iface enp3s0; g1run never picks one for you"
+            )
+
+
+class RealBackend(WireBackend):
+    """No default interface (never guess a NIC next to a 40 kg robot), domain 0, a fresh valid
+    LowState_, the motion switcher checked (refuse while a built-in controller owns the robot unless
+    `--release`, then release and verify), and a typed confirmation unless `--yes`."""
+
+    name = "real"
+
+    def __init__(self, config: RealConfig):
+        super().__init__(config.wire)
+        self.config = config
+
+    def open(self) -> Transport:
+        wire = self.wire
+        if wire.transport == "dds":
+            self._wire_kwargs = {"iface": wire.iface, "domain": 0 if wire.domain is None else wire.domain}
+        else:
+            self._wire_kwargs = {
+                "mode": wire.zenoh_mode,
+                "connect": list(wire.zenoh_connect) or None,
+                "listen": list(wire.zenoh_listen) or None,
+            }
+        return self._open()
+
+    def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False) -> dict:
+        cfg = self.config
+        state = wait_for_state(transport, cfg.state_timeout_s)
+        tilt = float(np.degrees(tilt_rad(projected_gravity(state["imu_state"]["quaternion"].astype(float)))))
+        facts = {"mode_machine": int(state["mode_machine"]), "pelvis_tilt_deg": round(tilt, 1)}
+        if needs_torso_imu:
+            check_torso_imu(transport, cfg.state_timeout_s)
+        facts["motion_switcher"] = self._check_motion_switcher(transport)
+        if not cfg.assume_yes:
+            prompt = (
+                f"Robot found: mode_machine={facts['mode_machine']}, pelvis tilt {tilt:.1f}°, "
+                f"motion switcher: {facts['motion_switcher']}.\n"
+                "The robot must sit on the chair, in debug mode, with people clear of its legs.\n"
+                "Type 'seated' to start sending low-level commands: "
+            )
+            if not confirm(prompt):
+                raise PreflightError("not confirmed by the operator; nothing was sent")
+        return facts
+
+    def _check_motion_switcher(self, transport: Transport) -> str:
+        if self.wire.transport != "dds":
+            log.warning("motion switcher not checked over zenoh: make sure the robot is in debug mode")
+            return "not checked (zenoh)"
+        from g1runtime.transport.rpc import MotionSwitcherClient, RpcTimeout
+
+        with MotionSwitcherClient(transport, timeout_s=3.0) as switcher:
+            try:
+                mode = switcher.check_mode().get("name", "")
+            except RpcTimeout:
+                log.warning("motion_switcher did not answer: assuming debug mode (L2+R2); no built-in "
+                            "controller may be running")
+                return "no answer (debug mode?)"
+            if not mode:
+                return "released"
+            if not self.config.release:
+                raise PreflightError(
+                    f"the built-in controller '{mode}' owns the robot; put it in debug mode with the remote "
+                    "(L2+R2), or pass --release to release it through the motion switcher"
+                )
+            for _ in range(5):
+                switcher.release_mode()
+                time.sleep(1.0)
+                mode = switcher.check_mode().get("name", "")
+                if not mode:
+                    log.info("released the built-in controller")
+                    return "released by g1run"
+            raise PreflightError(f"the built-in controller '{mode}' is still active after ReleaseMode")
