@@ -118,12 +118,12 @@ def test_metadata_and_spec_that_disagree_are_refused(tmp_path):
         load_policy(path, SPEC)
 
 
-def test_gains_permuted_like_old_mjlab_exports_are_refused(tmp_path):
+def test_gains_permuted_like_unreleased_mjlab_exports_are_refused(tmp_path):
     props = mjlab_metadata()
     kp = props["joint_stiffness"].split(",")
     props["joint_stiffness"] = ",".join(kp[::-1])
     path = linear_actor(tmp_path / "g.onnx", metadata=props)
-    with pytest.raises(PolicyError, match="permuted relative to joint_names"):
+    with pytest.raises(PolicyError, match="permuted relative to joint_names.*unreleased mjlab main"):
         load_policy(path)
 
 
@@ -163,3 +163,73 @@ def test_torso_from_pelvis_spec_needs_no_secondary_imu(tmp_path):
     spec_path.write_text(text.replace("torso_from_pelvis", "chest"))
     with pytest.raises(PolicyError, match="IMU source must be one of pelvis, torso, torso_from_pelvis"):
         load_policy(tmp_path / "p.onnx")
+
+
+def test_mixed_bracketed_and_plain_scales_parse_per_term():
+    # One mjlab version writes plain scalars beside bracketed per-dimension groups.
+    meta = parse({"joint_names": "a", "observation_names": "t1,t2,t3",
+                  "observation_terms_scale": "0.250,1.000,[2.0, 2.0, 0.25]"})
+    assert meta.term_scales == (0.25, 1.0, (2.0, 2.0, 0.25))
+    clips = parse({"joint_names": "a", "observation_terms_clip": "-inf;inf,[-1.0, 1.0]"})
+    assert clips.term_clips == ((-np.inf, np.inf), (-1.0, 1.0))
+    with pytest.raises(ValueError, match="unbalanced"):
+        parse({"joint_names": "a", "observation_terms_scale": "[1.0, 2.0"})
+
+
+def test_every_unavailable_term_is_named_with_its_reason(tmp_path):
+    terms = ("base_lin_vel", "height_scan") + TERMS_96
+    path = linear_actor(tmp_path / "t.onnx", in_width=96 + 3 + 187, metadata=mjlab_metadata(terms=terms))
+    with pytest.raises(PolicyError) as info:
+        load_policy(path)
+    message = str(info.value)
+    assert "2 of 8 observation terms cannot be built" in message
+    assert "base linear velocity" in message and "height scan" in message
+
+
+def test_isaac_lab_velocity_commands_term_is_the_command(tmp_path):
+    terms = tuple("velocity_commands" if t == "command" else t for t in TERMS_96)
+    assert terms != TERMS_96
+    spec = load_policy(linear_actor(tmp_path / "i.onnx", metadata=mjlab_metadata(terms=terms))).spec
+    assert spec.obs_width == 96
+
+
+def test_metadata_without_imu_source_assumes_pelvis_loudly(tmp_path, caplog):
+    path = linear_actor(tmp_path / "m.onnx", metadata=mjlab_metadata())
+    with caplog.at_level("WARNING"):
+        spec = load_policy(path).spec
+    assert spec.ang_vel_source is ImuSource.PELVIS and spec.imu_origin == "assumed"
+    assert any("ASSUMING the pelvis IMU" in r.message and "--imu-source" in r.message for r in caplog.records)
+
+
+@pytest.mark.parametrize("props,expected", [
+    ({"angular_velocity_source": "torso"}, ImuSource.TORSO),
+    ({"observation_terms_sensor": "imu_in_torso/gyro,imu_in_pelvis/upvector,,,,"}, ImuSource.TORSO),
+    ({"observation_terms_sensor": "imu_in_pelvis/gyro,imu_in_pelvis/upvector,,,,"}, ImuSource.PELVIS),
+])
+def test_metadata_imu_source_keys_are_read(tmp_path, props, expected, caplog):
+    path = linear_actor(tmp_path / "m.onnx", metadata=mjlab_metadata(**props))
+    with caplog.at_level("WARNING"):
+        spec = load_policy(path).spec
+    assert spec.ang_vel_source is expected and spec.imu_origin == "metadata"
+    assert not any("ASSUMING" in r.message for r in caplog.records)
+
+
+def test_imu_source_override_may_swap_torso_for_computed_torso_but_not_contradict(tmp_path):
+    path = linear_actor(tmp_path / "m.onnx", metadata=mjlab_metadata())
+    assumed = load_policy(path, imu_source=ImuSource.TORSO).spec
+    assert assumed.ang_vel_source is ImuSource.TORSO and assumed.imu_origin == "--imu-source"
+    seated = load_policy(path, SPEC, imu_source=ImuSource.TORSO_FROM_PELVIS).spec
+    assert seated.ang_vel_source is ImuSource.TORSO_FROM_PELVIS and not seated.needs_torso_imu
+    with pytest.raises(PolicyError, match="contradicts the policy's contract"):
+        load_policy(path, SPEC, imu_source=ImuSource.PELVIS)
+
+
+def test_our_exports_state_their_imu_sources():
+    props = load_policy(DEFAULT_POLICY).actor.metadata_props
+    spec = load_policy(DEFAULT_POLICY).spec
+    from g1runtime.policy.export import contract_metadata
+
+    written = contract_metadata(spec, None)
+    assert written["angular_velocity_source"] == spec.ang_vel_source.value
+    assert written["gravity_source"] == spec.gravity_source.value
+    assert "joint_names" in props

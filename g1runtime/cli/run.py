@@ -34,6 +34,7 @@ from g1runtime.runtime.commands import (
     ZenohCommand,
 )
 from g1runtime.runtime.loop import ControlLoop, LoopConfig, LoopError
+from g1runtime.runtime.observations import ImuSource
 from g1runtime.policy import DEFAULT_POLICY, PolicyError, load_policy
 from g1runtime.runtime.safety import SafetyConfig
 from g1runtime.runtime.state_machine import Event, StateMachineConfig
@@ -60,6 +61,8 @@ class RunConfig:
     command_zenoh_key: str | None = None
     """Take the command from this zenoh key instead."""
     command_zenoh_listen: tuple[str, ...] = (DEFAULT_COMMAND_ENDPOINT,)
+    imu_source: ImuSource | None = None
+    """Override which IMU feeds base_ang_vel (torso ↔ torso_from_pelvis, or settle an unstated one)."""
     rt_priority: int | None = None
     """SCHED_FIFO priority for this process (less jitter from other processes)."""
     rerun: str = "off"
@@ -93,6 +96,9 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
                    help="control periods without a fresh LowState_ that trip damping (default 3)")
     p.add_argument("--send-rate-hz", type=float, default=500.0, help="LowCmd_ re-send rate")
     p.add_argument("--sim-arg", action="append", default=[], help="extra argument for g1sim (repeatable)")
+    p.add_argument("--imu-source", choices=[s.value for s in ImuSource],
+                   help="which IMU feeds base_ang_vel: 'torso_from_pelvis' computes the torso IMU from the pelvis IMU "
+                        "and the waist (for robots/simulators without rt/secondary_imu); default: the policy's contract")
     p.add_argument("--rt-priority", type=int, metavar="N",
                    help="run the loop under SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE)")
     p.add_argument("--rerun", default="off", metavar="live|save:PATH.rrd|off",
@@ -141,6 +147,7 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
         command=args.command,
         command_zenoh_key=args.command_zenoh,
         command_zenoh_listen=tuple(args.command_zenoh_listen) or (DEFAULT_COMMAND_ENDPOINT,),
+        imu_source=ImuSource(args.imu_source) if args.imu_source else None,
         rt_priority=args.rt_priority,
         rerun=args.rerun,
         summary_path=args.summary,
@@ -186,7 +193,7 @@ def main_with(config: RunConfig) -> int:
     backend = make_backend(config.backend)
     summary: dict = {"backend": backend.name, "policy": str(config.policy)}
     try:
-        policy = load_policy(config.policy, config.spec)
+        policy = load_policy(config.policy, config.spec, imu_source=config.imu_source)
     except PolicyError as exc:
         log.error("refusing to start: %s", exc)
         _write_summary(config.summary_path, {**summary, "final_state": "REFUSED", "error": str(exc)})
@@ -196,6 +203,8 @@ def main_with(config: RunConfig) -> int:
         _set_rt_priority(config.rt_priority)
     log.info("policy %s: %d obs → %d actions, %s (%s)", spec.name, spec.obs_width, spec.n_actions,
              ", ".join(t.name for t in spec.terms), ", ".join(spec.sources))
+    log.info("IMU: base_ang_vel ← %s, projected_gravity ← %s (%s)", spec.ang_vel_source.value,
+             spec.gravity_source.value, spec.imu_origin)
 
     try:
         parse_spec(config.rerun)

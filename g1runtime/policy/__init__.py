@@ -8,6 +8,7 @@ from pathlib import Path
 from g1runtime.policy import metadata as _metadata
 from g1runtime.policy.onnx_policy import OnnxPolicy
 from g1runtime.policy.spec import CommandRanges, PolicyError, PolicySpec, SpecFile, resolve
+from g1runtime.runtime.observations import ImuSource
 
 __all__ = ["CommandRanges", "LoadedPolicy", "OnnxPolicy", "PolicyError", "PolicySpec", "load_policy"]
 
@@ -37,7 +38,8 @@ def find_spec(onnx_path: Path, spec_path: str | Path | None, props: dict[str, st
     return None
 
 
-def load_policy(onnx_path: str | Path, spec_path: str | Path | None = None) -> LoadedPolicy:
+def load_policy(onnx_path: str | Path, spec_path: str | Path | None = None, *,
+                imu_source: ImuSource | None = None) -> LoadedPolicy:
     """Load and validate; raises PolicyError on anything that does not fit (nothing is sent)."""
     actor = OnnxPolicy(onnx_path)
     try:
@@ -50,6 +52,7 @@ def load_policy(onnx_path: str | Path, spec_path: str | Path | None = None) -> L
         onnx_input_width=actor.input_width,
         onnx_output_width=actor.output_width,
         origin=str(onnx_path),
+        imu_override=imu_source,
     )
     actor.check_runs()
     return LoadedPolicy(actor=actor, spec=spec)

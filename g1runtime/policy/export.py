@@ -19,6 +19,7 @@ def contract_metadata(spec: PolicySpec, spec_toml_text: str | None, *, run_path:
         action_scale=spec.action_scale,
         observation_names=tuple(t.name for t in spec.terms),
         history_length=tuple(t.history_length for t in spec.terms),
+        imu_sources={"base_ang_vel": spec.ang_vel_source.value, "projected_gravity": spec.gravity_source.value},
         run_path=run_path,
     )
     if spec_toml_text is not None:

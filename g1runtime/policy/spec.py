@@ -80,6 +80,8 @@ class PolicySpec:
     commands: CommandRanges
     sources: tuple[str, ...] = field(default=())
     """Where the values came from, e.g. ('metadata', 'spec:policies/x.toml')."""
+    imu_origin: str = "spec"
+    """Where the IMU choice came from: "spec", "metadata", "--imu-source" or "assumed"."""
 
     @property
     def n_actions(self) -> int:
@@ -190,7 +192,7 @@ def _check_agree(name: str, from_meta: np.ndarray, from_spec: np.ndarray | None,
 
 
 def _check_against_actuator_model(metadata: PolicyMetadata, index: np.ndarray) -> None:
-    """mjlab <= 0.1 exported gains in actuator order: catch a permutation, report a deviation."""
+    """An unreleased mjlab main exported gains in actuator order: catch a permutation, report a deviation."""
     for what, values in (("stiffness", metadata.stiffness), ("damping", metadata.damping)):
         if values is None:
             continue
@@ -201,7 +203,8 @@ def _check_against_actuator_model(metadata: PolicyMetadata, index: np.ndarray) -
         if np.allclose(np.sort(values), np.sort(model), rtol=GAIN_WARN_RTOL, atol=AGREE_ATOL):
             raise PolicyError(
                 f"metadata joint_{what} holds mjlab's G1 values but permuted relative to joint_names "
-                "(mjlab <= 0.1 exported gains in actuator order); re-export with mjlab >= 1.0 or give "
+                "(gains in actuator order, as exports from an unreleased mjlab main wrote them; released "
+                "mjlab versions write them in joint order); re-export with a released mjlab or give "
                 "the gains in a spec file"
             )
         names = [metadata.joint_names[i] for i in np.flatnonzero(off)[:4]]
@@ -215,6 +218,7 @@ def resolve(
     onnx_input_width: int,
     onnx_output_width: int,
     origin: str,
+    imu_override: ImuSource | None = None,
 ) -> PolicySpec:
     """Merge metadata and spec file into a validated PolicySpec (see module docstring)."""
     if metadata is None and spec is None:
@@ -292,11 +296,14 @@ def resolve(
         term_names = tuple(spec_terms)
     elif spec_terms is not None and tuple(spec_terms) != term_names:
         raise PolicyError(f"observation terms differ: metadata {list(term_names)} vs spec {list(spec_terms)}")
-    try:
-        for t in term_names:
+    problems = []
+    for t in term_names:
+        try:
             canonical_term(t)
-    except ValueError as exc:
-        raise PolicyError(str(exc)) from exc
+        except ValueError as exc:
+            problems.append(str(exc))
+    if problems:
+        raise PolicyError(f"{len(problems)} of {len(term_names)} observation terms cannot be built: " + "; ".join(problems))
     k = len(term_names)
     scales = (metadata.term_scales if metadata else None) or spec.get("observation", "scale") or [1.0] * k
     clips = (metadata.term_clips if metadata else None) or spec.get("observation", "clip") or [(-np.inf, np.inf)] * k
@@ -316,11 +323,7 @@ def resolve(
             f"{onnx_input_width} wide; the policy expects a different observation layout"
         )
 
-    try:
-        ang_src = ImuSource(spec.get("policy", "angular_velocity_source", "pelvis"))
-        grav_src = ImuSource(spec.get("policy", "gravity_source", "pelvis"))
-    except ValueError as exc:
-        raise PolicyError(f"[policy] IMU source must be one of {', '.join(s.value for s in ImuSource)} ({exc})") from exc
+    (ang_src, grav_src), imu_origin = _imu_sources(spec, metadata, term_names, imu_override)
     period = float(spec.get("policy", "control_period_s", 0.02))
     if not 0.001 <= period <= 0.1:
         raise PolicyError(f"[policy] control_period_s {period} is outside [0.001, 0.1] s")
@@ -331,7 +334,7 @@ def resolve(
     )
     if not spec.data:
         log.warning(
-            "no spec file beside the policy: using defaults for what mjlab metadata lacks (50 Hz, pelvis IMU, "
+            "no spec file beside the policy: using defaults for what mjlab metadata lacks (50 Hz, "
             "commands vx/vy ±1 m/s, wz ±0.5 rad/s)"
         )
     return PolicySpec(
@@ -349,4 +352,75 @@ def resolve(
         gravity_source=grav_src,
         commands=commands,
         sources=sources,
+        imu_origin=imu_origin,
     )
+
+
+IMU_TERMS = {"base_ang_vel": "angular_velocity_source", "projected_gravity": "gravity_source"}
+
+
+def _imu_source(value: str, where: str) -> ImuSource:
+    try:
+        return ImuSource(value)
+    except ValueError:
+        raise PolicyError(f"{where}: IMU source must be one of "
+                          f"{', '.join(s.value for s in ImuSource)} (got {value!r})") from None
+
+
+def _same_imu(a: ImuSource, b: ImuSource) -> bool:
+    """torso and torso_from_pelvis are the same physical quantity (one measured, one computed)."""
+    torso = {ImuSource.TORSO, ImuSource.TORSO_FROM_PELVIS}
+    return a is b or (a in torso and b in torso)
+
+
+def _imu_sources(spec: SpecFile, metadata: PolicyMetadata | None, term_names: tuple[str, ...],
+                 override: ImuSource | None) -> tuple[tuple[ImuSource, ImuSource], str]:
+    """Which IMU feeds base_ang_vel and projected_gravity, and where that choice came from.
+
+    The spec file wins, then the metadata; where neither says, the pelvis is used (mjlab's root
+    body for gravity; its stock gyro site for angular velocity — that one *loudly*: a policy
+    trained on the torso IMU reads a different signal on the pelvis). `override` (`--imu-source`) replaces the angular-velocity source; it may swap torso for
+    torso_from_pelvis (same quantity) or settle an assumed choice, never contradict a stated one.
+    """
+    chosen, origins, assumed = [], set(), []
+    canonical = {canonical_term(t): t for t in term_names}
+    for term, key in IMU_TERMS.items():
+        from_spec = spec.get("policy", key)
+        from_meta = metadata.imu_source(canonical.get(term, term)) if metadata is not None else None
+        if from_spec is not None:
+            src = _imu_source(str(from_spec), f"[policy] {key}")
+            if from_meta is not None and not _same_imu(_imu_source(from_meta, f"metadata {key}"), src):
+                raise PolicyError(f"[policy] {key} = {src.value!r} in the spec file but the ONNX metadata says "
+                                  f"{from_meta!r}; fix one of them")
+            origins.add("spec")
+        elif from_meta is not None:
+            src = _imu_source(from_meta, f"metadata {key}")
+            origins.add("metadata")
+        else:
+            # mjlab's projected_gravity is always the root body's (the pelvis); which gyro feeds
+            # base_ang_vel is the choice that differs between G1 policies (the paper's reads the torso).
+            src = ImuSource.PELVIS
+            if term == "base_ang_vel" and term in canonical:
+                assumed.append(term)
+        chosen.append(src)
+    origin = "spec" if origins == {"spec"} or not origins else "+".join(sorted(origins))
+    if override is not None:
+        stated = chosen[0] if "base_ang_vel" not in assumed else None
+        if stated is not None and not _same_imu(stated, override):
+            raise PolicyError(f"--imu-source {override.value} contradicts the policy's contract, which says "
+                              f"base_ang_vel reads the {stated.value} IMU; only torso ↔ torso_from_pelvis may be swapped")
+        log.warning("--imu-source %s: base_ang_vel is read from %s (the contract said %s)", override.value,
+                    override.value, stated.value if stated else "nothing")
+        chosen[0] = override
+        if override is not ImuSource.PELVIS and chosen[1] is ImuSource.TORSO:
+            chosen[1] = override
+        assumed = [t for t in assumed if t != "base_ang_vel"]
+        origin = "--imu-source"
+    if assumed:
+        log.warning(
+            "the policy's contract does not say which IMU feeds %s: ASSUMING the pelvis IMU (mjlab's stock "
+            "gyro at imu_in_pelvis). A policy trained on the torso IMU (as the paper's seated actor is) reads a "
+            "different signal this way: pass --imu-source torso|torso_from_pelvis|pelvis or set [policy] "
+            "angular_velocity_source in a spec file", " and ".join(assumed))
+        origin = "assumed"
+    return (chosen[0], chosen[1]), origin

@@ -216,6 +216,7 @@ ALIASES: dict[str, str] = {
     "velocity_command": "command",
     "twist": "command",
     "generated_commands": "command",
+    "velocity_commands": "command",  # Isaac Lab's velocity task
 }
 
 UNAVAILABLE: dict[str, str] = {
