@@ -13,6 +13,7 @@ the SDK-recorded vectors and on random samples).
 from __future__ import annotations
 
 import struct
+from typing import Any
 
 import numpy as np
 
@@ -58,7 +59,8 @@ class Codec:
     """Encoder/decoder for one fixed-size unitree_hg type."""
 
     def __init__(self, cls: type):
-        self.cls = cls
+        self.cls: Any = cls
+        """The IdlStruct class (cyclonedds adds `serialize`/`deserialize` at runtime)."""
         self.layout = layout_of(cls)
         self.has_crc = cls in _CRC_TYPES
         self._name = cls.__name__

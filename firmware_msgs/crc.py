@@ -35,7 +35,7 @@ def crc_of_image(image: np.ndarray) -> int:
     # bitrev32 of each word = its bytes swapped, then each byte bit-reversed.
     swapped = image[:-4].view("<u4").byteswap()
     fed = _REV8.take(swapped.view(np.uint8))
-    return (~_bitrev32(zlib.crc32(fed))) & 0xFFFFFFFF
+    return (~_bitrev32(zlib.crc32(fed.data))) & 0xFFFFFFFF
 
 
 def reference_crc(words: list[int]) -> int:
@@ -55,7 +55,8 @@ def image_of(sample: LowCmd_ | LowState_) -> np.ndarray:
     if not isinstance(sample, (LowCmd_, LowState_)):
         raise TypeError(f"Unitree's CRC is defined for LowCmd_ and LowState_, not {type(sample).__name__}")
     framed = np.frombuffer(sample.serialize(), dtype=np.uint8)
-    return framed[layout_of(type(sample)).c_from_cdr]
+    cls: type = type(sample)
+    return framed[layout_of(cls).c_from_cdr]
 
 
 def compute(sample: LowCmd_ | LowState_) -> int:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -123,7 +124,14 @@ G1_JOINTS: tuple[Joint, ...] = tuple(
 JOINT_NAMES: tuple[str, ...] = tuple(j.name for j in G1_JOINTS)
 JOINT_INDEX: dict[str, int] = {j.name: j.index for j in G1_JOINTS}
 
-J = enum.IntEnum("J", {name.removesuffix("_joint").upper(): i for i, name in enumerate(JOINT_NAMES)})
+
+
+def _joint_enum() -> Any:
+    """Built from the one joint table above (typed Any: a type checker cannot list computed members)."""
+    return enum.IntEnum("J", {name.removesuffix("_joint").upper(): i for i, name in enumerate(JOINT_NAMES)})
+
+
+J = _joint_enum()
 """Motor indices by name, e.g. `J.LEFT_KNEE == 3`."""
 
 LOWER_RAD = np.array([j.lower_rad for j in G1_JOINTS])

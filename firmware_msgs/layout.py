@@ -62,7 +62,7 @@ def _member_kind(hint) -> tuple[str, object, int]:
     raise TypeError(f"{hint!r} is not a fixed-size IDL member; no byte layout for it")
 
 
-def _members(cls: type) -> list[tuple[str, tuple[str, object, int]]]:
+def _members(cls: type) -> list[tuple[str, tuple[str, typing.Any, int]]]:
     hints = typing.get_type_hints(cls, include_extras=True)
     return [(name, _member_kind(hint)) for name, hint in hints.items() if not name.startswith("_")]
 
@@ -92,8 +92,9 @@ def _c_struct(cls: type) -> tuple[np.dtype, int]:
 def _cdr_leaves(cls: type, c_base: int, cdr_pos: int, out: list[tuple[int, int, int]]) -> int:
     """Append (c_offset, cdr_offset, nbytes) for each primitive run of `cls`; return the CDR end."""
     dtype, _ = _c_struct(cls)
+    fields: typing.Mapping[str, tuple] = dtype.fields or {}
     for name, (kind, inner, n) in _members(cls):
-        c_off = c_base + dtype.fields[name][1]
+        c_off = c_base + fields[name][1]
         if kind == "prim":
             size = np.dtype(inner).itemsize
             cdr_pos = _align_up(cdr_pos, min(size, 8))  # XCDR1 aligns 8-byte types to 8
@@ -144,5 +145,5 @@ def layout_of(cls: type) -> Layout:
     for c_off, cdr_off, nbytes in leaves:
         c_from_cdr[c_off : c_off + nbytes] = np.arange(hdr + cdr_off, hdr + cdr_off + nbytes)
         framed_from_c[hdr + cdr_off : hdr + cdr_off + nbytes] = np.arange(c_off, c_off + nbytes)
-    type_name = cls.__idl__.idl_transformed_typename
+    type_name = getattr(cls, "__idl__").idl_transformed_typename
     return Layout(type_name, c_dtype, cdr_size, c_from_cdr, framed_from_c)

@@ -14,7 +14,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from firmware_msgs.codec import decode_lowstate
+from firmware_msgs.codec import Record, decode_lowstate
 from g1runtime.transport import Role, Topic, Transport, open_transport
 
 
@@ -118,7 +118,7 @@ class WireBackend:
         self.close()
 
 
-def wait_for_state(transport: Transport, timeout_s: float) -> np.ndarray:
+def wait_for_state(transport: Transport, timeout_s: float) -> Record:
     """The first CRC-valid LowState_ as decoded fields, or PreflightError."""
     deadline = time.monotonic() + timeout_s
     seq, bad = 0, 0

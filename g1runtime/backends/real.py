@@ -62,7 +62,7 @@ class RealBackend(WireBackend):
         cfg = self.config
         state = wait_for_state(transport, cfg.state_timeout_s)
         tilt = float(np.degrees(tilt_rad(projected_gravity(state["imu_state"]["quaternion"].astype(float)))))
-        facts = {"mode_machine": int(state["mode_machine"]), "pelvis_tilt_deg": round(tilt, 1)}
+        facts: dict[str, object] = {"mode_machine": int(state["mode_machine"]), "pelvis_tilt_deg": round(tilt, 1)}
         if needs_torso_imu:
             check_torso_imu(transport, cfg.state_timeout_s)
         facts["motion_switcher"] = self._check_motion_switcher(transport)

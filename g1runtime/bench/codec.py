@@ -1,6 +1,6 @@
 """Codec benchmark: fast numpy codec vs cyclonedds' generic IdlStruct path, CRC included both ways.
 
-Run: `python -m g1runtime.bench.codec` (also part of `g1bench`).
+Run: `g1bench codec` (also part of `g1bench`).
 """
 
 from __future__ import annotations
@@ -78,9 +78,13 @@ def report(results: dict[str, dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    argparse.ArgumentParser(prog="g1bench codec", description=__doc__.splitlines()[0]).parse_args(argv)
     print(report(run()))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

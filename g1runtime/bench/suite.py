@@ -1,9 +1,10 @@
 """`g1bench`: the runtime's speed, measured and printed (never asserted: these VMs are noisy).
 
-    g1bench                    # everything, ~1 min
+    g1bench                    # the default set below, ~1 min
     g1bench --duration 30 --json bench.json
+    g1bench SECTION [--help]   # one deeper benchmark: codec, sim, mirror, transport, telemetry
 
-Sections:
+The default set:
 - codec: LowCmd_ encode + CRC and LowState_ decode + CRC check, fast numpy codec vs cyclonedds'
   generic IdlStruct path;
 - lockstep: the real ControlLoop with the seated-hold policy against the in-process mirror — tick
@@ -13,11 +14,19 @@ Sections:
 - realtime dds / zenoh: `g1run`'s path exactly (mirror as a separate process on loopback, loop
   on absolute deadlines): state-received → command-published latency, 50 Hz period error and
   missed deadlines over `--duration` s.
+
+Sections (each its own module in g1runtime/bench/, with its own options):
+- codec: the default set's codec part alone;
+- sim: real-time factor of the seated scene (raw mj_step, PD, robot_state, per policy step);
+- mirror: what each layer of the mirror costs per physics step, and the wire part per state;
+- transport: two-process ping-pong at the control rate over dds / zenoh, and a stalled reader;
+- telemetry: the hook on the control thread, the worker's throughput, Rerun call styles.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import logging
 import sys
@@ -28,6 +37,9 @@ import numpy as np
 from g1runtime.bench import codec as codec_bench
 
 log = logging.getLogger("g1bench")
+
+SECTIONS = ("codec", "sim", "mirror", "transport", "telemetry")
+"""`g1bench SECTION`: the module g1runtime.bench.SECTION, whose `main(argv)` takes the rest of the line."""
 
 
 def lockstep(seconds: float = 20.0) -> dict:
@@ -150,6 +162,11 @@ def report(results: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in SECTIONS:
+        section = importlib.import_module(f"g1runtime.bench.{argv[0]}")
+        logging.basicConfig(level=logging.WARNING, format="%(levelname).1s %(name)s: %(message)s")
+        return int(section.main(argv[1:]) or 0)
     p = argparse.ArgumentParser(prog="g1bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--duration", type=float, default=30.0, help="seconds of the real-time DDS run")
     p.add_argument("--zenoh-duration", type=float, default=10.0)

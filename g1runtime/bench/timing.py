@@ -20,6 +20,16 @@ def per_call_us(fn: Callable[[], object], *, calls: int = 2000, batches: int = 1
     return {"median": float(np.median(means)), "best": float(np.min(means))}
 
 
+def single_calls_ns(fn: Callable[[], object], n: int) -> np.ndarray:
+    """(n,) int64 ns of `fn()` timed one call at a time (includes ~0.1 µs of timer overhead): the jitter, not the mean."""
+    samples = np.empty(n, dtype=np.int64)
+    for k in range(n):
+        t0 = time.perf_counter_ns()
+        fn()
+        samples[k] = time.perf_counter_ns() - t0
+    return samples
+
+
 def time_repeats(restore: Callable[[], None], body: Callable[[], None], repeats: int) -> np.ndarray:
     """Wall seconds of `body()` over `repeats` runs, calling `restore()` (untimed) before each."""
     walls = []

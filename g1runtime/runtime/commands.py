@@ -45,7 +45,7 @@ class FixedCommand:
             values = ()
         if len(values) != 3 or not all(np.isfinite(values)):
             raise ValueError(f"--command expects three numbers 'vx,vy,wz' (m/s, m/s, rad/s); got '{text}'")
-        return cls(values)  # type: ignore[arg-type]
+        return cls(values)
 
 
 def _deadzone(x: float, dz: float) -> float:

@@ -87,7 +87,7 @@ class TargetBounds:
         )
 
 
-def _clamp(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def _clamp(x: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
     return np.minimum(np.maximum(x, lo), hi)  # np.clip's dispatch costs ~5 µs on (29,) arrays
 
 

@@ -54,7 +54,7 @@ class TelemetryConfig:
     """Items (ticks + BMS + truth) that may wait for the worker; ~9 s of a 50 Hz loop with 50 Hz truth."""
     batch_interval_s: float = 0.1
     """The worker hands a batch to the sink at most this often (the viewer lags by about this).
-    Each batch costs ~2 ms of CPU whatever its size up to ~50 ticks (tools/bench_telemetry.py)."""
+    Each batch costs ~2 ms of CPU whatever its size up to ~50 ticks (`g1bench telemetry`)."""
     scene_rate_hz: float = 10.0
     """3D scene updates per second of loop time (mirror only)."""
     close_timeout_s: float = 5.0

@@ -4,7 +4,7 @@ Every multi-valued signal is ONE entity holding all its values per row (`joints/
 scalars, named once by a static `SeriesLines`), and a batch of ticks goes out as one
 `send_columns` call per entity. Measured here: 29 separate `rr.log` calls cost ~0.8 ms per tick,
 one batched `rr.log` ~40 µs, and `send_columns` over a batch a few µs per row
-(tools/bench_telemetry.py).
+(`g1bench telemetry`).
 
 Entities (timelines `loop_time` and `wall_time`):
 

@@ -16,11 +16,11 @@ Why it looks the way it does:
 - **Unitree's QoS.** Readers best-effort / KEEP_LAST 1 / volatile; writers reliable
   (max_blocking 100 ms) / KEEP_LAST 1 / volatile, which matches both best-effort and reliable
   readers. With KEEP_LAST 1 a new sample replaces an unacknowledged one in the writer history,
-  so a slow, stopped or absent reader never makes `publish` block (measured: tools/bench_transport.py
+  so a slow, stopped or absent reader never makes `publish` block (measured: `g1bench transport`
   and tests/test_transport_dds.py).
 - **Receive path.** `receive="waitset"` (default): one reader thread sleeps in a WaitSet (GIL
   released) and takes samples when they arrive. `receive="listener"` (CycloneDDS's receive thread
-  calls into Python, `on_data_available`) is kept for tools/bench_transport.py only: measured here
+  calls into Python, `on_data_available`) is kept for `g1bench transport` only: measured here
   it has *higher* RTT and CPU than the waitset, and it can deadlock the whole process. The 0.10.2
   binding's `ddspy_write` holds the GIL inside `dds_write`; when a same-process writer delivers
   locally to a reader whose listener is already running for a remote sample (and waiting for the
@@ -296,8 +296,8 @@ class DdsTransport(EndpointBase):
     def _build(self) -> None:
         cfg = self.config
         try:
-            self._participant = DomainParticipant(cfg.domain)
-            topics = {t: DdsTopic(self._participant, t.value, TOPIC_TYPES[t])
+            participant = self._participant = DomainParticipant(cfg.domain)
+            topics: dict[Topic, DdsTopic] = {t: DdsTopic(self._participant, t.value, TOPIC_TYPES[t])
                       for t in (*PUBLISHES[self.role], *SUBSCRIBES[self.role])}
             self._children += topics.values()
             wqos = writer_qos(cfg.writer_max_blocking_s)
@@ -317,7 +317,7 @@ class DdsTransport(EndpointBase):
                 readers[t] = reader
                 self._reader_refs[t] = reader._ref
             if cfg.receive == "waitset" and readers:
-                self._start_reader_thread(readers)
+                self._start_reader_thread(participant, readers)
             elif readers:
                 for t in readers:  # anything that arrived before the refs were known
                     self._drain(t, self._reader_refs[t], time.monotonic_ns())
@@ -337,9 +337,9 @@ class DdsTransport(EndpointBase):
                 self._drain(topic, ref, t_ns)
         return on_data_available
 
-    def _start_reader_thread(self, readers: dict[Topic, DataReader]) -> None:
-        waitset = WaitSet(self._participant)
-        self._guard = GuardCondition(self._participant)
+    def _start_reader_thread(self, participant: DomainParticipant, readers: dict[Topic, DataReader]) -> None:
+        waitset = WaitSet(participant)
+        self._guard = GuardCondition(participant)
         waitset.attach(self._guard)
         mask = SampleState.NotRead | ViewState.Any | InstanceState.Any
         for reader in readers.values():

@@ -398,7 +398,8 @@ class RpcServer:
     def _answer(self, request: api.Request_) -> None:
         identity = request.header.identity
         api_id = identity.api_id
-        code, data = RpcCode.OK, ""
+        code: int = RpcCode.OK
+        data = ""
         if api_id == API_ID_VERSION:
             data = self.api_version
         elif api_id not in self._handlers:

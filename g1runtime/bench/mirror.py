@@ -1,7 +1,6 @@
-#!/usr/bin/env python3
 """Headless real-time factor of the MuJoCo mirror, unpaced, with a state on the wire every step.
 
-    PYTHONPATH=. python tools/bench_mirror.py [--steps 200] [--repeats 20]
+    g1bench mirror [--steps 200] [--repeats 20]
 
 Prints, never asserts. All cases on one core from the same settled seated state (the robot
 holding the seated default with mjlab's gains), each repeat restoring that state; best and
@@ -10,7 +9,7 @@ Real-time factor = simulated time / wall time. Cases, cumulative, per 5 ms physi
 
 * raw          — mujoco.mj_step alone (ctrl frozen at the hold torques);
 * pd           — SeatedG1Sim.step(1): the motor law in Python before every step;
-* pd+robot_state — plus robot_state() (what bench_sim.py reports, for reference);
+* pd+robot_state — plus robot_state() (what `g1bench sim` reports, for reference);
 * pd+encode    — plus the mirror's LowState_ fill + CRC + CDR gather (StateWriter), no publish;
 * pd+publish   — plus publishing it on an InprocBus with a controller endpoint subscribed;
 * pd+publish+imu — plus the torso IMU (rt/secondary_imu) encoded and published;
@@ -24,28 +23,22 @@ Then a per-call breakdown of the wire part (µs): fill, CRC, gather, publish, IM
 from __future__ import annotations
 
 import argparse
-import sys
 import timeit
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable
 
 import mujoco
 import numpy as np
 
+from firmware_msgs.codec import LOWSTATE, LowCmdEncoder
+from firmware_msgs.crc import crc_of_image
+from firmware_msgs.g1_joints import KD_MJLAB, KP_MJLAB
+from g1runtime.sim.mirror import Mirror, MirrorConfig
+from g1runtime.sim.model import SEATED
+from g1runtime.sim.physics import SeatedG1Sim
+from g1runtime.sim.wire import StateWriter
+from g1runtime.transport import InprocBus, Role, Topic
 from g1runtime.bench.timing import time_repeats
-
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from firmware_msgs.codec import LOWSTATE, LowCmdEncoder  # noqa: E402
-from firmware_msgs.crc import crc_of_image  # noqa: E402
-from firmware_msgs.g1_joints import KD_MJLAB, KP_MJLAB  # noqa: E402
-from g1runtime.sim.mirror import Mirror, MirrorConfig  # noqa: E402
-from g1runtime.sim.model import SEATED  # noqa: E402
-from g1runtime.sim.physics import SeatedG1Sim  # noqa: E402
-from g1runtime.sim.wire import StateWriter  # noqa: E402
-from g1runtime.transport import InprocBus, Role, Topic  # noqa: E402
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -64,7 +57,7 @@ def _us(fn: Callable[[], object], n: int = 5000) -> float:
     return min(timeit.repeat(fn, number=n, repeat=5)) / n * 1e6
 
 
-def main(cfg: BenchConfig) -> None:
+def run(cfg: BenchConfig) -> None:
     bus = InprocBus()
     ctrl = bus.endpoint(Role.CONTROLLER)
     robot = bus.endpoint(Role.ROBOT)
@@ -158,12 +151,17 @@ def main(cfg: BenchConfig) -> None:
 
 
 def parse_args(argv: list[str] | None = None) -> BenchConfig:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="g1bench mirror", description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--repeats", type=int, default=20)
     args = ap.parse_args(argv)
     return BenchConfig(steps=args.steps, repeats=args.repeats)
 
 
+def main(argv: list[str] | None = None) -> int:
+    run(parse_args(argv))
+    return 0
+
+
 if __name__ == "__main__":
-    main(parse_args())
+    raise SystemExit(main())

@@ -1,17 +1,14 @@
-#!/usr/bin/env python3
 """What telemetry costs: the hook on the control thread, the worker's throughput, Rerun call styles.
 
 Prints, never asserts (timings on a shared VM are noisy). All Rerun output goes to a temporary
 .rrd file (the same encoder and batcher a live viewer connection uses, without a socket).
 
-    python tools/bench_telemetry.py [--n 20000]
+    g1bench telemetry [--n 20000] [--loop-s 10]
 """
 
 from __future__ import annotations
 
 import argparse
-import statistics
-import sys
 import tempfile
 import threading
 import time
@@ -20,6 +17,8 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from firmware_msgs.codec import IMUSTATE, LOWSTATE, decode_lowcmd
+from g1runtime.bench.timing import percentiles_us, single_calls_ns
 from g1runtime.runtime.loop import TickRecord
 from g1runtime.sim.model import SEATED
 from g1runtime.telemetry import Telemetry, TelemetryConfig
@@ -50,26 +49,22 @@ class StalledSink(NullSink):
         self.release.wait()
 
 
-def per_call_us(fn, n: int) -> tuple[float, float, float]:
-    """(mean, p50, p99) µs of `fn()` timed one call at a time (includes ~0.1 µs of timer overhead)."""
-    samples = []
-    for _ in range(n):
-        t0 = time.perf_counter_ns()
-        fn()
-        samples.append(time.perf_counter_ns() - t0)
-    samples.sort()
-    return statistics.fmean(samples) / 1e3, samples[n // 2] / 1e3, samples[int(n * 0.99)] / 1e3
+def _hook_us(fn, n: int) -> tuple[float, float, float]:
+    """(mean, p50, p99) µs of `fn()` timed one call at a time: the hook's jitter on the control thread."""
+    samples = single_calls_ns(fn, n)
+    p = percentiles_us(samples)
+    return float(samples.mean()) / 1e3, p["p50"], p["p99"]
 
 
 def bench_hook(n: int) -> None:
     rec = record(0.0)
     tel = Telemetry(NullSink(), config=TelemetryConfig(queue_size=n + 10))
-    mean, p50, p99 = per_call_us(lambda: tel.submit(rec), n)
+    mean, p50, p99 = _hook_us(lambda: tel.submit(rec), n)
     tel.close()
     print(f"hook (submit) into a free queue:    mean {mean:.2f} µs, p50 {p50:.2f}, p99 {p99:.2f}")
     stalled = StalledSink()
     tel = Telemetry(stalled, config=TelemetryConfig(queue_size=64))
-    mean, p50, p99 = per_call_us(lambda: tel.submit(rec), n)
+    mean, p50, p99 = _hook_us(lambda: tel.submit(rec), n)
     print(f"hook with the sink stalled (drops): mean {mean:.2f} µs, p50 {p50:.2f}, p99 {p99:.2f}  "
           f"(dropped {tel.dropped} of {tel.submitted})")
     stalled.release.set()
@@ -167,11 +162,39 @@ def bench_rerun_styles(tmp: Path) -> None:
     print(f"  send_columns, {chunk} ticks/call   {columns * 1e6:7.1f} µs per tick")
 
 
+class _EchoRobot:
+    """The cheapest robot a loop can run against: each LowCmd_ answered by one LowState_ (+ torso IMU),
+    joints with kp > 0 moved half-way to their target, upright, no faults. Keeps the loop's numbers
+    free of physics so the telemetry hook is what differs between the runs."""
+
+    def __init__(self, bus) -> None:
+        from g1runtime.transport.base import Role, Topic
+
+        self._topic = Topic
+        self.endpoint = bus.endpoint(Role.ROBOT)
+        self.q = np.zeros(29)
+        self._state = LOWSTATE.new()
+        self._state["mode_machine"] = 5
+        self._state["imu_state"]["quaternion"] = (1.0, 0.0, 0.0, 0.0)
+        self._imu = IMUSTATE.new()
+        self._imu["quaternion"] = (1.0, 0.0, 0.0, 0.0)
+        self.endpoint.add_listener(Topic.LOWCMD, self._on_command)
+
+    def _on_command(self, sample) -> None:
+        motors = decode_lowcmd(sample.data)["motor_cmd"]
+        kp, q_des = motors["kp"][:29], motors["q"][:29].astype(np.float64)
+        self.q = np.where(kp > 0, self.q + 0.5 * (q_des - self.q), self.q)
+        self.publish()
+
+    def publish(self) -> None:
+        self._state["tick"] += 1
+        self._state["motor_state"]["q"][:29] = self.q
+        self.endpoint.publish(self._topic.SECONDARY_IMU, IMUSTATE.encode(self._imu))
+        self.endpoint.publish(self._topic.LOWSTATE, LOWSTATE.encode(self._state))
+
+
 def bench_loop(seconds: float, tmp: Path) -> None:
     """A real-time 50 Hz ControlLoop against an in-memory robot, without and with Rerun telemetry."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-    from fake_robot import FakeRobot
-
     from g1runtime.runtime.commands import FixedCommand
     from g1runtime.runtime.loop import ControlLoop, LoopConfig
     from g1runtime.policy import DEFAULT_POLICY, load_policy
@@ -181,7 +204,7 @@ def bench_loop(seconds: float, tmp: Path) -> None:
     policy = load_policy(DEFAULT_POLICY)
     for label in ("no hook", "Rerun telemetry (save)"):
         bus = InprocBus()
-        robot = FakeRobot(bus)
+        robot = _EchoRobot(bus)
         tel = None
         hooks = ()
         if label != "no hook":
@@ -204,11 +227,12 @@ def bench_loop(seconds: float, tmp: Path) -> None:
               f"{s['tick_compute_us']['p99']} µs; missed {lp['missed_deadlines']}{extra}")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="g1bench telemetry", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=20000, help="records for the hook and worker benchmarks")
     ap.add_argument("--loop-s", type=float, default=10.0, help="seconds of each real-time loop run (0: skip)")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench_telemetry_") as tmp:
         tmp = Path(tmp)
         bench_hook(args.n)
@@ -217,7 +241,8 @@ def main() -> None:
         bench_rerun_styles(tmp)
         if args.loop_s > 0:
             bench_loop(args.loop_s, tmp)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -1,11 +1,9 @@
-#!/usr/bin/env python3
 """Transport benchmark: two processes ping-pong at the control rate; prints, never asserts.
 
-    PYTHONPATH=. python tools/bench_transport.py [--cases dds,dds-listener,dds-typed,zenoh]
-                                                 [--rate-hz 500] [--duration-s 10]
+    g1bench transport [--cases dds,dds-listener,dds-typed,zenoh] [--rate-hz 500] [--duration-s 10]
 
 The controller process sends a ping on rt/lowcmd (a LowCmd_, 1004 B) every period on an
-absolute-deadline schedule; the robot process (this script with --peer) waits for it like a robot
+absolute-deadline schedule; the robot process (this module with --peer) waits for it like a robot
 loop would (`wait_newer`) and answers on rt/lowstate with a LowState_ (2092 B) carrying the same
 counter. A tick whose wake-up is more than half a period late is skipped (and counted), so
 that late wake-ups do not send two pings back to back, which keep-last-1 would count as loss.
@@ -39,20 +37,39 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from firmware_msgs import unitree_hg as hg
+from firmware_msgs.codec import LOWSTATE, LowCmdEncoder
+from g1runtime.transport.base import Role, Topic, TransportError
 
-from firmware_msgs import unitree_hg as hg  # noqa: E402
-from g1runtime.transport.base import Role, Topic, TransportError  # noqa: E402
-
-VECTORS = ROOT / "tests" / "vectors"
 CASES = ("dds", "dds-listener", "dds-typed", "zenoh", "dds-stalled-reader")
 STALL_NS = 10_000_000
 _COUNTER = struct.Struct("<Q")  # framed bytes 4..12
+
+
+def _ping_template() -> bytes:
+    """A LowCmd_ (1004 B): mode 1, q = 0.01·i, kp 60, kd 1 on the 29 motors, mode_machine 5, CRC filled."""
+    n = 29
+    return LowCmdEncoder().encode(q=0.01 * np.arange(n), dq=np.zeros(n), tau=np.zeros(n), kp=np.full(n, 60.0),
+                                  kd=np.ones(n), mode=1, mode_machine=5)
+
+
+def _pong_template() -> bytes:
+    """A LowState_ (2092 B): mode_machine 5, tick 1, identity IMU, motor q = 0.01·i, CRC filled."""
+    state = LOWSTATE.new()
+    state["mode_machine"] = 5
+    state["tick"] = 1
+    state["imu_state"]["quaternion"] = (1.0, 0.0, 0.0, 0.0)
+    state["motor_state"]["q"] = 0.01 * np.arange(state["motor_state"]["q"].size)
+    return LOWSTATE.encode(state)
+
+
+def _peer_command(case: str, args) -> list[str]:
+    """The robot side: this module again, in a child process on the same interpreter."""
+    return [sys.executable, "-m", "g1runtime.bench.transport", "--peer",
+            "--case", case, "--domain", str(args.domain), "--port", str(args.port)]
 
 
 def _cpu_s() -> float:
@@ -151,7 +168,7 @@ def run_peer(args) -> None:
     if args.case == "dds-stalled-reader":
         run_stalled_reader_peer(args)
         return
-    pong_tmpl = bytearray((VECTORS / "lowstate_pattern.cdr").read_bytes())
+    pong_tmpl = bytearray(_pong_template())
     with _open(args.case, Role.ROBOT, args) as wire:
         typed = _TypedWriter(wire, Topic.LOWSTATE, hg.LowState_, bytes(pong_tmpl)) \
             if args.case == "dds-typed" else None
@@ -214,7 +231,7 @@ def run_peer(args) -> None:
 # controller side
 
 def run_stalled_reader(args) -> None:
-    ping = (VECTORS / "lowcmd_ramp.cdr").read_bytes()
+    ping = _ping_template()
     n = int(args.rate_hz * min(args.duration_s, 4.0))
     print(f"\n== dds-stalled-reader: publish-call cost, {n} writes at {args.rate_hz:g} Hz per phase")
     with _open("dds", Role.CONTROLLER, args) as wire:
@@ -230,10 +247,8 @@ def run_stalled_reader(args) -> None:
             print(f"  {label:34s} {_stats_us(cost)}  (> 10 ms: {slow})", flush=True)
 
         phase("no reader")
-        env = dict(os.environ, PYTHONPATH=str(ROOT))
-        peer = subprocess.Popen([sys.executable, __file__, "--peer", "--case", "dds-stalled-reader",
-                                 "--domain", str(args.domain)], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, text=True, env=env)
+        peer = subprocess.Popen(_peer_command("dds-stalled-reader", args), stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, text=True)
         try:
             if peer.stdout.readline().strip() != "ready":
                 print("  reliable-reader peer did not start", flush=True)
@@ -260,11 +275,7 @@ def run_case(case: str, args) -> None:
     if case == "dds-stalled-reader":
         run_stalled_reader(args)
         return
-    peer_cmd = [sys.executable, __file__, "--peer", "--case", case, "--domain", str(args.domain),
-                "--port", str(args.port)]
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    peer = subprocess.Popen(peer_cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                            env=env)
+    peer = subprocess.Popen(_peer_command(case, args), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         if peer.stdout.readline().strip() != "ready":
             print(f"{case}: peer did not start", flush=True)
@@ -284,7 +295,7 @@ def _ping_pong(case: str, args, peer) -> None:
     t_send = np.zeros(n, dtype=np.int64)
     t_recv = np.zeros(n, dtype=np.int64)
     pub_ns = np.zeros(n, dtype=np.int64)
-    ping_tmpl = bytearray((VECTORS / "lowcmd_ramp.cdr").read_bytes())
+    ping_tmpl = bytearray(_ping_template())
     warm = {"got": False}
     base = 1 << 40  # warm-up counters stay below, measured ones above
 
@@ -369,8 +380,8 @@ def _ping_pong(case: str, args, peer) -> None:
     print(f"  robot {wake_stats}", flush=True)
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="g1bench transport", description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES), help=f"comma list of {', '.join(CASES)}")
     ap.add_argument("--rate-hz", type=float, default=500.0)
     ap.add_argument("--duration-s", type=float, default=10.0)
@@ -382,7 +393,7 @@ def main(argv=None) -> None:
     logging.basicConfig(level=logging.WARNING, format="  [%(name)s] %(message)s")
     if args.peer:
         run_peer(args)
-        return
+        return 0
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     for case in cases:
         if case not in CASES:
@@ -391,7 +402,8 @@ def main(argv=None) -> None:
           f"loopback; the VM stalls ~100-150 ms every ~9 s (counted as >10 ms)", flush=True)
     for case in cases:
         run_case(case, args)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -1,8 +1,6 @@
-#!/usr/bin/env python3
 """Headless real-time factor of the seated G1 + chair simulation; prints, never asserts.
 
-    PYTHONPATH=. python tools/bench_sim.py [--cone elliptic|pyramidal] [--jacobian sparse|dense]
-                                           [--steps 200] [--repeats 20]
+    g1bench sim [--cone elliptic|pyramidal] [--jacobian sparse|dense] [--steps 200] [--repeats 20]
 
 Cases, all on one core, from the same settled seated state (the robot holding the seated default
 with mjlab's gains on the chair, ~42 contacts):
@@ -21,21 +19,15 @@ every ~9 s, which lands in single repeats). Real-time factor = simulated time / 
 from __future__ import annotations
 
 import argparse
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import mujoco
 import numpy as np
 
 from g1runtime.bench.timing import time_repeats
-
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from g1runtime.sim.model import CONTROL_DECIMATION, SEATED, SceneConfig, SolverConfig  # noqa: E402
-from g1runtime.sim.motors import MotorCommand  # noqa: E402
-from g1runtime.sim.physics import SeatedG1Sim  # noqa: E402
+from g1runtime.sim.model import CONTROL_DECIMATION, SEATED, SceneConfig, SolverConfig
+from g1runtime.sim.motors import MotorCommand
+from g1runtime.sim.physics import SeatedG1Sim
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -54,7 +46,7 @@ class BenchConfig:
     """Simulated seconds of seated hold before timing."""
 
 
-def main(cfg: BenchConfig) -> None:
+def run(cfg: BenchConfig) -> None:
     sim = SeatedG1Sim.from_config(SceneConfig(solver=SolverConfig(cone=cfg.cone, jacobian=cfg.jacobian)))
     sim.reset(command=MotorCommand.hold(SEATED.joint_array()))
     sim.step(int(round(cfg.settle_s / sim.timestep_s)))
@@ -99,11 +91,16 @@ def main(cfg: BenchConfig) -> None:
               f"({np.median(walls) / steps * 1e6:6.1f} us per physics step, median)")
 
 
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="g1bench sim", description=__doc__.splitlines()[0])
     parser.add_argument("--cone", default=BenchConfig.cone, choices=("elliptic", "pyramidal"))
     parser.add_argument("--jacobian", default=BenchConfig.jacobian, choices=("sparse", "dense"))
     parser.add_argument("--steps", type=int, default=BenchConfig.steps)
     parser.add_argument("--repeats", type=int, default=BenchConfig.repeats)
-    args = parser.parse_args()
-    main(BenchConfig(cone=args.cone, jacobian=args.jacobian, steps=args.steps, repeats=args.repeats))
+    args = parser.parse_args(argv)
+    run(BenchConfig(cone=args.cone, jacobian=args.jacobian, steps=args.steps, repeats=args.repeats))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
