@@ -31,7 +31,7 @@ from firmware_msgs.bms import power_from_bms
 from g1runtime.sim.model import SEATED
 from g1runtime.transport import Role, Topic
 from g1runtime.transport.dds import open_dds
-from g1runtime.transport.rpc import MotionSwitcherClient
+from g1runtime.transport.motion_switcher import MotionSwitcherClient
 from transport_peer import SDK_STYLE_XML, fresh_domain
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -9,9 +9,9 @@ import pytest
 
 from g1runtime.transport import Role
 from g1runtime.transport.dds import open_dds
+from g1runtime.transport.motion_switcher import SERVICE as MOTION_SWITCHER
+from g1runtime.transport.motion_switcher import MotionSwitcherClient
 from g1runtime.transport.rpc import (
-    MOTION_SWITCHER,
-    MotionSwitcherClient,
     RpcClient,
     RpcCode,
     RpcError,

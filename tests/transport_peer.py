@@ -184,7 +184,8 @@ def _run_transport(args, stop: threading.Event) -> None:
 
 def _rpc_server(wire, mode_name: str):
     """A motion switcher as a robot would run it: CheckMode reports `mode_name` until released."""
-    from g1runtime.transport.rpc import MOTION_SWITCHER, RpcServer
+    from g1runtime.transport.motion_switcher import API_VERSION, SERVICE, Api
+    from g1runtime.transport.rpc import RpcServer
 
     state = {"name": mode_name}
 
@@ -195,8 +196,8 @@ def _rpc_server(wire, mode_name: str):
         state["name"] = ""
         return 0, "{}"
 
-    return RpcServer(wire, MOTION_SWITCHER, {1001: check_mode, 1003: release_mode},
-                     api_version="1.0.0.1")
+    return RpcServer(wire, SERVICE, {Api.CHECK_MODE: check_mode, Api.RELEASE_MODE: release_mode},
+                     api_version=API_VERSION)
 
 
 def _run_sdk_style(args, stop: threading.Event) -> None:

@@ -78,10 +78,12 @@ class RealBackend(WireBackend):
         return facts
 
     def _check_motion_switcher(self, transport: Transport) -> str:
-        if self.wire.transport != "dds":
-            log.warning("motion switcher not checked over zenoh: make sure the robot is in debug mode")
-            return "not checked (zenoh)"
-        from g1runtime.transport.rpc import MotionSwitcherClient, RpcTimeout
+        if not transport.supports_rpc:
+            log.warning("motion switcher not checked over %s (RPC is DDS only): make sure the robot is in "
+                        "debug mode", self.wire.transport)
+            return f"not checked ({self.wire.transport})"
+        from g1runtime.transport.motion_switcher import MotionSwitcherClient
+        from g1runtime.transport.rpc import RpcTimeout
 
         with MotionSwitcherClient(transport, timeout_s=3.0) as switcher:
             try:

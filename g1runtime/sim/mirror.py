@@ -6,20 +6,12 @@ CRC, tick, mode_machine, rpy, remote), `rt/secondary_imu` (torso IMU, same rate)
 (battery model, ~10 Hz) and answers the motion switcher RPC on DDS. Its own `sim/truth` carries
 what only a simulator knows.
 
-Commands, as the robot treats them. Every LowCmd_ sample is decoded (a transport listener, so
-none is missed behind keep-last-1) and, in this order:
-* wrong size/header → ignored, `commands_malformed`;
-* CRC mismatch → ignored, `commands_bad_crc`;
-* `mode_pr != 0` (AB/parallel ankle mode is not simulated) → ignored, `commands_ab_mode`;
-* `mode_machine` other than the robot's → ignored, `commands_wrong_mode_machine` — the real G1
-  ignores these *silently* (facts §1.5), the mirror logs why (rate-limited);
-* a built-in motion mode still active (`builtin_mode`, until ReleaseMode) → ignored,
-  `commands_builtin_mode` (the mirror has no built-in controller, so the motors keep the last
-  good command — initially a hold of the start pose, or disabled with `hold_start_pose=False`);
-* NaN/inf, mode not 0/1, gains or τ_ff beyond sane bounds → the motor driver rejects it,
-  `commands_rejected`.
-The motors always run on the last good command; a re-sent identical command is recognised by its
-bytes and not re-validated.
+Commands, as the robot treats them: every LowCmd_ sample is decoded (a transport listener, so
+none is missed behind keep-last-1) and goes through `CommandFilter` (g1runtime.sim.command_filter:
+size/header, CRC, mode_pr, mode_machine, built-in mode, the motor driver's checks, each ignored
+one counted). The motors always run on the last good command. The motion switcher
+(`g1runtime.transport.motion_switcher`) is served on DDS; the window is `g1runtime.sim.viewer`;
+motor temperatures come from `g1runtime.sim.thermal`.
 
 Two ways to run:
 
@@ -50,191 +42,31 @@ the same copper losses as the battery model (`MotorThermal`); they are plausible
 
 from __future__ import annotations
 
-import json
 import logging
 import math
-import os
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
-from firmware_msgs.codec import WireFormatError, decode_lowcmd
 from firmware_msgs.g1_joints import NUM_JOINTS
-from g1runtime.sim.battery import Battery, BatteryConfig, BatteryReading
-from g1runtime.sim.model import CONTROL_DECIMATION, POSES
+from g1runtime.sim.battery import Battery, BatteryReading
+from g1runtime.sim.command_filter import CommandFilter
+from g1runtime.sim.mirror_config import MirrorConfig, MirrorCounts, MirrorStats, StatusLog
+from g1runtime.sim.model import POSES
 from g1runtime.sim.motors import MotorCommand
 from g1runtime.sim.physics import SeatedG1Sim, SimulationDivergedError
+from g1runtime.sim.thermal import MotorThermal
+from g1runtime.sim.viewer import MirrorViewer
 from g1runtime.sim.virtual_remote import GamepadRemote, VirtualRemote, parse_remote_script
-from g1runtime.sim.wire import StateWriter, motor_block_bytes, motor_command_of
+from g1runtime.sim.wire import StateWriter
 from g1runtime.transport.base import Role, Sample, Topic, Transport
+from g1runtime.transport.motion_switcher import MotionSwitcherServer
 
 logger = logging.getLogger(__name__)
 
-MOTION_SWITCHER_API_VERSION = "1.0.0.1"
-API_CHECK_MODE, API_SELECT_MODE, API_RELEASE_MODE = 1001, 1002, 1003
-
-
-@dataclass(frozen=True, kw_only=True)
-class MirrorConfig:
-    """How the mirror runs and what robot it pretends to be."""
-
-    state_rate_hz: float = 500.0
-    """LowState_ and torso IMU rate in real-time mode (the G1: 500 Hz)."""
-    bms_rate_hz: float = 10.0
-    """BmsState_ rate, by simulated time (a real G1 is reported at ~10 Hz)."""
-    truth_rate_hz: float = 50.0
-    """Truth_ rate in real-time mode; lockstep publishes one per command."""
-    mode_machine: int = 5
-    """What LowState_.mode_machine reports; LowCmd_ carrying another value is ignored (29-DoF G1: 5)."""
-    lockstep: bool = False
-    """One control period per LowCmd_ instead of wall-clock pacing (evaluation)."""
-    control_decimation: int = CONTROL_DECIMATION
-    """Physics steps per LowCmd_ in lockstep (4 × 5 ms = the 50 Hz policy period)."""
-    pose: str = "seated"
-    """Starting pose, a name from g1runtime.sim.model.POSES."""
-    seed: int | None = None
-    """Seed for the starting joint noise; None starts exactly in the pose."""
-    joint_noise_rad: float = 0.02
-    """± uniform noise on the starting joint positions when `seed` is given."""
-    hold_start_pose: bool = True
-    """Until the first accepted LowCmd_, the motors hold the start pose with mjlab's gains: the
-    operator has sat the robot down. False starts limp (motors disabled), and a seated robot then
-    slumps before a controller connects, as one in zero-torque mode would."""
-    remote_script: str = ""
-    """Scripted remote events, e.g. "start@1,A@3,select@10" (g1runtime.sim.virtual_remote)."""
-    builtin_mode: str = ""
-    """Non-empty: a built-in motion mode owns the robot (CheckMode answers it, LowCmd_ is
-    ignored) until the motion switcher's ReleaseMode. DDS only. "" = debug mode, as the runtime
-    expects after the operator released the robot."""
-    headless: bool = True
-    """No viewer even if a display exists."""
-    gamepad_device: str | None = None
-    """Linux joystick device for the virtual remote (g1sim passes /dev/input/js0); None or absent =
-    no gamepad. Off by default so an evaluation never picks up a gamepad lying on the desk."""
-    battery: BatteryConfig = field(default_factory=BatteryConfig)
-    """Battery model constants (g1runtime.sim.battery)."""
-    battery_cycles: int = 0
-    """Charge cycles BmsState_ reports."""
-    battery_period_s: float = 0.05
-    """Simulated time between battery and motor-temperature updates (sampled, 20 Hz: cheap, and
-    well above the bandwidth of seated motion)."""
-    motor_thermal_resistance_k_per_w: float = 2.0
-    """Winding-to-ambient thermal resistance of every motor (model, not measured)."""
-    motor_thermal_time_constant_s: float = 300.0
-    """Winding temperature time constant (model, not measured)."""
-    log_every_s: float = 5.0
-    """Wall time between status log lines."""
-    stall_threshold_s: float = 0.05
-    """A gap in the real-time loop longer than this counts as a stall."""
-    lockstep_heartbeat_s: float = 0.2
-    """Lockstep: re-publish the initial state this often until the first command arrives."""
-    viewer_rate_hz: float = 30.0
-    """How often the passive viewer is synced."""
-
-    def __post_init__(self) -> None:
-        rates = {"state_rate_hz": self.state_rate_hz, "bms_rate_hz": self.bms_rate_hz,
-                 "truth_rate_hz": self.truth_rate_hz, "viewer_rate_hz": self.viewer_rate_hz}
-        bad = [f"{k}={v}" for k, v in rates.items() if not (math.isfinite(v) and 0 < v <= 10_000)]
-        if bad:
-            raise ValueError(f"MirrorConfig: {', '.join(bad)}; rates must be in (0, 10000] Hz")
-        if isinstance(self.mode_machine, bool) or not isinstance(self.mode_machine, int) \
-                or not 0 <= self.mode_machine <= 255:
-            raise ValueError(f"MirrorConfig.mode_machine={self.mode_machine!r}; expected an integer "
-                             f"0..255 (a 29-DoF G1 reports 5 or 6, a 23-DoF 4)")
-        if self.control_decimation < 1:
-            raise ValueError(f"MirrorConfig.control_decimation={self.control_decimation}; expected >= 1")
-        if self.pose not in POSES:
-            raise ValueError(f"MirrorConfig.pose={self.pose!r}; expected one of {', '.join(POSES)}")
-        positive = {"battery_period_s": self.battery_period_s, "log_every_s": self.log_every_s,
-                    "stall_threshold_s": self.stall_threshold_s,
-                    "lockstep_heartbeat_s": self.lockstep_heartbeat_s,
-                    "motor_thermal_resistance_k_per_w": self.motor_thermal_resistance_k_per_w,
-                    "motor_thermal_time_constant_s": self.motor_thermal_time_constant_s}
-        bad = [f"{k}={v}" for k, v in positive.items() if not (math.isfinite(v) and v > 0)]
-        if not (math.isfinite(self.joint_noise_rad) and self.joint_noise_rad >= 0):
-            bad.append(f"joint_noise_rad={self.joint_noise_rad}")
-        if bad:
-            raise ValueError(f"MirrorConfig: {', '.join(bad)}; expected positive numbers")
-        parse_remote_script(self.remote_script)  # raises ValueError naming the bad item
-
-
-@dataclass(frozen=True, kw_only=True)
-class MirrorStats:
-    """Counters and timing of one mirror, for tests and telemetry (a snapshot)."""
-
-    sim_time_s: float
-    """Physics time."""
-    physics_steps: int
-    wall_time_s: float
-    """Wall time since start()."""
-    real_time_factor: float
-    """Simulated / wall time since start (≈ 1 in real-time mode)."""
-    commands_received: int
-    """LowCmd_ samples seen (every sample, whatever its fate)."""
-    commands_applied: int
-    """Accepted by the motor drivers (or identical to the running command)."""
-    commands_malformed: int
-    commands_bad_crc: int
-    commands_ab_mode: int
-    """mode_pr != 0."""
-    commands_wrong_mode_machine: int
-    commands_builtin_mode: int
-    """Ignored because a built-in motion mode owned the robot."""
-    commands_rejected: int
-    """Rejected by the motor drivers (NaN/inf, bad mode, absurd gains or τ_ff)."""
-    last_rejection: str | None
-    states_published: int
-    imu_published: int
-    bms_published: int
-    truth_published: int
-    missed_state_deadlines: int
-    """Real-time: state deadlines skipped (never sent late in a burst)."""
-    stalls: int
-    """Real-time: loop gaps longer than stall_threshold_s."""
-    catchup_steps: int
-    """Real-time: physics steps run beyond the one due (while catching up)."""
-    divergences: int
-    """MuJoCo blow-ups (the sim was reset to the start pose)."""
-
-
-class _Counts:
-    __slots__ = ("received", "applied", "malformed", "bad_crc", "ab_mode", "wrong_mode_machine",
-                 "builtin_mode", "rejected", "states", "imu", "bms", "truth", "missed", "stalls",
-                 "catchup", "divergences", "steps")
-
-    def __init__(self) -> None:
-        for name in self.__slots__:
-            setattr(self, name, 0)
-
-
-class MotorThermal:
-    """First-order winding temperatures: C·dT/dt = P_cu − (T − T_amb)/R, P_cu = c_i·τ_i².
-
-    c_i are the battery model's copper-loss coefficients, so heating and the battery's I²R load
-    agree. The case is reported halfway between winding and ambient. A model, not Unitree data.
-    """
-
-    def __init__(self, copper_w_per_nm2: np.ndarray, *, ambient_c: float, resistance_k_per_w: float,
-                 time_constant_s: float):
-        self._c = np.asarray(copper_w_per_nm2, dtype=np.float64)
-        self.ambient_c = ambient_c
-        self._r = resistance_k_per_w
-        self._tau = time_constant_s
-        self.winding_c = np.full(NUM_JOINTS, ambient_c)
-
-    def reset(self) -> None:
-        self.winding_c[:] = self.ambient_c
-
-    def step(self, tau_nm: np.ndarray, dt_s: float) -> None:
-        steady = self.ambient_c + self._r * self._c * np.square(tau_nm)
-        self.winding_c += (steady - self.winding_c) * (1.0 - math.exp(-dt_s / self._tau))
-
-    @property
-    def case_c(self) -> np.ndarray:
-        return 0.5 * (self.winding_c + self.ambient_c)
+__all__ = ["Mirror", "MirrorConfig", "MirrorStats", "MotorThermal"]
 
 
 class Mirror:
@@ -265,7 +97,7 @@ class Mirror:
             raise ValueError(f"Mirror needs a transport opened as Role.ROBOT, got "
                              f"{getattr(transport, 'role', transport)!r}; open it with "
                              f"open_transport(kind, Role.ROBOT, ...)")
-        if cfg.builtin_mode and not hasattr(transport, "participant"):
+        if cfg.builtin_mode and not getattr(transport, "supports_rpc", False):
             raise ValueError(f"builtin_mode={cfg.builtin_mode!r} needs the motion switcher RPC, which "
                              f"only exists on DDS; use --transport dds or leave --builtin-mode out")
         self.sim = sim
@@ -287,25 +119,22 @@ class Mirror:
         """Σ over physics steps of max(τ·q̇, 0), W·step, per motor (× dt = Truth_.positive_work_j)."""
         self._lock = threading.RLock()  # physics + records; taken by whoever steps or publishes
         self._stop = threading.Event()
-        self._counts = _Counts()
-        self._mode_name = cfg.builtin_mode
-        self._last_block: bytes | None = None
+        self._counts = MirrorCounts()
+        self._switcher = MotionSwitcherServer(cfg.builtin_mode)
+        self._filter = CommandFilter(sim.driver, self._counts, mode_machine=cfg.mode_machine,
+                                     builtin_mode=lambda: self._switcher.mode_name)
         self._started = False
         self._closed = False
         self._got_command = False
         self._error: BaseException | None = None
-        self._rpc = None
-        self._viewer = None
+        self._viewer: MirrorViewer | None = None
         self._t_start = 0.0
         self._sim_t0 = 0.0
         self._battery_due_s = 0.0
         self._next_bms_s = 0.0
         self._next_truth_s = 0.0
-        self._warned: dict[str, int] = {}
-        self._busy_s = 0.0
-        """Wall time spent stepping and publishing in the real-time loop."""
-        self._interval = (0.0, 0.0, 0.0, 0, 0)
-        """(wall, sim time, busy, states, missed) at the last status line."""
+        self._status = StatusLog(self._counts, lockstep=cfg.lockstep,
+                                 control_period_s=cfg.control_decimation * self._dt)
 
     # ---------------------------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -321,19 +150,23 @@ class Mirror:
             self._started = True
             self._t_start = self._clock()
             self._sim_t0 = self.sim.time_s
-            self._interval = (self._t_start, self._sim_t0, 0.0, 0, 0)
+            self._status.mark(self._t_start, self._sim_t0)
             handler = self._on_command_lockstep if cfg.lockstep else self._on_command_realtime
             self.transport.add_listener(Topic.LOWCMD, handler)
-            self._serve_rpc()
+            if self.transport.supports_rpc:
+                self._switcher.serve(self.transport)
+            else:
+                logger.debug("no motion switcher RPC on %r (DDS only)", self.transport)
             self.remote.gamepad = GamepadRemote.open(cfg.gamepad_device)
-            self._viewer = self._open_viewer()
+            self._viewer = MirrorViewer.open(self.sim.model, self.sim.data, headless=cfg.headless,
+                                             key_callback=self.remote.keyboard.on_key, lock=self._lock)
             self._publish_bms()
             self._publish_truth()
             self.publish_state()
         logger.info("mirror started: %s, mode_machine %d, pose %s, %s%s",
                     "lockstep" if cfg.lockstep else f"real time, state {cfg.state_rate_hz:g} Hz",
                     cfg.mode_machine, cfg.pose, getattr(self.transport, "name", type(self.transport).__name__),
-                    f", built-in mode {self._mode_name!r} active" if self._mode_name else "")
+                    f", built-in mode {self.mode_name!r} active" if self.mode_name else "")
 
     def _reset(self, rng: np.random.Generator | None, *, battery: bool = True) -> None:
         """Sim back to the pose, motors holding it (or disabled); battery and motor temperatures too unless told not."""
@@ -341,7 +174,7 @@ class Mirror:
         pose = POSES[cfg.pose]
         start = MotorCommand.hold(pose.joint_array()) if cfg.hold_start_pose else None
         self.sim.reset(pose, rng, joint_noise_rad=cfg.joint_noise_rad, command=start)
-        self._last_block = None
+        self._filter.reset()
         if battery:
             self._battery.reset()
             self._thermal.reset()
@@ -385,15 +218,10 @@ class Mirror:
         self._closed = True
         self._stop.set()
         with self._lock:
-            if self._rpc is not None:
-                self._rpc.close()
-                self._rpc = None
+            self._switcher.close()
             self.remote.close()
             if self._viewer is not None:
-                try:
-                    self._viewer.close()
-                except Exception:  # the window may already be gone
-                    logger.debug("viewer close failed", exc_info=True)
+                self._viewer.close()
                 self._viewer = None
 
     def __enter__(self) -> Mirror:
@@ -406,7 +234,7 @@ class Mirror:
     @property
     def mode_name(self) -> str:
         """The built-in motion mode the motion switcher reports ("" = released / debug mode)."""
-        return self._mode_name
+        return self._switcher.mode_name
 
     def stats(self) -> MirrorStats:
         c = self._counts
@@ -433,58 +261,12 @@ class Mirror:
         return self._battery.reading()
 
     # ---------------------------------------------------------------------------------- commands
-    def _warn(self, kind: str, message: str, *args) -> None:
-        n = self._warned.get(kind, 0) + 1
-        self._warned[kind] = n
-        if n == 1 or n % 500 == 0:
-            logger.warning(message + " (%d so far)", *args, n)
-
-    def _handle_command(self, data: bytes) -> None:
-        c = self._counts
-        c.received += 1
-        try:
-            rec = decode_lowcmd(data)
-        except WireFormatError as exc:
-            c.malformed += 1
-            self._warn("malformed", "LowCmd_ ignored: %s", exc)
-            return
-        if not rec.crc_ok:
-            c.bad_crc += 1
-            self._warn("crc", "LowCmd_ ignored: CRC mismatch (set crc last, over the zero-padded C image)")
-            return
-        if int(rec["mode_pr"]) != 0:
-            c.ab_mode += 1
-            self._warn("mode_pr", "LowCmd_ ignored: mode_pr=%d (AB/parallel mode is not simulated; send 0 = PR)",
-                       int(rec["mode_pr"]))
-            return
-        mode_machine = int(rec["mode_machine"])
-        if mode_machine != self.config.mode_machine:
-            c.wrong_mode_machine += 1
-            self._warn("mode_machine", "LowCmd_ ignored: mode_machine=%d but this robot reports %d; the real "
-                       "G1 ignores such commands silently — echo LowState_.mode_machine", mode_machine,
-                       self.config.mode_machine)
-            return
-        if self._mode_name:
-            c.builtin_mode += 1
-            self._warn("builtin", "LowCmd_ ignored: built-in motion mode %r owns the robot; release it with "
-                       "the motion switcher (ReleaseMode) first", self._mode_name)
-            return
-        block = motor_block_bytes(rec)
-        if block == self._last_block:
-            c.applied += 1
-            return
-        if self.sim.driver.submit(motor_command_of(rec)):
-            c.applied += 1
-            self._last_block = block
-        else:
-            c.rejected += 1
-
     def _on_command_realtime(self, sample: Sample) -> None:
         if self._closed:
             return
         # No lock: the driver swaps its coefficients atomically (motors.py), the physics thread
         # never waits for a command.
-        self._handle_command(sample.data)
+        self._filter.handle(sample.data)
 
     def _on_command_lockstep(self, sample: Sample) -> None:
         if self._closed or self._error is not None:
@@ -493,9 +275,8 @@ class Mirror:
             with self._lock:
                 if not self._got_command:  # rates in the status line count from the first command
                     self._got_command = True
-                    c = self._counts
-                    self._interval = (self._clock(), self.sim.time_s, self._busy_s, c.states, c.missed)
-                self._handle_command(sample.data)
+                    self._status.mark(self._clock(), self.sim.time_s)
+                self._filter.handle(sample.data)
                 self.advance(self.config.control_decimation)
                 self._publish_truth()
                 self.publish_state()
@@ -588,7 +369,7 @@ class Mirror:
         with self._lock:  # pace from now, not from start(): nothing to catch up for the time in between
             t0 = self._t_start = clock()
             sim0 = self._sim_t0 = self.sim.time_s
-            self._interval = (t0, sim0, 0.0, self._counts.states, self._counts.missed)
+            self._status.mark(t0, sim0)
         steps_run = 0  # physics steps this loop owes to wall time (a divergence reset included)
         next_state = t0 + period  # the initial state went out in start()
         next_viewer = t0
@@ -621,10 +402,10 @@ class Mirror:
                 with self._lock:
                     self.publish_state(tick_time_s=sim0 + (next_state - t0))
                 next_state += period
-            self._busy_s += clock() - busy0
+            self._status.busy_s += clock() - busy0
             if self._viewer is not None and now >= next_viewer:
                 next_viewer = now + viewer_period
-                if not self._sync_viewer():
+                if not self._viewer.sync():
                     break
             if now >= next_log:
                 next_log += cfg.log_every_s * max(1, math.ceil((now - next_log) / cfg.log_every_s))
@@ -651,98 +432,12 @@ class Mirror:
                 with self._lock:
                     if not self._got_command:
                         self.publish_state()
-            if self._viewer is not None and not self._sync_viewer():
+            if self._viewer is not None and not self._viewer.sync():
                 break
             if now >= next_log:
                 next_log = now + cfg.log_every_s
                 self._log_status()
 
     def _log_status(self, final: bool = False) -> None:
-        if not self._started:
-            return
-        c = self._counts
-        now = self._clock()
-        w0, s0, b0, st0, m0 = self._interval
-        busy = self._busy_s
-        wall = max(now - w0, 1e-9)
-        sim_dt = self.sim.time_s - s0
-        states = c.states - st0
-        if self.config.lockstep:
-            logger.info("%smirror (lockstep): sim %.2f s, %.0f control steps/s (%.1f× real time), "
-                        "commands %d applied / %d received, ignored: crc %d, mode_machine %d, mode_pr %d, "
-                        "built-in %d, rejected %d", "final: " if final else "", self.sim.time_s,
-                        sim_dt / wall / (self.config.control_decimation * self._dt), sim_dt / wall,
-                        c.applied, c.received, c.bad_crc, c.wrong_mode_machine, c.ab_mode, c.builtin_mode,
-                        c.rejected)
-        else:
-            load = (busy - b0) / wall
-            capacity = sim_dt / (busy - b0) if busy > b0 else math.inf
-            logger.info("%smirror: sim %.1f s, real-time factor %.3f (load %.0f %%, ~%.0f× capacity), "
-                        "%.0f states/s, missed deadlines %d (+%d), stalls %d, commands %d applied / %d "
-                        "received, ignored: crc %d, mode_machine %d, mode_pr %d, built-in %d, rejected %d",
-                        "final: " if final else "", self.sim.time_s, sim_dt / wall, 100 * load, capacity,
-                        states / wall, c.missed, c.missed - m0, c.stalls, c.applied, c.received, c.bad_crc,
-                        c.wrong_mode_machine, c.ab_mode, c.builtin_mode, c.rejected)
-        self._interval = (now, self.sim.time_s, busy, c.states, c.missed)
-
-    # ---------------------------------------------------------------------------------- viewer
-    def _open_viewer(self):
-        if self.config.headless:
-            return None
-        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-            logger.info("no display (DISPLAY/WAYLAND_DISPLAY unset): running headless")
-            return None
-        try:
-            import mujoco.viewer
-
-            viewer = mujoco.viewer.launch_passive(self.sim.model, self.sim.data,
-                                                  key_callback=self.remote.keyboard.on_key)
-        except Exception as exc:  # noqa: BLE001 - no GL, no window: the mirror still works headless
-            logger.warning("viewer could not open (%s); running headless", exc)
-            return None
-        logger.info("viewer open; remote keys: Tab start, Esc select, A/B/X/Y, Shift L2/R2, Ctrl L1/R1, "
-                    "arrows D-pad, I/K J/L U/O sticks, Space centres (g1runtime.sim.virtual_remote)")
-        return viewer
-
-    def _sync_viewer(self) -> bool:
-        """Sync the viewer; False once its window was closed (the mirror then stops)."""
-        viewer = self._viewer
-        if not viewer.is_running():
-            logger.info("viewer closed: stopping the mirror")
-            return False
-        with self._lock:
-            viewer.sync()
-        return True
-
-    # ---------------------------------------------------------------------------------- RPC
-    def _serve_rpc(self) -> None:
-        if not hasattr(self.transport, "participant"):
-            logger.debug("no motion switcher RPC on %r (DDS only)", self.transport)
-            return
-        from g1runtime.transport.rpc import MOTION_SWITCHER, RpcServer
-
-        self._rpc = RpcServer(self.transport, MOTION_SWITCHER,
-                              {API_CHECK_MODE: self._rpc_check_mode, API_SELECT_MODE: self._rpc_select_mode,
-                               API_RELEASE_MODE: self._rpc_release_mode},
-                              api_version=MOTION_SWITCHER_API_VERSION)
-
-    def _rpc_check_mode(self, _parameter: str) -> tuple[int, str]:
-        # The SDK's Python client reads "name"; unitree_ros2's G1 client also reads "form" ("0" = standard).
-        return 0, json.dumps({"form": "0", "name": self._mode_name})
-
-    def _rpc_select_mode(self, parameter: str) -> tuple[int, str]:
-        try:
-            name = json.loads(parameter)["name"]
-        except (ValueError, KeyError, TypeError):
-            return 3204, ""  # server: bad API parameter
-        if not isinstance(name, str) or not name:
-            return 3204, ""
-        logger.info("motion switcher: SelectMode(%r) — built-in mode now owns the robot (LowCmd_ ignored)", name)
-        self._mode_name = name
-        return 0, ""
-
-    def _rpc_release_mode(self, _parameter: str) -> tuple[int, str]:
-        if self._mode_name:
-            logger.info("motion switcher: ReleaseMode — %r released, LowCmd_ now drives the motors", self._mode_name)
-        self._mode_name = ""
-        return 0, ""
+        if self._started:
+            self._status.log(self._clock(), self.sim.time_s, final=final)

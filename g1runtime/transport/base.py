@@ -94,6 +94,8 @@ class Transport(Protocol):
     """An endpoint on the wire. Use as a context manager; `close()` is idempotent."""
 
     role: Role
+    supports_rpc: bool
+    """Whether Unitree RPC (the motion switcher) can run on this transport: DDS only, on its participant."""
 
     def publish(self, topic: Topic, data: bytes) -> None:
         """Send framed bytes on a topic this role publishes. Never blocks on a slow reader."""
@@ -221,6 +223,9 @@ class EndpointBase:
     `_shutdown()` (release the wire resources; called once, never while holding a slot lock), and
     feed received bytes to `self._slots[topic].put(...)`.
     """
+
+    supports_rpc = False
+    """Unitree RPC needs a DDS participant; only the DDS transport has one."""
 
     def __init__(self, role: Role, *, name: str):
         if not isinstance(role, Role):

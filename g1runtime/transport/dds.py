@@ -264,6 +264,9 @@ _DOMAINS = _DomainRegistry()
 class DdsTransport(EndpointBase):
     """A `Transport` over CycloneDDS: one participant, one raw writer or reader per topic."""
 
+    supports_rpc = True
+    """RPC (`g1runtime.transport.rpc`, the motion switcher) runs on `participant`."""
+
     def __init__(self, role: Role, config: DdsConfig):
         super().__init__(role, name=f"dds[{config.iface}/{config.domain}]")
         self.config = config

@@ -1,4 +1,5 @@
-"""Unitree's RPC over DDS, and the motion-switcher client that releases the built-in controller.
+"""Unitree's RPC over DDS: a generic client and server (the motion switcher's ids, client and
+handlers live in `g1runtime.transport.motion_switcher`).
 
 The wire protocol (`../shared/facts/unitree_dds.md` §1.7): a client writes `Request_` on
 `rt/api/<service>/request`; the server answers with `Response_` on `rt/api/<service>/response`,
@@ -22,7 +23,6 @@ from __future__ import annotations
 
 import ctypes as ct
 import enum
-import json
 import logging
 import threading
 import time
@@ -44,8 +44,6 @@ from g1runtime.transport.dds import delete_entity
 
 _log = logging.getLogger(__name__)
 
-MOTION_SWITCHER = "motion_switcher"
-"""Service that owns the robot's built-in motion controller (API version "1.0.0.1")."""
 API_ID_VERSION = 1
 """Internal API id every Unitree server answers with its API version."""
 
@@ -108,7 +106,7 @@ def _participant_of(owner) -> DomainParticipant:
 
 def _check_service(service: str) -> str:
     if not isinstance(service, str) or not service or "/" in service:
-        raise ValueError(f"service name {service!r}: expected a plain name like {MOTION_SWITCHER!r}")
+        raise ValueError(f"service name {service!r}: expected a plain name like 'motion_switcher'")
     return service
 
 
@@ -279,51 +277,6 @@ class RpcClient:
             self._waitset.wait(int(remaining * 1e9) + 1)
 
 
-class MotionSwitcherClient:
-    """Client of the robot's `motion_switcher`: who owns the robot, and releasing it.
-
-    The release pattern before low-level control: while `check_mode()["name"]` is non-empty, call
-    `release_mode()` and check again (the SDK example sleeps 1 s in between).
-    """
-
-    API_CHECK_MODE = 1001
-    API_SELECT_MODE = 1002
-    API_RELEASE_MODE = 1003
-
-    def __init__(self, participant, *, timeout_s: float = 5.0):
-        self._rpc = RpcClient(participant, MOTION_SWITCHER, timeout_s=timeout_s)
-
-    def check_mode(self) -> dict:
-        """The current mode as the robot reports it, e.g. {"name": "ai", ...}; name "" = released."""
-        data = self._rpc.call(self.API_CHECK_MODE, "{}")
-        try:
-            mode = json.loads(data)
-        except ValueError:
-            mode = None
-        if not isinstance(mode, dict):
-            raise RpcError(f"RPC {MOTION_SWITCHER}/{self.API_CHECK_MODE}: reply data {data!r} is "
-                           f"not a JSON object", code=RpcCode.CLIENT_API_DATA,
-                           service=MOTION_SWITCHER, api_id=self.API_CHECK_MODE)
-        return mode
-
-    def select_mode(self, name: str) -> None:
-        """Hand the robot to the built-in service `name` (e.g. "ai", "normal")."""
-        self._rpc.call(self.API_SELECT_MODE, json.dumps({"name": name}))
-
-    def release_mode(self) -> None:
-        """Release the robot from its built-in motion service (needed before rt/lowcmd)."""
-        self._rpc.call(self.API_RELEASE_MODE, "{}")
-
-    def close(self) -> None:
-        self._rpc.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
 Handler = Callable[[str], "tuple[int, str]"]
 """parameter JSON -> (status code, data JSON)."""
 
@@ -332,7 +285,7 @@ class RpcServer:
     """Answers one service's requests from `handlers` (api_id -> handler) in its own thread.
 
     The mechanism only: what a simulated robot answers (e.g. CheckMode name "" in debug mode) is
-    the mirror's decision. API id 1 returns `api_version`; unknown ids get 3203, a handler that
+    `motion_switcher.MotionSwitcherServer`'s decision. API id 1 returns `api_version`; unknown ids get 3203, a handler that
     raises gets 3202 (and is logged); requests with policy.noreply get no response.
     """
 
