@@ -361,18 +361,6 @@ def test_gamepad_events_become_remote_keys_and_sticks():
     assert GamepadRemote.open("/nonexistent/js0") is None  # absent device: no gamepad, no error
 
 
-def test_fast_rpy_equals_the_physics_definition():
-    from g1runtime.sim.physics import quat_to_rpy
-    from g1runtime.sim.wire import rpy_into
-
-    rng = np.random.default_rng(3)
-    out = np.zeros(3)
-    for q in rng.normal(size=(200, 4)):
-        q /= np.linalg.norm(q)
-        rpy_into(q, out)
-        np.testing.assert_allclose(out, quat_to_rpy(q), atol=1e-12)
-
-
 def test_a_blown_up_simulation_is_reset_and_the_robot_keeps_talking(model, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT into the working directory
     rig = Rig(model)

@@ -12,8 +12,6 @@ from g1runtime.runtime.observations import (
     TermContext,
     TermSpec,
     canonical_term,
-    projected_gravity,
-    tilt_rad,
 )
 
 TERMS = tuple(TermSpec(name=n) for n in ("base_ang_vel", "projected_gravity", "joint_pos", "joint_vel", "actions", "command"))
@@ -33,16 +31,6 @@ def _proprio(batch=()):
         torso_quat=np.broadcast_to([1.0, 0, 0, 0], batch + (4,)),
         torso_gyro=np.full(batch + (3,), 2.0),
     )
-
-
-def test_projected_gravity_and_tilt():
-    np.testing.assert_allclose(projected_gravity(np.array([1.0, 0, 0, 0])), [0, 0, -1])
-    # Pitched forward 90° (about +y): gravity points along -x... in the body frame, +x.
-    q = np.array([np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0])
-    np.testing.assert_allclose(projected_gravity(q), [1, 0, 0], atol=1e-12)
-    assert float(tilt_rad(projected_gravity(q))) == pytest.approx(np.pi / 2)
-    roll = np.array([np.cos(0.2), np.sin(0.2), 0, 0])  # 0.4 rad about x
-    assert float(tilt_rad(projected_gravity(roll))) == pytest.approx(0.4)
 
 
 def test_the_96_dim_layout():
@@ -140,13 +128,3 @@ def test_torso_imu_computed_from_the_pelvis_imu_and_waist_matches_the_simulated_
     quat, gyro = torso_from_pelvis(s[ix.pelvis_imu_quat], s[ix.pelvis_imu_gyro], q, dq)
     np.testing.assert_allclose(gyro, s[ix.torso_imu_gyro], atol=1e-9)
     assert abs(abs(float(np.dot(quat, s[ix.torso_imu_quat]))) - 1.0) < 1e-9  # same rotation (q ≡ −q)
-
-
-def test_scalar_tilt_equals_the_array_path():
-    from g1runtime.runtime.loop import pelvis_tilt_rad
-
-    rng = np.random.default_rng(3)
-    for _ in range(50):
-        q = rng.normal(size=4)
-        q /= np.linalg.norm(q)
-        assert pelvis_tilt_rad(q) == pytest.approx(float(tilt_rad(projected_gravity(q))), abs=1e-9)

@@ -22,7 +22,8 @@ from g1runtime.sim.motors import (
     integration_gain_caps,
     pd_torque,
 )
-from g1runtime.sim.physics import SeatedG1Sim, SimulationDivergedError, quat_to_rpy
+from g1runtime.geometry.rotations import rpy_scalar
+from g1runtime.sim.physics import SeatedG1Sim, SimulationDivergedError
 
 POLICY_STEPS_PER_S = 50
 FAR_AWAY = dataclasses.replace(STOOD_BESIDE, name="far_away", pelvis_xy_m=(3.0, 3.0))
@@ -47,7 +48,7 @@ def seated_sim(model, index) -> SeatedG1Sim:
 
 
 def _yaw(quat_wxyz: np.ndarray) -> float:
-    return float(quat_to_rpy(quat_wxyz)[2])
+    return float(rpy_scalar(quat_wxyz)[2])
 
 
 # ------------------------------------------------------------------------------------------
@@ -368,7 +369,7 @@ def test_quat_to_rpy():
     mujoco.mju_euler2Quat(quat, np.array([roll, pitch, yaw]), "XYZ")  # any rotation will do
     rot = np.empty(9)
     mujoco.mju_quat2Mat(rot, quat)
-    rpy = quat_to_rpy(quat)
+    rpy = rpy_scalar(quat)
     # ZYX convention: R = Rz(yaw) Ry(pitch) Rx(roll); recompute R from rpy and compare.
     cz, sz, cy, sy, cx, sx = np.cos(rpy[2]), np.sin(rpy[2]), np.cos(rpy[1]), np.sin(rpy[1]), np.cos(rpy[0]), np.sin(rpy[0])
     expected = np.array([[cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],

@@ -12,8 +12,6 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
-import numpy as np
-
 from firmware_msgs.codec import Record, decode_lowstate
 from g1runtime.transport import Role, Topic, Transport, open_transport
 

@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 
 from g1runtime.backends.base import PreflightError, SessionExtras, WireBackend, WireConfig, check_torso_imu, wait_for_state
-from g1runtime.runtime.observations import projected_gravity, tilt_rad
+from g1runtime.geometry.rotations import tilt_scalar
 from g1runtime.system.process import stop_process
 from g1runtime.transport import Topic, Transport
 
@@ -102,7 +102,7 @@ class MirrorBackend(WireBackend):
             raise PreflightError(f"the MuJoCo mirror exited at start (status {self._sim.returncode})")
         timeout = self.config.state_timeout_s
         state = wait_for_state(transport, timeout)
-        tilt = float(np.degrees(tilt_rad(projected_gravity(state["imu_state"]["quaternion"].astype(float)))))
+        tilt = float(np.degrees(tilt_scalar(state["imu_state"]["quaternion"])))
         if needs_torso_imu:
             check_torso_imu(transport, timeout)
         return {"mode_machine": int(state["mode_machine"]), "pelvis_tilt_deg": round(tilt, 1)}

@@ -10,7 +10,7 @@ from typing import Callable
 import numpy as np
 
 from g1runtime.backends.base import PreflightError, WireBackend, WireConfig, check_torso_imu, wait_for_state
-from g1runtime.runtime.observations import projected_gravity, tilt_rad
+from g1runtime.geometry.rotations import tilt_scalar
 from g1runtime.transport import Transport
 
 log = logging.getLogger(__name__)
@@ -61,7 +61,7 @@ class RealBackend(WireBackend):
     def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False) -> dict:
         cfg = self.config
         state = wait_for_state(transport, cfg.state_timeout_s)
-        tilt = float(np.degrees(tilt_rad(projected_gravity(state["imu_state"]["quaternion"].astype(float)))))
+        tilt = float(np.degrees(tilt_scalar(state["imu_state"]["quaternion"])))
         facts: dict[str, object] = {"mode_machine": int(state["mode_machine"]), "pelvis_tilt_deg": round(tilt, 1)}
         if needs_torso_imu:
             check_torso_imu(transport, cfg.state_timeout_s)

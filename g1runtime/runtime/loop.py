@@ -23,7 +23,6 @@ been sent — never swallowed.
 from __future__ import annotations
 
 import logging
-import math
 import queue
 import time
 import traceback
@@ -38,7 +37,8 @@ from firmware_msgs.codec import IMUSTATE, LowCmdEncoder, WireFormatError, decode
 from firmware_msgs.remote import Key, KeyEdges, RemoteState
 from g1runtime.runtime.commands import CommandSource
 from g1runtime.runtime.cycle import DeadlineSchedule, Stats
-from g1runtime.runtime.observations import ObservationBuilder, Proprioception, TermContext, projected_gravity, tilt_rad
+from g1runtime.geometry.rotations import projected_gravity, tilt_of_gravity, tilt_scalar
+from g1runtime.runtime.observations import ObservationBuilder, Proprioception, TermContext
 from g1runtime.policy import LoadedPolicy
 from g1runtime.runtime.safety import SafetyConfig, TargetBounds, all_finite, bound_gains, clamp_targets
 from g1runtime.runtime.state_machine import Event, State, StateMachine, StateMachineConfig
@@ -131,17 +131,6 @@ class _Measured:
     mode_machine: int
     remote: RemoteState
     t_recv_ns: int
-
-
-def pelvis_tilt_rad(quat_wxyz: np.ndarray) -> float:
-    """Tilt of a body from its (4,) quaternion: the angle between its z axis and the vertical.
-
-    Scalar math on purpose (the safety check runs every tick; this is ~1 µs, the array path ~10).
-    """
-    w, x, y, z = (float(v) for v in quat_wxyz)
-    norm2 = w * w + x * x + y * y + z * z
-    cos = 1.0 - 2.0 * (x * x + y * y) / norm2 if norm2 > 0 else -1.0
-    return math.acos(min(max(cos, -1.0), 1.0))
 
 
 def _decode_state(data: bytes, t_recv_ns: int) -> _Measured | None:
@@ -316,7 +305,7 @@ class ControlLoop:
         if not all_finite(m.q, m.dq, m.pelvis_quat, m.pelvis_gyro):
             self._fault(t, "nan_state", "non-finite value in LowState_")
             return
-        tilt = pelvis_tilt_rad(m.pelvis_quat)
+        tilt = tilt_scalar(m.pelvis_quat)  # scalar maths: ~1 µs every tick, the array path ~10
         self.max_tilt_rad = max(self.max_tilt_rad, tilt)
         if tilt > cfg.max_tilt_rad:
             self._fault(t, "tilt", f"pelvis tilt {np.degrees(tilt):.1f}° > {np.degrees(cfg.max_tilt_rad):.1f}°")
@@ -464,7 +453,7 @@ class ControlLoop:
             q_target=self._q_target.copy(),
             command=self._command.copy(),
             gravity=gravity,
-            tilt_rad=float(tilt_rad(gravity)),
+            tilt_rad=float(tilt_of_gravity(gravity)),
             period_err_us=self.period_err.last * 1e6,
             compute_us=(t_end - t_start) * 1e6,
             inference_us=self.inference.last * 1e6,

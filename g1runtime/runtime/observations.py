@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 
 from firmware_msgs.g1_joints import J
+from g1runtime.geometry.rotations import axis_quat, projected_gravity, quat_mul, rotate_inv
 
 _WAIST_YAW, _WAIST_ROLL, _WAIST_PITCH = int(J.WAIST_YAW), int(J.WAIST_ROLL), int(J.WAIST_PITCH)
 
@@ -74,31 +75,6 @@ def _need(value: np.ndarray | None, what: str) -> np.ndarray:
     return value
 
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = (a[..., i] for i in range(4))
-    bw, bx, by, bz = (b[..., i] for i in range(4))
-    return np.stack((
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ), axis=-1)
-
-
-def _axis_quat(angle: np.ndarray, axis: int) -> np.ndarray:
-    q = np.zeros(np.shape(angle) + (4,))
-    q[..., 0] = np.cos(angle / 2)
-    q[..., 1 + axis] = np.sin(angle / 2)
-    return q
-
-
-def _rotate_inv(quat: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """R(quat)ᵀ v, batched."""
-    w, u = quat[..., :1], -quat[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
-
-
 def torso_from_pelvis(pelvis_quat, pelvis_gyro, q, dq) -> tuple[np.ndarray, np.ndarray]:
     """Torso orientation (w,x,y,z) and body-frame angular velocity from the pelvis IMU and the waist.
 
@@ -109,35 +85,17 @@ def torso_from_pelvis(pelvis_quat, pelvis_gyro, q, dq) -> tuple[np.ndarray, np.n
     """
     yaw, roll, pitch = (np.asarray(q)[..., i] for i in (_WAIST_YAW, _WAIST_ROLL, _WAIST_PITCH))
     d_yaw, d_roll, d_pitch = (np.asarray(dq)[..., i] for i in (_WAIST_YAW, _WAIST_ROLL, _WAIST_PITCH))
-    qz, qx, qy = _axis_quat(yaw, 2), _axis_quat(roll, 0), _axis_quat(pitch, 1)
-    q_xy = _quat_mul(qx, qy)
-    q_rel = _quat_mul(qz, q_xy)
-    torso_quat = _quat_mul(np.asarray(pelvis_quat, dtype=np.float64), q_rel)
+    qz, qx, qy = axis_quat(yaw, 2), axis_quat(roll, 0), axis_quat(pitch, 1)
+    q_xy = quat_mul(qx, qy)
+    q_rel = quat_mul(qz, q_xy)
+    torso_quat = quat_mul(np.asarray(pelvis_quat, dtype=np.float64), q_rel)
     e = np.eye(3)
     shape = np.shape(yaw)
-    omega = _rotate_inv(q_rel, np.asarray(pelvis_gyro, dtype=np.float64))
-    omega = omega + _rotate_inv(q_xy, np.broadcast_to(e[2], shape + (3,))) * np.asarray(d_yaw)[..., None]
-    omega = omega + _rotate_inv(qy, np.broadcast_to(e[0], shape + (3,))) * np.asarray(d_roll)[..., None]
+    omega = rotate_inv(q_rel, np.asarray(pelvis_gyro, dtype=np.float64))
+    omega = omega + rotate_inv(q_xy, np.broadcast_to(e[2], shape + (3,))) * np.asarray(d_yaw)[..., None]
+    omega = omega + rotate_inv(qy, np.broadcast_to(e[0], shape + (3,))) * np.asarray(d_roll)[..., None]
     omega = omega + e[1] * np.asarray(d_pitch)[..., None]
     return torso_quat, omega
-
-
-def projected_gravity(quat_wxyz: np.ndarray) -> np.ndarray:
-    """World gravity direction (0, 0, −1) expressed in the body frame of `quat` (..., 4) → (..., 3)."""
-    w, x, y, z = (quat_wxyz[..., i] for i in range(4))
-    # R^T @ (0, 0, -1) is minus the third row of the rotation matrix R(q).
-    out = np.empty(np.shape(quat_wxyz)[:-1] + (3,))
-    out[..., 0] = -2.0 * (x * z - w * y)
-    out[..., 1] = -2.0 * (y * z + w * x)
-    out[..., 2] = 2.0 * (x * x + y * y) - 1.0
-    return out
-
-
-def tilt_rad(gravity_b: np.ndarray) -> np.ndarray:
-    """Angle between the body's −z axis and gravity (0 when upright), from projected gravity."""
-    norm = np.sqrt(np.sum(gravity_b * gravity_b, axis=-1))
-    cos = -gravity_b[..., 2] / np.maximum(norm, 1e-9)
-    return np.arccos(np.minimum(np.maximum(cos, -1.0), 1.0))
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -62,6 +62,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from g1runtime.geometry.rotations import quat_to_matrix, yaw_quat
+
 NUM_CASTERS = 5
 
 BASE_BODY = "chair_base"
@@ -228,11 +230,6 @@ def with_randomization(cfg: ChairConfig, rng: np.random.Generator) -> ChairConfi
     )
 
 
-def _yaw_matrix(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def _box_inertia(mass: float, half: np.ndarray) -> np.ndarray:
     a, b, c = (2 * np.asarray(half)) ** 2
     return mass / 12.0 * np.diag([b + c, a + c, a + b])
@@ -277,10 +274,6 @@ def _add_geom(body: mujoco.MjsBody, *, name: str, kind: mujoco.mjtGeom, size, po
     return geom
 
 
-def _yaw_quat(yaw: float) -> list[float]:
-    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-
-
 def add_chair(spec: mujoco.MjSpec, cfg: ChairConfig, *, pos_xy_m: tuple[float, float] = (0.0, 0.0),
               yaw_rad: float = 0.0) -> mujoco.MjsBody:
     """Add the chair to `spec`'s world body, upright with casters on the floor (z = 0).
@@ -289,7 +282,7 @@ def add_chair(spec: mujoco.MjSpec, cfg: ChairConfig, *, pos_xy_m: tuple[float, f
     Returns the free base body.
     """
     box, cylinder, sphere = mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_SPHERE
-    base = spec.worldbody.add_body(name=BASE_BODY, pos=[pos_xy_m[0], pos_xy_m[1], 0.0], quat=_yaw_quat(yaw_rad))
+    base = spec.worldbody.add_body(name=BASE_BODY, pos=[pos_xy_m[0], pos_xy_m[1], 0.0], quat=yaw_quat(yaw_rad).tolist())
     base.add_freejoint(name=BASE_FREEJOINT)
 
     def base_geom(body: mujoco.MjsBody, **kwargs) -> mujoco.MjsGeom:
@@ -317,9 +310,9 @@ def add_chair(spec: mujoco.MjSpec, cfg: ChairConfig, *, pos_xy_m: tuple[float, f
         inner = 0.5 * _HUB_RADIUS_M
         half = np.array([0.5 * (math.hypot(tip[0], tip[1]) - inner), _LEG_HALF_WIDTH_M, _LEG_HALF_THICKNESS_M])
         centre = np.array([math.cos(yaw) * (inner + half[0]), math.sin(yaw) * (inner + half[0]), hub_z])
-        rot = _yaw_matrix(yaw)
+        rot = quat_to_matrix(yaw_quat(yaw))
         parts.append((leg_mass, centre, rot @ _box_inertia(leg_mass, half) @ rot.T))
-        base_geom(base, name=f"chair_leg{k}", kind=box, size=tuple(half), pos=centre, quat=_yaw_quat(yaw))
+        base_geom(base, name=f"chair_leg{k}", kind=box, size=tuple(half), pos=centre, quat=yaw_quat(yaw).tolist())
         # The fork is drawn only; the wheel sphere carries the contact.
         base_geom(base, name=f"chair_caster{k}_fork", kind=cylinder, size=(0.012, 0.5 * cfg.caster_fork_height_m),
                   pos=(tip[0], tip[1], cfg.caster_radius_m + 0.5 * cfg.caster_fork_height_m), collide=False)

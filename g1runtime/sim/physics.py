@@ -14,13 +14,13 @@ physics step, 5 ms, behind `data.time`). The physics itself runs with no lag.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from firmware_msgs.g1_joints import NUM_JOINTS
+from g1runtime.geometry.rotations import rpy_scalar, tilt_of_matrix_scalar
 from g1runtime.sim.model import SEATED, Pose, SceneConfig, SceneIndex, build_model, set_pose
 from g1runtime.sim.motors import MotorCommand, MotorDriver, integration_gain_caps
 
@@ -111,19 +111,6 @@ class GroundTruth:
     pelvis_tilt_rad: float
     chair_tilt_rad: float
     """Angle between the chair base's z axis and the world vertical."""
-
-
-def quat_to_rpy(quat_wxyz: np.ndarray) -> np.ndarray:
-    """(3,) roll, pitch, yaw (ZYX convention, as Unitree's IMUState_.rpy) of a unit quaternion."""
-    w, x, y, z = (float(v) for v in quat_wxyz)
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.array([roll, pitch, yaw])
-
-
-def _tilt(xmat_row: np.ndarray) -> float:
-    return math.acos(max(-1.0, min(1.0, float(xmat_row[8]))))
 
 
 class SeatedG1Sim:
@@ -237,7 +224,7 @@ class SeatedG1Sim:
             pelvis_quat_wxyz=pelvis_quat,
             pelvis_gyro_rad_s=sd[ix.pelvis_imu_gyro].copy(),
             pelvis_acc_m_s2=sd[ix.pelvis_imu_acc].copy(),
-            pelvis_rpy_rad=quat_to_rpy(pelvis_quat),
+            pelvis_rpy_rad=rpy_scalar(pelvis_quat),
             torso_quat_wxyz=sd[ix.torso_imu_quat].copy(),
             torso_gyro_rad_s=sd[ix.torso_imu_gyro].copy(),
             torso_acc_m_s2=sd[ix.torso_imu_acc].copy(),
@@ -295,7 +282,7 @@ class SeatedG1Sim:
             foot_tangential_force_n=np.hypot(feet[:, 0], feet[:, 1]),
             caster_contact=np.array([sd[s][0] > 0 for s in ix.caster_contacts]),
             pelvis_in_seat_xy_m=in_seat[:2].copy(),
-            torso_tilt_rad=_tilt(d.xmat[ix.torso_body]),
-            pelvis_tilt_rad=_tilt(d.xmat[ix.pelvis_body]),
-            chair_tilt_rad=_tilt(d.xmat[ix.chair_base_body]),
+            torso_tilt_rad=tilt_of_matrix_scalar(d.xmat[ix.torso_body]),
+            pelvis_tilt_rad=tilt_of_matrix_scalar(d.xmat[ix.pelvis_body]),
+            chair_tilt_rad=tilt_of_matrix_scalar(d.xmat[ix.chair_base_body]),
         )

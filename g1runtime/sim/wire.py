@@ -26,6 +26,7 @@ import numpy as np
 from firmware_msgs.codec import BMSSTATE, IMUSTATE, LOWSTATE, TRUTH, Record
 from firmware_msgs.g1_joints import NUM_JOINTS
 from firmware_msgs.bms import BatteryLike, bms_fields_from
+from g1runtime.geometry.rotations import rpy_into, yaw_scalar
 from g1runtime.sim.motors import MotorCommand
 from g1runtime.sim.physics import GroundTruth, SeatedG1Sim
 
@@ -50,22 +51,9 @@ def motor_block_bytes(rec: Record) -> bytes:
     return rec.image[start:start + 28 * NUM_JOINTS].tobytes()
 
 
-def rpy_into(quat_wxyz: np.ndarray, out: np.ndarray) -> None:
-    """Write ZYX roll, pitch, yaw of a unit quaternion into `out` (3,).
-
-    The formula of `physics.quat_to_rpy` (Unitree's IMUState_.rpy), on Python floats into an
-    existing array: a third of its cost, which matters twice per state at 500 Hz.
-    """
-    w, x, y, z = quat_wxyz.tolist()
-    out[0] = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    out[1] = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    out[2] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def heading_twist(quat_wxyz: np.ndarray, lin_vel_world: np.ndarray, ang_vel_world: np.ndarray) -> np.ndarray:
     """(3,) [vx, vy, wz]: horizontal velocity in the yaw-only frame of `quat_wxyz`, and yaw rate."""
-    w, x, y, z = (float(v) for v in quat_wxyz)
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    yaw = yaw_scalar(quat_wxyz)
     c, s = math.cos(yaw), math.sin(yaw)
     vx, vy = float(lin_vel_world[0]), float(lin_vel_world[1])
     return np.array([c * vx + s * vy, -s * vx + c * vy, float(ang_vel_world[2])])

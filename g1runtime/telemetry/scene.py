@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 
 from firmware_msgs.g1_joints import NUM_JOINTS
+from g1runtime.geometry.rotations import normalized
 from g1runtime.sim.model import SceneIndex, build_model
 
 SHAPES = {
@@ -84,9 +85,9 @@ class SceneGeometry:
         if q.shape != (NUM_JOINTS,):
             raise ValueError(f"q_motor_rad has shape {q.shape}; expected ({NUM_JOINTS},) in motor order")
         d, ix = self.data, self.index
-        d.qpos[ix.robot_qpos] = np.concatenate([pelvis_pos_m, _unit(pelvis_quat_wxyz)])
+        d.qpos[ix.robot_qpos] = np.concatenate([pelvis_pos_m, normalized(pelvis_quat_wxyz)])
         d.qpos[ix.joint_qpos] = q
-        d.qpos[ix.chair_qpos] = np.concatenate([chair_pos_m, _unit(chair_quat_wxyz)])
+        d.qpos[ix.chair_qpos] = np.concatenate([chair_pos_m, normalized(chair_quat_wxyz)])
         d.qpos[ix.seat_hinge_qpos] = float(seat_hinge_rad)
         mujoco.mj_kinematics(self.model, d)
         centers, rotations, quats = {}, {}, {}
@@ -101,13 +102,6 @@ class SceneGeometry:
                 out[k] = self._quat[[1, 2, 3, 0]]
             quats[name] = out
         return ScenePose(t_s=t_s, centers_m=centers, rotations=rotations, quats_xyzw=quats)
-
-
-def _unit(quat_wxyz) -> np.ndarray:
-    """The quaternion normalised (float32 on the wire is not exactly unit); identity if zero."""
-    qv = np.asarray(quat_wxyz, dtype=np.float64)
-    n = float(np.linalg.norm(qv))
-    return qv / n if n > 0 else np.array([1.0, 0.0, 0.0, 0.0])
 
 
 def capsule_base(centers_m: np.ndarray, rotations: np.ndarray, half_length_m: np.ndarray) -> np.ndarray:
