@@ -68,6 +68,8 @@ class RunConfig:
     rerun: str = "off"
     """Telemetry spec: live[:web|:native], save:PATH.rrd or off."""
     summary_path: Path | None = None
+    record: Path | None = None
+    """Record every wire sample and control tick to this MCAP file (`g1replay` re-runs it)."""
 
 
 def parse_args(argv: list[str] | None = None) -> RunConfig:
@@ -104,6 +106,8 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     p.add_argument("--rerun", default="off", metavar="live|save:PATH.rrd|off",
                    help="telemetry in Rerun: a viewer on loopback (live, live:web, live:native), a file, or off")
     p.add_argument("--summary", type=Path, help="write a JSON summary of the run here")
+    p.add_argument("--record", type=Path, metavar="PATH.mcap",
+                   help="record every LowState_/IMU/BMS/LowCmd_ sample and every control tick (g1replay re-runs it)")
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
     logging.basicConfig(
@@ -151,6 +155,7 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
         rt_priority=args.rt_priority,
         rerun=args.rerun,
         summary_path=args.summary,
+        record=args.record,
     )
 
 
@@ -220,6 +225,7 @@ def main_with(config: RunConfig) -> int:
         config.command or zenoh_command or _CombinedCommand(RemoteSticks(ranges=spec.commands), keyboard)
     )
     keys: KeyReader | None = None
+    recorder = None
     loop: ControlLoop | None = None
     extras = None
     telemetry = None
@@ -242,8 +248,20 @@ def main_with(config: RunConfig) -> int:
             return EXIT_REFUSED
         if telemetry.viewer_url:
             log.info("Rerun viewer: %s", telemetry.viewer_url)
-        loop = ControlLoop(transport=transport, policy=policy, commands=commands, config=config.loop,
-                           hooks=(telemetry.submit,))
+        hooks = (telemetry.submit,)
+        if config.record is not None:
+            from g1runtime.record import Recorder, RecordError, SessionInfo
+
+            try:
+                recorder = Recorder(config.record, session=SessionInfo(
+                    backend=backend.name, policy_path=Path(config.policy), spec_path=config.spec, policy=policy,
+                    loop=config.loop))
+            except (RecordError, OSError) as exc:
+                log.error("refusing to start: %s", exc)
+                _write_summary(config.summary_path, {**summary, "final_state": "REFUSED", "error": str(exc)})
+                return EXIT_REFUSED
+            transport, hooks = recorder.wrap(transport), (*hooks, recorder.on_tick)
+        loop = ControlLoop(transport=transport, policy=policy, commands=commands, config=config.loop, hooks=hooks)
 
         def on_key(ch: str) -> None:
             if ch in KEY_EVENTS:
@@ -280,6 +298,9 @@ def main_with(config: RunConfig) -> int:
             keys.stop()
         for sig, handler in previous_handlers.items():
             signal.signal(sig, handler)
+        if recorder is not None:
+            recorder.close()
+            summary["record"] = recorder.stats()
         if telemetry is not None:
             telemetry.close()
             summary["telemetry"] = telemetry.stats()

@@ -26,13 +26,19 @@ EMBEDDED_SPEC_KEY = "g1runtime_spec_toml"
 """Metadata key under which our exports carry their spec file's text (the contract travels along)."""
 
 
+def spec_file_path(onnx_path: str | Path, spec_path: str | Path | None) -> Path | None:
+    """The spec file that applies: the one given, else `<name>.toml` beside the ONNX, else None."""
+    if spec_path is not None:
+        return Path(spec_path)
+    sidecar = Path(onnx_path).with_suffix(".toml")
+    return sidecar if sidecar.is_file() else None
+
+
 def find_spec(onnx_path: Path, spec_path: str | Path | None, props: dict[str, str]) -> SpecFile | None:
     """The spec: the file given, else `<name>.toml` beside the ONNX, else the one embedded in it."""
-    if spec_path is not None:
-        return SpecFile.load(spec_path)
-    sidecar = onnx_path.with_suffix(".toml")
-    if sidecar.is_file():
-        return SpecFile.load(sidecar)
+    path = spec_file_path(onnx_path, spec_path)
+    if path is not None:
+        return SpecFile.load(path)
     if EMBEDDED_SPEC_KEY in props:
         return SpecFile.parse(props[EMBEDDED_SPEC_KEY], origin=f"{onnx_path}#{EMBEDDED_SPEC_KEY}")
     return None

@@ -112,6 +112,34 @@ class TickRecord:
     compute_us: float
     inference_us: float
     faults: int
+    # What the tick consumed and decided, for the recorder (`g1runtime.record`) and offline replay.
+    fresh: bool = False
+    """Whether this tick took a new valid LowState_."""
+    state_seq: int = 0
+    """Transport seq of the last LowState_ the loop consumed (valid or not)."""
+    measured_seq: int = 0
+    """Transport seq of the LowState_ the tick's measured state came from."""
+    imu_seq: int = 0
+    """Transport seq of the last rt/secondary_imu sample consumed (0: none yet)."""
+    torso_seq: int = 0
+    """Transport seq of the torso IMU sample in use (0: none)."""
+    imu_fresh: bool = False
+    """Whether this tick took a new valid torso IMU sample."""
+    wanted: np.ndarray | None = None
+    """(3,) the command source's [vx, vy, wz] before clamping to the policy's ranges."""
+    events: tuple[tuple[str, str], ...] = ()
+    """Operator events (event value, reason) taken from `ControlLoop.events` this tick."""
+    obs: np.ndarray | None = None
+    """(obs_width,) float32 observation, when the policy ran this tick."""
+    action: np.ndarray | None = None
+    """(n_actions,) float32 raw policy output, when the policy ran this tick."""
+    kp: np.ndarray | None = None
+    """(29,) gains sent, motor order."""
+    kd: np.ndarray | None = None
+    clamps: tuple[int, int, int] = (0, 0, 0)
+    """Joints changed this tick by the joint-limit, effort and step clamps."""
+    new_faults: tuple[Fault, ...] = ()
+    """Faults raised in this tick."""
 
 
 class LoopError(RuntimeError):
@@ -131,6 +159,8 @@ class _Measured:
     mode_machine: int
     remote: RemoteState
     t_recv_ns: int
+    seq: int = 0
+    """Transport seq of the sample it was decoded from."""
 
 
 def _decode_state(data: bytes, t_recv_ns: int) -> _Measured | None:
@@ -200,6 +230,9 @@ class ControlLoop:
         self._blend_from = np.zeros(n)
         self._measured: _Measured | None = None
         self._torso: tuple[np.ndarray, np.ndarray] | None = None
+        self._torso_seq = 0
+        self._tick_inputs: dict = {}
+        """What the current tick consumed and decided beyond the loop's state (for `TickRecord`)."""
         self._seen_state_seq = 0
         self._seen_imu_seq = 0
         self._stale_ticks = 0
@@ -241,6 +274,7 @@ class ControlLoop:
             if self.crc_rejected in (1, 10, 100, 1000) or self.crc_rejected % 10000 == 0:
                 log.warning("dropped LowState_ with a bad CRC (%d so far)", self.crc_rejected)
             return False
+        measured.seq = sample.seq
         self._measured = measured
         return True
 
@@ -256,6 +290,7 @@ class ControlLoop:
             log.warning("dropped IMUState_: %s", exc)
             return False
         self._torso = (rec["quaternion"], rec["gyroscope"])
+        self._torso_seq = sample.seq
         return True
 
     def _fault(self, t: float, kind: str, detail: str) -> None:
@@ -278,6 +313,7 @@ class ControlLoop:
             except queue.Empty:
                 break
             self.sm.handle(event, t, reason)
+            self._tick_inputs["events"] += ((event.value, reason),)
         cfg = self.config
         if cfg.duration_s is not None and t >= cfg.duration_s and not self.sm.stopping:
             self.sm.handle(Event.EXIT, t, f"duration {cfg.duration_s:g} s reached")
@@ -337,19 +373,22 @@ class ControlLoop:
         if not all_finite(action) or np.max(np.abs(action)) > self.config.safety.max_abs_action:
             return None
         self._last_action[:] = action
+        self._tick_inputs["obs"], self._tick_inputs["action"] = obs.copy(), action.copy()
         target = spec.default_q_motor.copy()
         target[spec.joint_index] += blend * spec.action_scale * action
         return target
 
     def _control_tick(self, t: float, fresh: bool) -> None:
         """One 50 Hz step: inputs, faults, state machine, targets, safety. Sets the command."""
-        fresh_imu = self._take_torso_imu()
+        self._tick_inputs = {"events": (), "faults_before": len(self.faults), "clamps": (0, 0, 0)}
+        fresh_imu = self._tick_inputs["imu_fresh"] = self._take_torso_imu()
         entered_with = len(self.sm.transitions)
         self._safety_checks(t, fresh, fresh_imu)
         self._events(t, fresh)
         self.sm.update(t)
         m, spec, cfg = self._measured, self.spec, self.config.safety
         wanted = self.commands.command(t, m.remote)
+        self._tick_inputs["wanted"] = np.array(wanted, dtype=np.float64)
         self._command = spec.commands.clamp(wanted) if all_finite(wanted) else np.zeros(3)
         if len(self.sm.transitions) != entered_with:
             self._on_enter(self.sm.state)
@@ -380,6 +419,7 @@ class ControlLoop:
             self.clamp_counts["joint_limit"] += report.joint_limit
             self.clamp_counts["effort"] += report.effort
             self.clamp_counts["step"] += report.step
+            self._tick_inputs["clamps"] = (report.joint_limit, report.effort, report.step)
         self._q_target, self._kp, self._kd = target, kp, kd
 
     def _encode(self) -> bytes:
@@ -437,12 +477,12 @@ class ControlLoop:
         if fresh:
             self.latency.add((time.monotonic_ns() - self._measured.t_recv_ns) / 1e9)
         self.ticks += 1
-        self._emit(t, t_start, t_end)
+        self._emit(t, t_start, t_end, fresh)
 
-    def _emit(self, t: float, t_start: float, t_end: float) -> None:
+    def _emit(self, t: float, t_start: float, t_end: float, fresh: bool = False) -> None:
         if not self.hooks or self._measured is None:
             return
-        m = self._measured
+        m, inputs = self._measured, self._tick_inputs
         gravity = projected_gravity(m.pelvis_quat)
         record = TickRecord(
             t=t,
@@ -458,6 +498,20 @@ class ControlLoop:
             compute_us=(t_end - t_start) * 1e6,
             inference_us=self.inference.last * 1e6,
             faults=len(self.faults),
+            fresh=fresh,
+            state_seq=self._seen_state_seq,
+            measured_seq=m.seq,
+            imu_seq=self._seen_imu_seq,
+            torso_seq=self._torso_seq if self._torso is not None else 0,
+            imu_fresh=inputs.get("imu_fresh", False),
+            wanted=inputs.get("wanted"),
+            events=inputs.get("events", ()),
+            obs=inputs.get("obs"),
+            action=inputs.get("action"),
+            kp=np.array(self._kp, dtype=np.float64),
+            kd=np.array(self._kd, dtype=np.float64),
+            clamps=inputs.get("clamps", (0, 0, 0)),
+            new_faults=tuple(self.faults[inputs.get("faults_before", len(self.faults)):]),
         )
         for hook in self.hooks:
             hook(record)
@@ -573,6 +627,25 @@ class ControlLoop:
         """If the loop ended anywhere but EXIT (e.g. KeyboardInterrupt), leave the robot damped."""
         if self.sm.state is not State.EXIT:
             self._damp_now()
+
+    # ----------------------------------------------------------------------------- offline replay
+    def start(self) -> None:
+        """Take the first state as `run` does, without running: for a driver that calls `step`."""
+        self._wait_first_state()
+
+    def step(self, t: float) -> None:
+        """One control tick at loop time `t` on what the transport holds now (`g1replay`).
+
+        The same path as `run`'s ticks (state, safety, state machine, policy, clamps, encode,
+        publish, hooks); an exception is recorded and damped as there, and kept in `error`.
+        """
+        fresh = self._take_state()
+        self._guarded_tick(t, fresh, time.perf_counter())
+
+    @property
+    def error(self) -> BaseException | None:
+        """The first exception a tick raised (re-raised by `run` at its end)."""
+        return self._error
 
     # ---------------------------------------------------------------------------------- summary
     @property
