@@ -172,6 +172,9 @@ def read_recording(path: str | Path) -> Recording:
         except Exception as exc:  # decompression errors come in the compressors' own types
             raise RecordingError(f"'{path}' is corrupted near byte {f.tell()}: {type(exc).__name__}: {exc}") from exc
     topics = [c.topic for c in channels.values()]
+    if not complete and not all(name in metadata for name in (S.META_FORMAT, S.META_LOOP, S.META_POLICY)):
+        raise RecordingError(f"'{path}' is cut off after {path.stat().st_size} bytes, before its g1runtime metadata "
+                             "(the recorder was stopped as it started); nothing in it can be replayed")
     _check_format(path, metadata, topics)
     if not complete and not problem:
         problem = "the file has no footer"

@@ -1,0 +1,227 @@
+"""g1run --record and g1replay end to end: the real loop, real CycloneDDS on loopback, the MuJoCo mirror.
+
+Lockstep dry runs (deterministic, faster than real time). The recorded wire bytes are checked with
+the plain `mcap` reader and the cyclonedds IdlStructs (not the recorder's own reader), the
+replay is checked to be bit-exact and to notice a one-ulp change, a fault is replayed at its tick,
+and a recorder killed with SIGKILL leaves a file that reads and replays up to its last chunk.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+from transport_peer import fresh_domain
+
+from firmware_msgs import crc
+from firmware_msgs import unitree_hg as hg
+from firmware_msgs.g1_joints import JOINT_NAMES
+from g1runtime.policy import DEFAULT_POLICY
+from g1runtime.record import FORMAT_VERSION, RecordingError, read_recording, replay
+from g1runtime.record.schema import IDL_PATH
+
+PY = sys.executable
+
+
+def _g1run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run([PY, "-m", "g1runtime.cli.run", "--headless", "--lockstep", "--autostart", "--ramp-s", "1",
+                           "--domain", str(fresh_domain()), *args], capture_output=True, text=True, timeout=timeout)
+
+
+def _g1replay(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([PY, "-m", "g1runtime.cli.replay", *args], capture_output=True, text=True, timeout=120)
+
+
+@pytest.fixture(scope="module")
+def dry_run(tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("rec")
+    path, summary = out / "dry.mcap", out / "s.json"
+    result = _g1run("--duration", "5", "--record", str(path), "--summary", str(summary))
+    assert result.returncode == 0, result.stderr[-3000:]
+    return path, json.loads(summary.read_text())
+
+
+def test_dry_run_recording_holds_the_wire_bytes_foxglove_and_the_idl_types_decode(dry_run):
+    path, summary = dry_run
+    rec_stats = summary["record"]
+    assert rec_stats["dropped_total"] == 0 and rec_stats["error"] is None and rec_stats["ticks"] == summary["ticks"]
+    with open(path, "rb") as f:  # the plain mcap reader, through the index: the file was finished
+        reader = make_reader(f)
+        s = reader.get_summary()
+        channels = {c.topic: c for c in s.channels.values()}
+        for topic, type_name in (("rt/lowstate", "LowState_"), ("rt/lowcmd", "LowCmd_"),
+                                 ("rt/secondary_imu", "IMUState_"), ("rt/lf/bmsstate", "BmsState_")):
+            channel = channels[topic]
+            schema = s.schemas[channel.schema_id]
+            assert channel.message_encoding == "cdr" and schema.encoding == "omgidl"
+            assert schema.name == f"unitree_hg::msg::dds_::{type_name}" and schema.data == IDL_PATH.read_bytes()
+        for topic in ("g1/tick", "g1/observation", "g1/action", "g1/target", "g1/command", "g1/state_machine"):
+            assert channels[topic].message_encoding == "json"
+            assert s.schemas[channels[topic].schema_id].encoding == "jsonschema"
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        decoded = {"rt/lowcmd": [], "rt/lowstate": []}
+        for _, channel, message in reader.iter_messages(topics=list(decoded)):
+            cls = hg.LowCmd_ if channel.topic == "rt/lowcmd" else hg.LowState_
+            decoded[channel.topic].append(cls.deserialize(message.data))
+    assert meta["g1runtime.format"] == {"name": "g1runtime-record", "version": str(FORMAT_VERSION)}
+    assert meta["g1runtime.policy"]["sha256"] == hashlib.sha256(DEFAULT_POLICY.read_bytes()).hexdigest()
+    assert json.loads(meta["g1runtime.summary"]["dropped"])["rt/lowcmd"] == 0
+    assert len(decoded["rt/lowcmd"]) == summary["sends"]  # every command sent, none twice
+    assert len(decoded["rt/lowstate"]) >= summary["ticks"]
+    assert all(crc.verify(m) for m in decoded["rt/lowcmd"]) and all(crc.verify(m) for m in decoded["rt/lowstate"])
+    engaged = [m for m in decoded["rt/lowcmd"] if m.motor_cmd[0].kp > 0]
+    assert engaged and {m.mode_machine for m in decoded["rt/lowcmd"]} == {5}
+
+
+def test_dry_run_replays_bit_exact(dry_run, tmp_path):
+    path, summary = dry_run
+    report = tmp_path / "r.json"
+    result = _g1replay(str(path), "--report", str(report))
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "bit-exact" in result.stdout
+    r = json.loads(report.read_text())
+    assert r["bit_exact"] and r["ticks_replayed"] == summary["ticks"] == r["commands_compared"]
+    rec = read_recording(path)
+    assert [m["state"] for m in rec.channels["g1/state_machine"]].count("POLICY") > 50  # the policy really ran
+    assert len(rec.channels["g1/observation"]) == len(rec.channels["g1/action"]) > 50
+
+
+def test_a_one_ulp_difference_is_named_by_tick_and_joint(dry_run):
+    rec = read_recording(dry_run[0])
+    k = next(m["tick"] for m in rec.channels["g1/action"]) + 10  # a tick where the policy drives
+    target = next(m for m in rec.channels["g1/target"] if m["tick"] == k)
+    target["q_target"][4] = float(np.nextafter(target["q_target"][4], np.inf))
+    result = replay(rec)
+    assert not result.bit_exact and result.ticks_replayed == k + 1
+    m = result.mismatch
+    assert (m.tick, m.what, m.joint) == (k, "q_target", JOINT_NAMES[4])
+    assert f"tick {k}" in str(m) and JOINT_NAMES[4] in str(m)
+
+
+def test_replay_with_another_policy_reports_per_joint_differences(dry_run):
+    result = _g1replay(str(dry_run[0]), "--policy", str(DEFAULT_POLICY.parent / "seated.onnx"))
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "another policy" in result.stdout and "left_hip_pitch_joint" in result.stdout
+    assert "safety clamps would have changed targets in" in result.stdout
+
+
+def test_a_fault_is_recorded_and_replayed_at_the_same_tick(tmp_path):
+    path, summary_path, report = tmp_path / "f.mcap", tmp_path / "s.json", tmp_path / "r.json"
+    # The seated robot leans ~0.1° while the ramp moves it: a 0.05° limit trips mid-ramp.
+    result = _g1run("--duration", "4", "--max-tilt-deg", "0.05", "--record", str(path), "--summary", str(summary_path))
+    assert result.returncode == 1, result.stderr[-3000:]  # a fault
+    summary = json.loads(summary_path.read_text())
+    assert [f["kind"] for f in summary["faults"]] == ["tilt"]
+    rec = read_recording(path)
+    (fault,) = rec.channels["g1/faults"]
+    assert fault["kind"] == "tilt" and fault["t"] == summary["faults"][0]["t"] and fault["tick"] > 5
+    replayed = _g1replay(str(path), "--report", str(report))
+    assert replayed.returncode == 0, replayed.stderr[-3000:]
+    r = json.loads(report.read_text())
+    assert r["bit_exact"] and r["faults"] == [[fault["tick"], "tilt"]] == r["recorded_faults"]
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def test_kill_9_leaves_a_file_that_reads_and_replays_up_to_the_last_flushed_chunk(tmp_path):
+    path = tmp_path / "k.mcap"
+    proc = subprocess.Popen([PY, "-m", "g1runtime.cli.run", "--headless", "--lockstep", "--autostart", "--ramp-s", "1",
+                             "--domain", str(fresh_domain()), "--record", str(path)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    mirror: list[int] = []
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            if "-> POLICY" in line or not line:
+                break
+        time.sleep(1.0)  # a few flushes of policy ticks
+        mirror = _children(proc.pid)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for pid in mirror:  # the mirror runs in a session of its own: it outlives a SIGKILLed g1run
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    assert proc.returncode == -signal.SIGKILL
+    rec = read_recording(path)
+    assert not rec.complete and "without its index" in rec.problem
+    assert rec.summary is None and len(rec.ticks) > 60
+    result = _g1replay(str(path))
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "without its index" in result.stderr and "bit-exact" in result.stdout
+
+
+def _copy(src: Path, dst: Path, *, metadata=lambda name, data: data) -> None:
+    """Rewrite a recording record by record, passing its metadata through `metadata`."""
+    with open(src, "rb") as f, open(dst, "wb") as out:
+        reader = make_reader(f)
+        s = reader.get_summary()
+        w = Writer(out)
+        w.start()
+        schema_ids = {sid: w.register_schema(sc.name, sc.encoding, sc.data) for sid, sc in s.schemas.items()}
+        channel_ids = {cid: w.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id])
+                       for cid, c in s.channels.items()}
+        for m in reader.iter_metadata():
+            w.add_metadata(m.name, metadata(m.name, dict(m.metadata)))
+        for a in reader.iter_attachments():
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        for _, channel, message in reader.iter_messages():
+            w.add_message(channel_ids[channel.id], message.log_time, message.data, message.publish_time, message.sequence)
+        w.finish()
+
+
+def test_bad_input_gets_a_clear_error(dry_run, tmp_path):
+    path = dry_run[0]
+    data = path.read_bytes()
+    cases = {}
+    (tmp_path / "text.mcap").write_bytes(b"not a recording at all\n")
+    cases["text.mcap"] = "is not an MCAP file"
+    with open(tmp_path / "foreign.mcap", "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.register_channel("/camera/image", "json", w.register_schema("Image", "jsonschema", b"{}"))
+        w.finish()
+    cases["foreign.mcap"] = "not a g1runtime recording"
+    (tmp_path / "cut.mcap").write_bytes(data[:300])
+    cases["cut.mcap"] = "is cut off after 300 bytes"
+    with open(path, "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[1]
+    corrupt = bytearray(data)
+    middle = chunk.chunk_start_offset + chunk.chunk_length // 2  # inside the compressed records of a chunk
+    corrupt[middle:middle + 64] = bytes(64)
+    (tmp_path / "corrupt.mcap").write_bytes(bytes(corrupt))
+    cases["corrupt.mcap"] = "is corrupted"
+    _copy(path, tmp_path / "old.mcap",
+          metadata=lambda name, m: {**m, "version": "0"} if name == "g1runtime.format" else m)
+    cases["old.mcap"] = f"older recording format (version 0); this g1replay reads version {FORMAT_VERSION}"
+    for name, match in cases.items():
+        with pytest.raises(RecordingError, match=match.replace("(", r"\(").replace(")", r"\)")):
+            read_recording(tmp_path / name)
+    result = _g1replay(str(tmp_path / "old.mcap"))
+    assert result.returncode == 2 and "older recording format" in result.stderr
+    missing = _g1replay(str(tmp_path / "nope.mcap"))
+    assert missing.returncode == 2 and "does not exist" in missing.stderr
+    # A copy cut mid-file (not at a chunk boundary) still reads up to its last whole chunk.
+    (tmp_path / "half.mcap").write_bytes(data[: len(data) // 2])
+    half = read_recording(tmp_path / "half.mcap")
+    assert not half.complete and 0 < len(half.ticks) < dry_run[1]["ticks"]
