@@ -27,8 +27,12 @@ from firmware_msgs import crc
 from firmware_msgs import unitree_hg as hg
 from firmware_msgs.g1_joints import JOINT_NAMES
 from g1runtime.policy import DEFAULT_POLICY
-from g1runtime.record import FORMAT_VERSION, RecordingError, read_recording, replay
+from g1runtime.policy import load_policy
+from g1runtime.record import FORMAT_VERSION, Recorder, RecorderConfig, RecordingError, SessionInfo, read_recording, replay
 from g1runtime.record.schema import IDL_PATH
+from g1runtime.runtime.loop import LoopConfig
+from g1runtime.transport.base import Role, Topic
+from g1runtime.transport.inproc import InprocBus
 
 PY = sys.executable
 
@@ -123,6 +127,7 @@ def test_a_fault_is_recorded_and_replayed_at_the_same_tick(tmp_path):
     summary = json.loads(summary_path.read_text())
     assert [f["kind"] for f in summary["faults"]] == ["tilt"]
     rec = read_recording(path)
+    assert rec.complete  # finished on the fault's exit path
     (fault,) = rec.channels["g1/faults"]
     assert fault["kind"] == "tilt" and fault["t"] == summary["faults"][0]["t"] and fault["tick"] > 5
     replayed = _g1replay(str(path), "--report", str(report))
@@ -138,7 +143,9 @@ def _children(pid: int) -> list[int]:
         return []
 
 
-def test_kill_9_leaves_a_file_that_reads_and_replays_up_to_the_last_flushed_chunk(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["kill-9", "sigterm"])
+def test_a_killed_or_stopped_recorder_leaves_a_file_that_replays(tmp_path, sig):
+    """SIGKILL: readable up to the last flushed chunk. SIGTERM: damped, stopped, the file finished."""
     path = tmp_path / "k.mcap"
     proc = subprocess.Popen([PY, "-m", "g1runtime.cli.run", "--headless", "--lockstep", "--autostart", "--ramp-s", "1",
                              "--domain", str(fresh_domain()), "--record", str(path)],
@@ -152,8 +159,8 @@ def test_kill_9_leaves_a_file_that_reads_and_replays_up_to_the_last_flushed_chun
                 break
         time.sleep(1.0)  # a few flushes of policy ticks
         mirror = _children(proc.pid)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
+        proc.send_signal(sig)
+        proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -162,13 +169,19 @@ def test_kill_9_leaves_a_file_that_reads_and_replays_up_to_the_last_flushed_chun
                 os.kill(pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
-    assert proc.returncode == -signal.SIGKILL
     rec = read_recording(path)
-    assert not rec.complete and "without its index" in rec.problem
-    assert rec.summary is None and len(rec.ticks) > 60
     result = _g1replay(str(path))
     assert result.returncode == 0, result.stderr[-3000:]
-    assert "without its index" in result.stderr and "bit-exact" in result.stdout
+    assert "bit-exact" in result.stdout and len(rec.ticks) > 60
+    if sig == signal.SIGKILL:
+        assert proc.returncode == -signal.SIGKILL
+        assert not rec.complete and "without its index" in rec.problem and "without its index" in result.stderr
+        assert rec.summary is None
+    else:
+        assert proc.returncode == 0
+        assert rec.complete and rec.summary["ticks"] == len(rec.ticks)
+        events = [e for tick in rec.ticks for e in tick["events"]]
+        assert events == [["estop", "SIGTERM"], ["exit", "SIGTERM"]]  # replayed at their ticks: bit-exact
 
 
 def _copy(src: Path, dst: Path, *, metadata=lambda name, data: data) -> None:
@@ -225,3 +238,24 @@ def test_bad_input_gets_a_clear_error(dry_run, tmp_path):
     (tmp_path / "half.mcap").write_bytes(data[: len(data) // 2])
     half = read_recording(tmp_path / "half.mcap")
     assert not half.complete and 0 < len(half.ticks) < dry_run[1]["ticks"]
+
+
+def test_a_full_recorder_queue_drops_and_counts_and_the_producer_never_waits(tmp_path):
+    path = tmp_path / "q.mcap"
+    config = RecorderConfig(queue_size=16, flush_interval_s=10.0, poll_interval_s=10.0)  # a writer that never wakes
+    session = SessionInfo(backend="inproc", policy_path=DEFAULT_POLICY, spec_path=None, policy=load_policy(DEFAULT_POLICY),
+                          loop=LoopConfig())
+    bus = InprocBus()
+    robot = bus.endpoint(Role.ROBOT)
+    recorder = Recorder(path, session=session, config=config)
+    controller = recorder.wrap(bus.endpoint(Role.CONTROLLER))
+    state = hg.LowState_(crc=crc.compute(hg.LowState_())).serialize()
+    for _ in range(100):
+        robot.publish(Topic.LOWSTATE, state)
+    recorder.close()
+    stats = recorder.stats()
+    assert stats["dropped"]["rt/lowstate"] == 84 and stats["dropped_total"] == 84
+    rec = read_recording(path)
+    assert rec.complete and rec.summary["dropped"]["rt/lowstate"] == 84
+    assert [m.sequence for m in rec.raw[Topic.LOWSTATE]] == list(range(1, 17))
+    assert controller.latest(Topic.LOWSTATE).seq == 100  # the loop's view is untouched by the drops

@@ -42,6 +42,7 @@ class ReplayTransport:
     """A controller-side transport whose latest samples are set by the replay, one tick at a time."""
 
     role = Role.CONTROLLER
+    supports_rpc = False
 
     def __init__(self):
         self._latest: dict[Topic, Sample] = {}
@@ -287,15 +288,16 @@ class _Replayer:
         if k in self.targets:
             for name, rec_values, ours in zip(("q_target", "kp", "kd"), targets_of(self.targets[k]),
                                               (r.q_target, r.kp, r.kd)):
-                j = _first_joint(rec_values, np.asarray(ours, dtype=np.float64))
+                values = np.asarray(ours, dtype=np.float64)
+                j = _first_joint(rec_values, values)
                 if j is not None:
-                    self._mismatch(k, tick, name, JOINT_NAMES[j], float(rec_values[j]), float(ours[j]))
+                    self._mismatch(k, tick, name, JOINT_NAMES[j], float(rec_values[j]), float(values[j]))
                     return False
-        data = self.commands.get(tick["cmd_seq"])
-        if data is not None:
+        data, sent = self.commands.get(tick["cmd_seq"]), self.transport.sent
+        if data is not None and sent is not None:
             self.result.commands_compared += 1
-            if data != self.transport.sent:
-                what, joint, a, b = _lowcmd_difference(data, self.transport.sent)
+            if data != sent:
+                what, joint, a, b = _lowcmd_difference(data, sent)
                 self._mismatch(k, tick, what, joint, a, b)
                 return False
         return True

@@ -53,12 +53,16 @@ class RecorderConfig:
     """A chunk is also finished when it grows past this."""
     compression: str = "zstd"
     """"zstd", "lz4" or "none" (Foxglove reads all three)."""
+    poll_interval_s: float = 0.02
+    """The writer takes what waits this often (`close()` wakes it at once)."""
 
     def __post_init__(self):
         if self.queue_size < 16:
             raise ValueError(f"RecorderConfig.queue_size={self.queue_size}; expected >= 16")
         if not 0.01 <= self.flush_interval_s <= 10.0:
             raise ValueError(f"RecorderConfig.flush_interval_s={self.flush_interval_s}; expected [0.01, 10] s")
+        if not 0.001 <= self.poll_interval_s <= self.flush_interval_s:
+            raise ValueError(f"RecorderConfig.poll_interval_s={self.poll_interval_s}; expected [1 ms, flush_interval_s]")
         if self.compression not in _COMPRESSION:
             raise ValueError(f"RecorderConfig.compression={self.compression!r}; expected one of {sorted(_COMPRESSION)}")
 
@@ -99,6 +103,7 @@ class RecordingTransport:
     def __init__(self, inner: Transport, recorder: Recorder):
         self._inner, self._recorder = inner, recorder
         self.role = inner.role
+        self.supports_rpc = inner.supports_rpc
         self._records = frozenset(PUBLISHES[inner.role]) & set(S.RAW_TOPICS)
         for topic in SUBSCRIBES[inner.role]:
             if topic in S.RAW_TOPICS:
@@ -228,7 +233,7 @@ class Recorder:
     # ---------------------------------------------------------------------------- the writer
     def _run(self) -> None:
         next_flush = time.monotonic() + self.config.flush_interval_s
-        while not self._stop.wait(0.02):
+        while not self._stop.wait(self.config.poll_interval_s):
             try:
                 self._drain()
                 if time.monotonic() >= next_flush:
