@@ -89,10 +89,11 @@ def test_dry_run_recording_holds_the_wire_bytes_foxglove_and_the_idl_types_decod
 
 def test_dry_run_replays_bit_exact(dry_run, tmp_path):
     path, summary = dry_run
-    report = tmp_path / "r.json"
-    result = _g1replay(str(path), "--report", str(report))
+    report, rrd = tmp_path / "r.json", tmp_path / "replay.rrd"
+    result = _g1replay(str(path), "--report", str(report), "--rerun", f"save:{rrd}")
     assert result.returncode == 0, result.stderr[-3000:]
     assert "bit-exact" in result.stdout
+    assert f"rerun: {summary['ticks']} ticks written" in result.stdout and rrd.stat().st_size > 10_000
     r = json.loads(report.read_text())
     assert r["bit_exact"] and r["ticks_replayed"] == summary["ticks"] == r["commands_compared"]
     rec = read_recording(path)

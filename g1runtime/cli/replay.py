@@ -115,6 +115,9 @@ def main_with(config: ReplayConfig) -> int:
     finally:
         if telemetry is not None:
             telemetry.close()
+    if telemetry is not None:
+        stats = telemetry.stats()
+        print(f"rerun: {stats['logged_ticks']} ticks written ({config.rerun}), {stats['dropped']['ticks']} dropped")
     if config.report_path is not None:
         config.report_path.write_text(json.dumps(_as_dict(result), indent=2, default=str))
     if result.mode == "other":
