@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
+from onnx_factory import linear_actor, mjlab_metadata
 from transport_peer import fresh_domain
 
 from firmware_msgs import crc
@@ -260,3 +261,16 @@ def test_a_full_recorder_queue_drops_and_counts_and_the_producer_never_waits(tmp
     assert rec.complete and rec.summary["dropped"]["rt/lowstate"] == 84
     assert [m.sequence for m in rec.raw[Topic.LOWSTATE]] == list(range(1, 17))
     assert controller.latest(Topic.LOWSTATE).seq == 100  # the loop's view is untouched by the drops
+
+
+def test_another_policy_shows_where_the_safety_layer_would_have_intervened(dry_run, tmp_path):
+    # A policy that always asks for +20 actions (≈ 5-10 rad from the default): safety must cut every one.
+    wild = linear_actor(tmp_path / "wild.onnx", bias=np.full(29, 20.0), metadata=mjlab_metadata())
+    result = replay(read_recording(dry_run[0]), policy_path=wild)
+    assert result.mode == "other" and result.ticks_replayed == result.ticks_recorded
+    policy_ticks = len(read_recording(dry_run[0]).channels["g1/action"])
+    # All but the first ticks of the blend-in (which starts at zero) are cut at the joint limits.
+    assert sum(c[0] > 0 for _, _, c in result.interventions) > 0.9 * policy_ticks
+    knee = result.joint_stats["left_knee_joint"]
+    assert knee["safety_ticks"] > 0.9 * policy_ticks and knee["safety_max_rad"] > 1.0 and knee["max_abs_rad"] > 0.1
+    assert result.faults == []

@@ -76,9 +76,11 @@ def _as_dict(result: ReplayResult) -> dict:
 
 def _print_other(result: ReplayResult) -> None:
     print(f"another policy over {result.ticks_replayed} recorded ticks (open loop: the states are the recorded ones)")
-    print("joint                          max |Δq_target| rad   rms rad   at tick")
+    print("                               vs the recorded targets        safety changed its targets")
+    print("joint                          max |Δ| rad  rms rad  at tick   in ticks  by at most rad")
     for name, s in sorted(result.joint_stats.items(), key=lambda kv: -kv[1]["max_abs_rad"]):
-        print(f"  {name:<28} {s['max_abs_rad']:>12.4f}      {s['rms_rad']:>8.4f}   {s['tick_of_max']:>6}")
+        print(f"  {name:<28} {s['max_abs_rad']:>10.4f} {s['rms_rad']:>8.4f} {s['tick_of_max']:>8}"
+              f"   {s['safety_ticks']:>8}  {s['safety_max_rad']:>13.4f}")
     print(f"safety clamps would have changed targets in {len(result.interventions)} ticks", end="")
     if result.interventions:
         k, t, (lim, eff, step) = result.interventions[0]

@@ -92,6 +92,12 @@ class PolicySpec:
         """(n,) default pose in policy order."""
         return self.default_q_motor[self.joint_index]
 
+    def motor_targets(self, action: np.ndarray, blend: float = 1.0) -> np.ndarray:
+        """(29,) targets, rad, motor order, before safety: the default plus blend × scale × (n,) action."""
+        target = self.default_q_motor.copy()
+        target[self.joint_index] += blend * self.action_scale * action
+        return target
+
     @property
     def needs_torso_imu(self) -> bool:
         names = {canonical_term(t.name) for t in self.terms}

@@ -31,7 +31,7 @@ from firmware_msgs.g1_joints import JOINT_NAMES, NUM_JOINTS
 from g1runtime.policy import LoadedPolicy, load_policy
 from g1runtime.record import schema as S
 from g1runtime.record.reader import Recording, RecordingError, targets_of
-from g1runtime.runtime.loop import ControlLoop, LoopConfig, TickRecord
+from g1runtime.runtime.loop import ControlLoop, LoopConfig, LoopError, TickRecord
 from g1runtime.runtime.state_machine import Event
 from g1runtime.transport.base import Role, Sample, Topic
 
@@ -159,7 +159,8 @@ class ReplayResult:
     interventions: list[tuple[int, float, tuple[int, int, int]]] = field(default_factory=list)
     """(tick, t, (joint_limit, effort, step)) where the replay's safety clamps changed targets."""
     joint_stats: dict[str, dict] = field(default_factory=dict)
-    """"other": per joint, max and RMS |replayed - recorded target| (rad) and the tick of the max."""
+    """"other": per joint, max and RMS |replayed - recorded target| (rad) and the tick of the max; and in
+    how many policy ticks safety changed what the policy asked for, by at most how much (rad)."""
     first_state_difference: tuple[int, str, str] | None = None
     """"other": (tick, recorded, replayed) where the state machines first disagree."""
 
@@ -210,6 +211,8 @@ class _Replayer:
         self._sq = np.zeros(NUM_JOINTS)
         self._max = np.zeros(NUM_JOINTS)
         self._max_tick = np.zeros(NUM_JOINTS, dtype=int)
+        self._clamped_ticks = np.zeros(NUM_JOINTS, dtype=int)
+        self._clamped_max = np.zeros(NUM_JOINTS)
 
     def _take(self, record: TickRecord) -> None:
         self.last = record
@@ -234,7 +237,10 @@ class _Replayer:
                 continue
             data = self._sample(table, topic, used, 0)
             self.transport.serve(topic, consumed - 1 if fresh else used, data)
-        self.loop.start()
+        try:
+            self.loop.start()
+        except LoopError as exc:
+            raise RecordingError(f"'{self.rec.path}': the loop would not start on the recorded first state: {exc}") from exc
 
     def run(self) -> ReplayResult:
         self._prime()
@@ -311,6 +317,11 @@ class _Replayer:
             worse = diff > self._max
             self._max = np.where(worse, diff, self._max)
             self._max_tick = np.where(worse, k, self._max_tick)
+        if r.action is not None:  # what the policy asked for vs what safety let through
+            asked = self.loop.spec.motor_targets(r.action, self.loop.sm.progress(r.t))
+            changed = np.abs(asked - np.asarray(r.q_target, dtype=np.float64))
+            self._clamped_ticks += changed > 0
+            self._clamped_max = np.maximum(self._clamped_max, changed)
         recorded_state = self.machine.get(k, {}).get("state")
         if self.result.first_state_difference is None and recorded_state not in (None, r.state):
             self.result.first_state_difference = (k, recorded_state, r.state)
@@ -319,7 +330,8 @@ class _Replayer:
         n = max(self.result.ticks_replayed, 1)
         self.result.joint_stats = {
             JOINT_NAMES[j]: {"max_abs_rad": float(self._max[j]), "rms_rad": float(np.sqrt(self._sq[j] / n)),
-                             "tick_of_max": int(self._max_tick[j])}
+                             "tick_of_max": int(self._max_tick[j]), "safety_ticks": int(self._clamped_ticks[j]),
+                             "safety_max_rad": float(self._clamped_max[j])}
             for j in range(NUM_JOINTS)
         }
 

@@ -74,10 +74,13 @@ class SessionInfo:
     backend: str
     """"real" or "mujoco" (for the reader's information)."""
     policy_path: Path
+    """The ONNX file that was loaded (attached to the recording)."""
     spec_path: Path | None
     """The spec given on the command line (None: beside the ONNX or embedded in it)."""
     policy: LoadedPolicy
+    """The loaded policy (its contract goes into the metadata)."""
     loop: LoopConfig
+    """The loop's config, all of it: replay rebuilds the loop from it."""
 
 
 def _sha256(path: Path) -> str:

@@ -374,9 +374,7 @@ class ControlLoop:
             return None
         self._last_action[:] = action
         self._tick_inputs["obs"], self._tick_inputs["action"] = obs.copy(), action.copy()
-        target = spec.default_q_motor.copy()
-        target[spec.joint_index] += blend * spec.action_scale * action
-        return target
+        return spec.motor_targets(action, blend)
 
     def _control_tick(self, t: float, fresh: bool) -> None:
         """One 50 Hz step: inputs, faults, state machine, targets, safety. Sets the command."""
