@@ -283,6 +283,10 @@ class _Replayer:
 
     def _check(self, k: int, tick: dict, r: TickRecord) -> bool:
         """Compare one tick; False (and `mismatch` set) at the first difference."""
+        if r.fresh != tick["fresh"] or r.imu_fresh != tick["imu_fresh"]:
+            self._mismatch(k, tick, "fresh state/IMU", recorded=(tick["fresh"], tick["imu_fresh"]),
+                           replayed=(r.fresh, r.imu_fresh))
+            return False
         recorded_state = self.machine.get(k, {}).get("state")
         if recorded_state is not None and recorded_state != r.state:
             self._mismatch(k, tick, "state-machine state", recorded=recorded_state, replayed=r.state)

@@ -250,7 +250,11 @@ class Recorder:
 
     def _drain(self) -> None:
         queue = self._queue
+        n = 0
         while queue:
+            n += 1
+            if n % 8 == 0:
+                time.sleep(0)  # hand the GIL over now and then: the control thread never waits a switch interval
             item = queue.popleft()
             if item[0] == _TICK:
                 self._write_tick(*item[1:])
