@@ -131,15 +131,17 @@ def test_off_starts_nothing():
 @pytest.mark.parametrize("spec, expected", [
     ("live", ("live", None, None)), ("live:web", ("live", None, True)), ("off", ("off", None, None)),
     ("save:runs/a.rrd", ("save", Path("runs/a.rrd"), None)),
+    ("live+save:runs/a.rrd", ("live+save", Path("runs/a.rrd"), None)),
 ])
 def test_specs_parse(spec, expected):
     p = parse_spec(spec)
     assert (p.mode, p.path, p.web) == expected
 
 
-@pytest.mark.parametrize("spec", ["", "on", "save:", "save:x.txt", "live:tv", "off:now"])
+@pytest.mark.parametrize("spec", ["", "on", "save:", "save:x.txt", "live:tv", "off:now", "live+save:", "live+save:a.txt"])
 def test_bad_specs_say_what_is_expected(spec):
-    with pytest.raises(ValueError, match=r"expected live, live:web, live:native, save:PATH\.rrd or off|must end in \.rrd"):
+    with pytest.raises(ValueError, match=r"expected live, live:web, live:native, save:PATH\.rrd, live\+save:PATH\.rrd "
+                                         r"or off|must end in \.rrd"):
         parse_spec(spec)
 
 
@@ -181,19 +183,40 @@ def test_save_writes_an_rrd_with_batched_joint_entities_that_rerun_reads_back(tm
 
     store = RrdReader(path).stream().collect()
     entities = set(store.schema().entity_paths())
-    assert {"/joints/q", "/joints/q_target", "/joints/dq", "/joints/tau_est", "/base/velocity/command",
-            "/base/velocity/measured", "/battery/power_w", "/state/code", "/state/log", "/loop/timing_us",
-            "/world/capsules", "/world/boxes", "/world/spheres"} <= entities
-    assert not any(e.startswith("/joints/q/") for e in entities)  # one entity, not 29
-    rows, times = [], []
-    for chunk in RrdReader(path).stream().to_chunks():
-        if str(chunk.entity_path) == "/joints/q" and not chunk.is_static:
-            batch = chunk.to_record_batch()
-            rows += batch.column(batch.schema.get_field_index("Scalars:scalars")).to_pylist()
-            times += [d.total_seconds() for d in batch.column(batch.schema.get_field_index("loop_time")).to_pylist()]
-    assert len(rows) == n and all(len(r) == len(JOINT_NAMES) for r in rows)
-    np.testing.assert_allclose(rows[-1], record(0.0).q)
+    assert {"/joints/legs/q", "/joints/waist/q", "/joints/arms/q", "/joints/legs/tau_est", "/joints/q_target",
+            "/joints/dq", "/base/velocity/vx/command", "/base/velocity/vx/measured", "/base/velocity/wz/measured",
+            "/battery/power_w", "/battery/soc_pct", "/state/machine", "/state/faults", "/state/log", "/loop/timing_us",
+            "/world/capsules", "/world/boxes", "/world/spheres", "/world/chair", "/world/floor"} <= entities
+    assert not any(e.startswith("/joints/legs/q/") for e in entities)  # one entity per group, not per joint
+    rows, times = _column(path, "/joints/legs/q", "Scalars:scalars")
+    assert len(rows) == n and all(len(r) == 12 for r in rows)
+    np.testing.assert_allclose(rows[-1], record(0.0).q[:12])
     np.testing.assert_allclose(sorted(times), 0.02 * np.arange(n), atol=1e-6)
+    arms, _ = _column(path, "/joints/arms/q", "Scalars:scalars")
+    np.testing.assert_allclose(arms[0], record(0.0).q[15:])
+    states, t_states = _column(path, "/state/machine", "StateChange:state")
+    assert states == ["HOLD", "POLICY"] and t_states == pytest.approx([0.0, 0.6])
+    faults, t_faults = _column(path, "/state/faults", "StateChange:state")
+    assert faults == ["no faults", "1 fault"] and t_faults == pytest.approx([0.0, 1.0])
+    measured, _ = _column(path, "/base/velocity/vx/measured", "Scalars:scalars")
+    assert len(measured) == n and measured[0] == pytest.approx([0.25])
+
+
+def _column(path, entity: str, component: str) -> tuple[list, list[float]]:
+    """(values, loop times in s) of one component of one entity, over all its temporal chunks."""
+    from rerun.chunk import RrdReader
+
+    values, times = [], []
+    for chunk in RrdReader(path).stream().to_chunks():
+        if str(chunk.entity_path) == entity and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            if component not in batch.schema.names:
+                continue
+            col = batch.column(batch.schema.get_field_index(component)).to_pylist()
+            values += [v[0] if isinstance(v, list) and len(v) == 1 and isinstance(v[0], str) else v for v in col]
+            loop = batch.column(batch.schema.get_field_index("loop_time")).to_numpy(zero_copy_only=False)
+            times += list(loop.astype("timedelta64[ns]").astype(np.int64) / 1e9)
+    return values, times
 
 
 def test_live_without_a_display_serves_a_loopback_web_viewer_with_analytics_off():

@@ -8,17 +8,18 @@ holds, and a worker preempted while holding it would stall the tick until it run
 `queue_size` items are waiting the new item is dropped and counted per producer (each counter
 has exactly one writing thread, so no increment is lost).
 
-One worker thread wakes every `batch_interval_s` (0.1 s), takes everything waiting, decodes the BMS and
-truth bytes, poses the 3D scene at `scene_rate_hz` (loop time) and hands one `Batch` to the sink.
-Batching turns ~11 Rerun calls per tick into ~11 calls per batch (`rr.send_columns`), so the
-worker's cost hardly grows with the tick rate. An exception in the sink is logged (rate-limited)
-and counted; it never reaches the loop.
+One worker thread wakes every `batch_interval_s` (0.1 s), takes everything waiting, decodes the
+BMS and truth bytes, poses the 3D scene at `scene_rate_hz` (loop time) and hands one `Batch` to
+the sink. Batching turns ~30 Rerun calls per tick into at most ~30 `send_columns` calls per batch
+(a file holds them longer, see columns.py), so the worker's cost hardly grows with the tick rate.
+An exception in the sink is logged (rate-limited) and counted; it never reaches the loop.
 
 Time. Ticks carry the loop's time `t` (real time since start, or simulated time in lockstep)
 and are stamped with the monotonic clock when submitted; BMS and truth carry their receive time.
 Everything is logged on `wall_time` (monotonic → UTC, one offset taken at start), and on
 `loop_time` too: ticks exactly, BMS and truth by the offset between the latest tick's stamp and
-its loop time (exact in real time; in lockstep within one tick).
+its loop time (exact in real time; in lockstep within one tick); those that arrive before the
+first tick wait for it and get negative loop times.
 """
 
 from __future__ import annotations
@@ -139,11 +140,11 @@ class Telemetry:
     """
 
     def __init__(self, sink: TelemetrySink | None, *, config: TelemetryConfig = TelemetryConfig(),
-                 scene: SceneGeometry | None = None, viewer=None, description: str = ""):
+                 scene: SceneGeometry | None = None, live=None, description: str = ""):
         self.config = config
         self.description = description or ("off" if sink is None else type(sink).__name__)
-        self.viewer = viewer
-        """The viewer process this telemetry started (live mode), or None."""
+        self._live = live
+        """What holds the viewer this telemetry started (live.LiveOutput: `.viewer`), or None."""
         self._sink = sink
         self._scene = scene
         self._items: collections.deque = collections.deque()
@@ -163,6 +164,7 @@ class Telemetry:
         # Worker state.
         self._wall_offset_ns = time.time_ns() - time.monotonic_ns()
         self._loop_offset_ns: int | None = None
+        self._early: list = []
         self._last_tick: TickRecord | None = None
         self._last_tick_wall_ns = 0
         self._last_truth: TruthPoint | None = None
@@ -211,6 +213,11 @@ class Telemetry:
         return self._sink is not None
 
     @property
+    def viewer(self):
+        """The viewer process in use (live mode; a fallback may have replaced the first), or None."""
+        return None if self._live is None else self._live.viewer
+
+    @property
     def viewer_url(self) -> str | None:
         """Where to look (web viewer URL, or the native viewer's gRPC URL); None if no viewer."""
         return None if self.viewer is None else self.viewer.url
@@ -225,6 +232,7 @@ class Telemetry:
             "max_backlog": self.max_backlog,
             "sink_errors": self.errors,
             "malformed": self.malformed,
+            "viewer_replacements": getattr(self._live, "replacements", 0),
         }
 
     # ------------------------------------------------------------------------------ the worker
@@ -233,11 +241,11 @@ class Telemetry:
         while True:
             stopping = self._stop.is_set()
             items = self._take()
-            if items:
+            if items or (stopping and self._early):
                 self._handle(items)
             if stopping and not self._items:
                 return
-            if not self._items:
+            if not stopping:  # one batch per interval, also when items keep coming (few, long sends)
                 self._stop.wait(interval)
 
     def _take(self) -> list:
@@ -253,6 +261,16 @@ class Telemetry:
         return items
 
     def _handle(self, items: list) -> None:
+        if self._loop_offset_ns is None:
+            # BMS and truth before the loop's first tick wait for it, so they get a loop time too
+            # (negative: before the start) rather than a wall-time-only chunk of their own.
+            first = next((it for it in items if it[0] == _TICK), None)
+            if first is None and not self._stop.is_set() and len(self._early) + len(items) <= self._limit:
+                self._early.extend(items)
+                return
+            if first is not None:
+                self._loop_offset_ns = first[2] - int(round(first[1].t * 1e9))
+            items, self._early = self._early + items, []
         ticks: list[TickRecord] = []
         tick_wall: list[int] = []
         battery: list[BatteryPoint] = []

@@ -56,6 +56,10 @@ class ScenePose:
     """shape name → (k, 3, 3) geom orientations (columns: the geom's axes in world coordinates)."""
     quats_xyzw: dict[str, np.ndarray]
     """shape name → (k, 4) the same orientations as unit quaternions, x, y, z, w (Rerun's order)."""
+    chair_pos_m: np.ndarray | None = None
+    """(3,) the chair's origin, world frame (what the 3D view follows)."""
+    chair_quat_xyzw: np.ndarray | None = None
+    """(4,) the chair's orientation, x, y, z, w."""
 
 
 class SceneGeometry:
@@ -101,7 +105,9 @@ class SceneGeometry:
                 mujoco.mju_mat2Quat(self._quat, mats[k])
                 out[k] = self._quat[[1, 2, 3, 0]]
             quats[name] = out
-        return ScenePose(t_s=t_s, centers_m=centers, rotations=rotations, quats_xyzw=quats)
+        chair = normalized(chair_quat_wxyz)
+        return ScenePose(t_s=t_s, centers_m=centers, rotations=rotations, quats_xyzw=quats,
+                         chair_pos_m=np.asarray(chair_pos_m, dtype=np.float64).copy(), chair_quat_xyzw=chair[[1, 2, 3, 0]])
 
 
 def capsule_base(centers_m: np.ndarray, rotations: np.ndarray, half_length_m: np.ndarray) -> np.ndarray:
