@@ -84,13 +84,13 @@ def test_the_layout_travels_inside_the_file(tmp_path):
 
 
 def test_the_floor_grows_with_the_travelled_area(tmp_path):
-    from g1runtime.telemetry.rerun_sink import FLOOR_MARGIN_M, RerunSink
+    from g1runtime.telemetry.rerun_sink import FLOOR_MARGIN_M, FLOOR_TRIGGER_M, RerunSink
 
     sink = RerunSink.__new__(RerunSink)
     sink._floor = None
     first = sink._grow_floor(np.array([0.0, 0.0, 0.0]))
     assert first[0] <= -FLOOR_MARGIN_M and first[2] >= FLOOR_MARGIN_M
-    for x in np.linspace(0.0, first[2] - 1.01, 50):  # well inside: not re-logged
+    for x in np.linspace(0.0, first[2] - FLOOR_TRIGGER_M - 0.01, 50):  # well inside: not re-logged
         assert sink._grow_floor(np.array([x, 0.2, 0.0])) is None
     grown = sink._grow_floor(np.array([7.3, -0.4, 0.0]))
     assert grown[2] >= 7.3 + FLOOR_MARGIN_M and grown[0] == first[0]  # covers where it has been, too

@@ -33,7 +33,11 @@ class MirrorViewer:
         try:
             import mujoco.viewer
 
+            from g1runtime.sim.camera import track_chair
+
             handle = mujoco.viewer.launch_passive(model, data, key_callback=key_callback)
+            with handle.lock():
+                track_chair(handle.cam, model)  # the robot stays in view when the chair rolls away
         except Exception as exc:  # noqa: BLE001 - no GL, no window: the mirror still works headless
             logger.warning("viewer could not open (%s); running headless", exc)
             return None

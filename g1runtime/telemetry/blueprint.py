@@ -2,7 +2,7 @@
 
     ┌───────────────────────────────┬──────────────────────────────┐
     │ 3D: robot on the chair        │ vx: command vs measured      │
-    │ (follows world/chair, grid)   │ vy: command vs measured      │
+    │ (seen from the chair's frame) │ vy: command vs measured      │
     │                               │ wz: command vs measured      │
     │                               ├──────────────────────────────┤
     │                               │ tabs: joints q legs / waist /│
@@ -57,10 +57,13 @@ def build_blueprint(*, sim_scene: bool, window_s: float = 20.0) -> rrb.Blueprint
               rrb.TimePanel(state="collapsed", timeline=LOOP_TIME))
     if not sim_scene:
         return rrb.Blueprint(rrb.Vertical(right, status, row_shares=[5, 1]), *panels)
+    # The view's space is the chair's own frame: the eye stays behind and beside the chair however
+    # far it rolls or turns (a camera fixed in the world loses the robot after a few metres: an
+    # eye that only *tracks* world/chair keeps its place and lets the robot shrink in the distance).
     scene = rrb.Spatial3DView(
-        name="robot on the chair", origin="world", contents=["world/**"],
+        name="robot on the chair", origin=TRACKED_ENTITY, contents=["world/**"],
         eye_controls=rrb.EyeControls3D(kind="Orbital", tracking_entity=TRACKED_ENTITY,
-                                       position=[-2.2, -2.6, 1.6], look_target=[0.0, 0.0, 0.45]),
+                                       position=[-1.9, -2.1, 1.4], look_target=[0.1, 0.0, 0.5]),
         line_grid=rrb.LineGrid3D(visible=True, spacing=1.0),
     )
     left = rrb.Vertical(scene, status, row_shares=[4, 1])

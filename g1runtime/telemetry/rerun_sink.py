@@ -47,9 +47,9 @@ FULL_FIELDS = ("q_target", "dq")
 AXES = ("vx", "vy", "wz")
 FLOOR_STEP_M = 2.0
 """The floor grows in whole steps, so it is re-logged only every metre or two of travel."""
-FLOOR_MARGIN_M = 3.0
+FLOOR_MARGIN_M = 4.0
 """Floor laid beyond the chair whenever it is laid (an 8 × 8 m floor at the start)."""
-FLOOR_TRIGGER_M = 1.0
+FLOOR_TRIGGER_M = 2.0
 """The floor grows when the chair comes this close to its edge."""
 _SOLID = rr.components.FillMode.Solid
 _FLOOR_RGBA = np.array([[150, 150, 140, 255]], dtype=np.uint8)
