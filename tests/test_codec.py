@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import load_vector
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_msgs import codec, crc
 from firmware_msgs import unitree_hg as hg
 from firmware_msgs.codec import CODECS, LOWCMD, LOWSTATE, LowCmdEncoder, WireFormatError
+from tests.support.vectors import load_vector
 
 
 def test_lowcmd_ramp_from_arrays_matches_sdk_bytes():

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import load_vector
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_msgs import crc
 from firmware_msgs.unitree_hg import LowCmd_, LowState_
+from tests.support.vectors import load_vector
 
 
 def _v2() -> LowCmd_:

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from fake_robot import FakeRobot
-from onnx_factory import linear_actor, mjlab_metadata
 
 from firmware_msgs import g1_joints as gj
 from firmware_msgs.remote import Key
@@ -15,6 +13,8 @@ from g1runtime.policy import DEFAULT_POLICY, POLICIES_DIR, load_policy
 from g1runtime.runtime.state_machine import Event, StateMachineConfig
 from g1runtime.transport.base import Role
 from g1runtime.transport.inproc import InprocBus
+from tests.support.fake_robot import FakeRobot
+from tests.support.onnx_factory import linear_actor, mjlab_metadata
 
 SPEC = POLICIES_DIR / "stay_seated_g1.toml"
 PERIOD = 0.02

@@ -18,17 +18,12 @@ from firmware_msgs.remote import Key
 from firmware_msgs.bms import bms_fields_from, power_from_bms
 from g1runtime.sim.battery import Battery
 from g1runtime.sim.mirror import Mirror, MirrorConfig
-from g1runtime.sim.model import SEATED, build_model
+from g1runtime.sim.model import SEATED
 from g1runtime.sim.physics import SeatedG1Sim
 from g1runtime.sim.virtual_remote import parse_remote_script
 from g1runtime.transport import InprocBus, Role, Topic
 
 ZEROS = np.zeros(29)
-
-
-@pytest.fixture(scope="module")
-def model():
-    return build_model()
 
 
 def hold_cmd(q=None, *, mode_machine=5, kp=KP_MJLAB, mode_pr=0) -> bytes:

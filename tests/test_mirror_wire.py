@@ -32,7 +32,7 @@ from g1runtime.sim.model import SEATED
 from g1runtime.transport import Role, Topic
 from g1runtime.transport.dds import open_dds
 from g1runtime.transport.motion_switcher import MotionSwitcherClient
-from transport_peer import SDK_STYLE_XML, fresh_domain
+from tests.support.loopback import SDK_STYLE_XML
 
 ROOT = Path(__file__).resolve().parent.parent
 ZEROS = np.zeros(29)
@@ -98,11 +98,6 @@ class SimProcess:
     def __exit__(self, *exc) -> None:
         if self.proc.poll() is None:
             self.stop()
-
-
-@pytest.fixture
-def domain() -> int:
-    return fresh_domain()
 
 
 def _take_all(reader: DataReader, cls: type) -> list:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from onnx_factory import TERMS_96, linear_actor, mjlab_metadata
 
 from firmware_msgs import g1_joints as gj
 from g1runtime.runtime.observations import ImuSource
 from g1runtime.policy import DEFAULT_POLICY, POLICIES_DIR, PolicyError, load_policy
 from g1runtime.policy.metadata import parse
+from tests.support.onnx_factory import TERMS_96, linear_actor, mjlab_metadata
 
 SPEC = POLICIES_DIR / "stay_seated_g1.toml"
 
@@ -233,3 +233,14 @@ def test_our_exports_state_their_imu_sources():
     assert written["angular_velocity_source"] == spec.ang_vel_source.value
     assert written["gravity_source"] == spec.gravity_source.value
     assert "joint_names" in props
+
+
+def test_shipped_policies_are_found_in_the_checkout_or_where_the_environment_says(monkeypatch, tmp_path):
+    from g1runtime.policy.shipped import POLICIES_ENV, policies_dir
+
+    assert (policies_dir() / "seated_hold.onnx").is_file()  # the checkout's top-level policies/
+    monkeypatch.setenv(POLICIES_ENV, str(tmp_path))
+    assert policies_dir() == tmp_path
+    with pytest.raises(PolicyError, match=rf"'{tmp_path}/seated.onnx' does not exist; shipped policies are read "
+                                          rf"from {tmp_path} .*set G1RUNTIME_POLICIES, or pass the policy file"):
+        load_policy(tmp_path / "seated.onnx")

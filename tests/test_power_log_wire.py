@@ -10,7 +10,6 @@ import threading
 from pathlib import Path
 
 import pytest
-from transport_peer import ROOT, fresh_domain, free_port
 
 from firmware_msgs.codec import BMSSTATE
 from g1runtime import power
@@ -18,6 +17,8 @@ from g1runtime.cli.power import LogConfig, run_log
 from firmware_msgs.bms import bms_fields_from
 from g1runtime.sim.battery import BatteryReading
 from g1runtime.transport import Role, Topic, open_transport
+from tests.support import ROOT
+from tests.support.loopback import free_port, fresh_domain
 
 HEADER = "t_s,voltage_v,current_a,power_w,soc_pct,pack_temp_c,label"
 

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import pytest
-from conftest import load_vector
 
 from firmware_msgs import codec, remote
 from firmware_msgs.remote import Key, KeyEdges, RemoteState
+from tests.support.vectors import load_vector
 
 
 def test_recorded_remote_vector():

@@ -15,8 +15,6 @@ import sys
 import time
 
 import pytest
-from onnx_factory import linear_actor, mjlab_metadata
-from transport_peer import fresh_domain
 
 from firmware_msgs.codec import decode_lowcmd
 from firmware_msgs.g1_joints import JOINT_NAMES
@@ -26,6 +24,8 @@ from g1runtime.runtime.loop import ControlLoop, LoopConfig
 from g1runtime.policy import DEFAULT_POLICY, load_policy
 from g1runtime.runtime.state_machine import StateMachineConfig
 from g1runtime.transport import Role, Topic, open_transport
+from tests.support.loopback import fresh_domain
+from tests.support.onnx_factory import linear_actor, mjlab_metadata
 
 PY = sys.executable
 

@@ -28,16 +28,6 @@ from g1runtime.sim.model import (
 )
 
 
-@pytest.fixture(scope="module")
-def model() -> mujoco.MjModel:
-    return build_model()
-
-
-@pytest.fixture(scope="module")
-def index(model) -> SceneIndex:
-    return SceneIndex.from_model(model)
-
-
 def _robot_bodies(model: mujoco.MjModel, index: SceneIndex) -> list[int]:
     return [b for b in range(model.nbody) if model.body_rootid[b] == index.pelvis_body]
 

@@ -13,7 +13,7 @@ import pytest
 from firmware_msgs.g1_joints import EFFORT_LIMIT_NM, KD_MJLAB, KP_MJLAB, NUM_JOINTS, J
 from g1runtime.sim.battery import Battery, BatteryConfig, electrical_power_w
 from g1runtime.sim.chair import ChairConfig, with_randomization
-from g1runtime.sim.model import CONTROL_DECIMATION, SEATED, STOOD_BESIDE, SceneConfig, SceneIndex, build_model
+from g1runtime.sim.model import CONTROL_DECIMATION, SEATED, STOOD_BESIDE, SceneConfig
 from g1runtime.sim.motors import (
     CommandLimits,
     MotorCommand,
@@ -28,16 +28,6 @@ from g1runtime.sim.physics import SeatedG1Sim, SimulationDivergedError
 POLICY_STEPS_PER_S = 50
 FAR_AWAY = dataclasses.replace(STOOD_BESIDE, name="far_away", pelvis_xy_m=(3.0, 3.0))
 """The robot out of the chair's way (motors off, it just lies there)."""
-
-
-@pytest.fixture(scope="module")
-def model() -> mujoco.MjModel:
-    return build_model()
-
-
-@pytest.fixture(scope="module")
-def index(model) -> SceneIndex:
-    return SceneIndex.from_model(model)
 
 
 @pytest.fixture

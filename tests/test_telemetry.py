@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fake_robot import FakeRobot
 
 from firmware_msgs.codec import BMSSTATE, TRUTH
 from firmware_msgs.g1_joints import JOINT_NAMES
@@ -22,6 +21,7 @@ from g1runtime.runtime.state_machine import StateMachineConfig
 from g1runtime.telemetry import Telemetry, TelemetryConfig, open_telemetry, parse_spec
 from g1runtime.transport.base import Role, Sample, Topic
 from g1runtime.transport.inproc import InprocBus
+from tests.support.fake_robot import FakeRobot
 
 
 def record(t: float, state: str = "HOLD", faults: int = 0) -> TickRecord:

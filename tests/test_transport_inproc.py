@@ -8,6 +8,7 @@ import threading
 import pytest
 
 from g1runtime.transport import (
+from tests.support.vectors import load_vector
     InprocBus,
     Role,
     Topic,
@@ -15,11 +16,10 @@ from g1runtime.transport import (
     TransportError,
     open_transport,
 )
-from transport_peer import vector
 
-LOWSTATE = vector("lowstate_pattern")
-LOWSTATE_REMOTE = vector("lowstate_remote")
-LOWCMD = vector("lowcmd_ramp")
+LOWSTATE = load_vector("lowstate_pattern")
+LOWSTATE_REMOTE = load_vector("lowstate_remote")
+LOWCMD = load_vector("lowcmd_ramp")
 
 
 @pytest.fixture
@@ -102,22 +102,12 @@ def test_close_wakes_waiters_and_is_idempotent(bus):
         ctrl.publish(Topic.LOWCMD, LOWCMD)
 
 
-def test_role_topic_and_size_errors_say_what_is_allowed(bus):
-    ctrl = bus.endpoint(Role.CONTROLLER)
+def test_a_monitor_publishes_nothing(bus):
+    # (the controller's role, topic and size errors: tests/test_transport_contract.py, every transport)
     monitor = bus.endpoint(Role.MONITOR)
-    with pytest.raises(ValueError, match=r"role controller does not publish rt/lowstate; it can "
-                                         r"publish: rt/lowcmd"):
-        ctrl.publish(Topic.LOWSTATE, LOWSTATE)
     with pytest.raises(ValueError, match=r"role monitor does not publish rt/lowcmd; it can "
                                          r"publish: nothing"):
         monitor.publish(Topic.LOWCMD, LOWCMD)
-    with pytest.raises(ValueError, match=r"role controller does not read rt/lowcmd"):
-        ctrl.latest(Topic.LOWCMD)
-    with pytest.raises(ValueError, match=r"unknown topic 'rt/nope'; known topics: rt/lowcmd"):
-        ctrl.latest("rt/nope")
-    with pytest.raises(ValueError, match=r"rt/lowcmd carries framed LowCmd_ of 1004 bytes, got 3"):
-        ctrl.publish(Topic.LOWCMD, b"abc")
-    ctrl.publish("rt/lowcmd", LOWCMD)  # topic names work too
 
 
 def test_open_transport_factory(bus):

@@ -1,27 +1,15 @@
-"""Zenoh transport on real zenoh over tcp/127.0.0.1: wire bytes, exposure, bad input, closing."""
+"""Zenoh transport on real zenoh over tcp/127.0.0.1: exposure and bad input (the shared contract:
+tests/test_transport_contract.py)."""
 
 from __future__ import annotations
 
 import json
-import struct
-import threading
-import time
 
 import pytest
 
-from firmware_msgs.codec import decode_lowcmd, decode_lowstate
-from g1runtime.transport import Role, Topic, TransportError, open_transport
+from g1runtime.transport import Role, TransportError
 from g1runtime.transport.zenoh import DEFAULT_ENDPOINT, ZenohConfig, open_zenoh, session_config
-from transport_peer import PeerProcess, free_port, publish_until, vector, wait_for
-
-LOWSTATE = vector("lowstate_pattern")
-LOWCMD = vector("lowcmd_ramp")
-
-
-@pytest.fixture
-def endpoint() -> str:
-    return f"tcp/127.0.0.1:{free_port()}"
-
+from tests.support.loopback import free_port, wait_for
 
 def listening_addresses(port: int) -> set[str]:
     """Local addresses of TCP sockets in LISTEN state on `port` (from /proc/net/tcp{,6})."""
@@ -38,23 +26,6 @@ def listening_addresses(port: int) -> set[str]:
             if state == "0A" and int(port_hex, 16) == port:
                 found.add(addr)
     return found
-
-
-def test_two_processes_exchange_sdk_vectors_byte_for_byte(endpoint, tmp_path):
-    with PeerProcess("--kind", "zenoh", "--role", "robot", "--listen", endpoint,
-                     "--publish", "rt/lowstate=tests/vectors/lowstate_pattern.cdr",
-                     "--expect", "rt/lowcmd", "--out", str(tmp_path)) as robot:
-        robot.wait_line("ready")
-        with open_zenoh(Role.CONTROLLER, connect=[endpoint], listen=[]) as ctrl:
-            state = publish_until(ctrl, Topic.LOWCMD, LOWCMD,
-                                  lambda: ctrl.latest(Topic.LOWSTATE), "rt/lowstate over zenoh")
-            robot.wait_line("got rt/lowcmd")
-        assert robot.stop() == 0, robot.stderr
-    assert state.data == LOWSTATE
-    assert decode_lowstate(state.data).crc_ok
-    received_cmd = (tmp_path / "rt_lowcmd.bin").read_bytes()
-    assert received_cmd == LOWCMD
-    assert decode_lowcmd(received_cmd).crc_ok
 
 
 def test_defaults_expose_nothing_beyond_loopback():
@@ -96,53 +67,3 @@ def test_bad_mode_and_prefix_are_clear_errors():
         open_zenoh(Role.CONTROLLER, key_prefix="g1/**")
 
 
-def _numbered(template: bytes, k: int) -> bytes:
-    b = bytearray(template)
-    struct.pack_into("<I", b, 4, k)
-    return bytes(b)
-
-
-def test_keep_last_1_and_seq_and_key_prefix(endpoint):
-    with open_zenoh(Role.ROBOT, listen=[endpoint], key_prefix="g1") as robot, \
-            open_transport("zenoh", Role.CONTROLLER, connect=[endpoint], key_prefix="g1") as ctrl:
-        publish_until(robot, Topic.LOWSTATE, _numbered(LOWSTATE, 0),
-                      lambda: ctrl.latest(Topic.LOWSTATE), "first sample")
-        time.sleep(0.3)  # let repeats of sample 0 that are still in flight arrive
-        first = ctrl.latest(Topic.LOWSTATE)
-        n = 300
-        for k in range(1, n + 1):
-            robot.publish(Topic.LOWSTATE, _numbered(LOWSTATE, k))
-        last = _numbered(LOWSTATE, n)
-        # Publishers use congestion control DROP (a slow peer must never block the loop), so under
-        # load the burst's last sample itself may be dropped: re-send it until it is the latest.
-        publish_until(robot, Topic.LOWSTATE, last, lambda: ctrl.latest(Topic.LOWSTATE).data == last,
-                      "the last sample")
-        latest = ctrl.latest(Topic.LOWSTATE)
-        assert first.seq < latest.seq
-        assert ctrl.wait_newer(Topic.LOWSTATE, first.seq, timeout_s=1.0).data == last
-
-
-def test_close_while_publishing_does_not_hang(endpoint):
-    robot = open_zenoh(Role.ROBOT, listen=[endpoint])
-    ctrl = open_zenoh(Role.CONTROLLER, connect=[endpoint])
-    errors: list[BaseException] = []
-
-    def hammer():
-        try:
-            while True:
-                robot.publish(Topic.LOWSTATE, LOWSTATE)
-                time.sleep(0)
-        except TransportError as exc:
-            errors.append(exc)
-
-    publisher = threading.Thread(target=hammer, daemon=True)
-    publisher.start()
-    wait_for(lambda: ctrl.latest(Topic.LOWSTATE), what="traffic")
-    closer = threading.Thread(target=lambda: (robot.close(), ctrl.close()), daemon=True)
-    closer.start()
-    closer.join(timeout=20)
-    assert not closer.is_alive(), "close() hung while a publisher was active"
-    publisher.join(timeout=20)
-    assert not publisher.is_alive()
-    assert len(errors) == 1 and "after close" in str(errors[0])
-    robot.close()  # idempotent

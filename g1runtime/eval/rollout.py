@@ -148,16 +148,28 @@ def _policy(path: str, spec: str | None) -> LoadedPolicy:
 
 
 @lru_cache(maxsize=2)
-def _sim(randomized_seed: int | None):
-    """One compiled scene per worker process (and per randomized chair), reused across rollouts."""
+def _scene(randomized_seed: int | None):
+    """(MjModel, SceneIndex): one compiled scene per worker process (and per randomized chair).
+
+    Only the compiled model is cached, never a simulator: MjData, the motor drivers and their
+    counters are per rollout, so no rollout starts from what the previous one left behind.
+    """
     from g1runtime.sim.chair import ChairConfig, with_randomization
-    from g1runtime.sim.model import SceneConfig, with_chair
-    from g1runtime.sim.physics import SeatedG1Sim
+    from g1runtime.sim.model import SceneConfig, SceneIndex, build_model, with_chair
 
     cfg = SceneConfig()
     if randomized_seed is not None:
         cfg = with_chair(cfg, with_randomization(ChairConfig(), np.random.default_rng(randomized_seed)))
-    return SeatedG1Sim.from_config(cfg)
+    model = build_model(cfg)
+    return model, SceneIndex.from_model(model)
+
+
+def _sim(randomized_seed: int | None):
+    """A fresh simulator (its own MjData and drivers) on the cached compiled scene."""
+    from g1runtime.sim.physics import SeatedG1Sim
+
+    model, index = _scene(randomized_seed)
+    return SeatedG1Sim(model, index)
 
 
 def robot_mass_kg(sim) -> float:

@@ -7,12 +7,14 @@ from pathlib import Path
 
 from g1runtime.policy import metadata as _metadata
 from g1runtime.policy.onnx_policy import OnnxPolicy
+from g1runtime.policy.shipped import policies_dir
 from g1runtime.policy.spec import CommandRanges, PolicyError, PolicySpec, SpecFile, resolve
 from g1runtime.runtime.observations import ImuSource
 
 __all__ = ["CommandRanges", "LoadedPolicy", "OnnxPolicy", "PolicyError", "PolicySpec", "load_policy"]
 
-POLICIES_DIR = Path(__file__).resolve().parent.parent.parent / "policies"
+POLICIES_DIR = policies_dir()
+"""The shipped policies (g1runtime.policy.shipped: the checkout's policies/ or $G1RUNTIME_POLICIES)."""
 DEFAULT_POLICY = POLICIES_DIR / "seated_hold.onnx"
 
 

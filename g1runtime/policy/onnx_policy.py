@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
+from g1runtime.policy.shipped import missing_hint
 from g1runtime.policy.spec import PolicyError
 
 
@@ -33,7 +34,7 @@ class OnnxPolicy:
         self.path = Path(path)
         origin = str(self.path)
         if not self.path.is_file():
-            raise PolicyError(f"policy file '{origin}' does not exist")
+            raise PolicyError(f"policy file '{origin}' does not exist{missing_hint(self.path)}")
         options = ort.SessionOptions()
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1

@@ -610,9 +610,9 @@ class ControlLoop:
         it hears from us) is not an answer; taking it would put two commands in flight and a
         keep-last-1 reader on the robot side would drop one.
         """
-        deadline = time.monotonic() + self.config.lockstep_timeout_s
+        deadline = self._clock() + self.config.lockstep_timeout_s
         seq = self._seen_state_seq
-        while (remaining := deadline - time.monotonic()) > 0:
+        while (remaining := deadline - self._clock()) > 0:
             sample = self.transport.wait_newer(Topic.LOWSTATE, seq, remaining)
             if sample is None:
                 return False

@@ -1,8 +1,7 @@
-#!/usr/bin/env python3
 """The other process of the transport tests: a robot, a controller, an SDK-style typed peer or an
 RPC server, on loopback only. Run by the tests through `PeerProcess`; also usable by hand:
 
-    python tests/transport_peer.py --kind dds --domain 150 --role robot \\
+    python -m tests.support.transport_peer --kind dds --domain 150 --role robot \\
         --publish rt/lowstate=tests/vectors/lowstate_pattern.cdr --expect rt/lowcmd --out /tmp/x
 
 It prints "ready" once its endpoints exist, "got <topic> <n bytes>" for the first sample of every
@@ -16,69 +15,24 @@ import argparse
 import json
 import os
 import queue
-import random
-import socket
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-VECTORS = ROOT / "tests" / "vectors"
-
-_domains = iter(random.sample(range(100, 201), 101))
-
-
-def wait_for(predicate, timeout_s: float = 15.0, what: str = "condition"):
-    """Poll `predicate` until truthy (generous: the VM stalls ~150 ms every ~9 s)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.005)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-
-
-def publish_until(wire, topic, data, predicate, what, timeout_s: float = 15.0):
-    def step():
-        wire.publish(topic, data)
-        return predicate()
-    return wait_for(step, timeout_s, what)
-
-
-def fresh_domain() -> int:
-    """A DDS domain id in 100..200 not used before in this test session."""
-    return next(_domains)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def vector(name: str) -> bytes:
-    return (VECTORS / f"{name}.cdr").read_bytes()
-
-
-# A config written like the one Unitree's SDK generates for a named interface (without its
-# tracing side effect): the interface only, default multicast, no peers.
-SDK_STYLE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
-<CycloneDDS><Domain Id="any"><General><Interfaces>
-  <NetworkInterface name="lo" priority="default" multicast="default"/>
-</Interfaces></General></Domain></CycloneDDS>"""
+from tests.support import ROOT
+from tests.support.loopback import SDK_STYLE_XML
 
 
 class PeerProcess:
-    """This script in a subprocess, with line-wise stdout read in the background."""
+    """This module in a subprocess (`python -m`, from the repository root), stdout read line-wise in the background."""
 
     def __init__(self, *args: str, env: dict | None = None):
         full_env = dict(os.environ, PYTHONPATH=str(ROOT))
         full_env.update(env or {})
         self.proc = subprocess.Popen(
-            [sys.executable, __file__, *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            [sys.executable, "-m", "tests.support.transport_peer", *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
             stderr=subprocess.PIPE, text=True, env=full_env, cwd=ROOT)
         self._lines: queue.Queue[str | None] = queue.Queue()
         self.stderr = ""

@@ -1,0 +1,1 @@
+"""The test suite (a package, so shared helpers are imported as `tests.support.…`, never by bare name)."""
