@@ -12,13 +12,13 @@ from g1runtime.transport.dds import open_dds
 from g1runtime.transport.motion_switcher import SERVICE as MOTION_SWITCHER
 from g1runtime.transport.motion_switcher import MotionSwitcherClient
 from g1runtime.transport.rpc import (
-from tests.support.transport_peer import PeerProcess
     RpcClient,
     RpcCode,
     RpcError,
     RpcServer,
     RpcTimeout,
 )
+from tests.support.transport_peer import PeerProcess
 
 
 def test_motion_switcher_release_against_a_server_process(domain):

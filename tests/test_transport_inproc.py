@@ -8,7 +8,6 @@ import threading
 import pytest
 
 from g1runtime.transport import (
-from tests.support.vectors import load_vector
     InprocBus,
     Role,
     Topic,
@@ -16,6 +15,7 @@ from tests.support.vectors import load_vector
     TransportError,
     open_transport,
 )
+from tests.support.vectors import load_vector
 
 LOWSTATE = load_vector("lowstate_pattern")
 LOWSTATE_REMOTE = load_vector("lowstate_remote")

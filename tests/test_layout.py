@@ -1,0 +1,161 @@
+"""The layout is the data path: no import circles, a package root that holds only packages, small modules.
+
+Read from the source (ast), not by importing: what is checked is what the files say.
+"""
+
+from __future__ import annotations
+
+import ast
+
+from tests.support import ROOT
+
+PACKAGES = ("g1runtime", "firmware_msgs")
+MAX_LINES = 450
+LONG_REASON = "Why this module is long:"
+"""A module over MAX_LINES says why in its docstring, after these words."""
+
+KNOWN_CYCLES: set[frozenset[str]] = {
+    # TODO(issue 12, `train` branch): train/export ↔ train/train is being broken (train/checkpoint.py).
+    frozenset({"g1runtime.train.export", "g1runtime.train.train"}),
+}
+"""Circles being removed on another branch right now; each goes from here when that branch lands."""
+
+KNOWN_LONG = {
+    # TODO(issue 12): being split on other branches; each goes from here when that branch lands.
+    "g1runtime/runtime/loop.py",  # `harden` branch (the loop and cli/run.py)
+    "g1runtime/sim/model.py",  # `train` branch (spec building, SceneIndex, poses)
+    "g1runtime/train/env.py",  # `train` branch
+    "g1runtime/train/train.py",  # `train` branch
+}
+
+
+def _modules() -> dict[str, ast.Module]:
+    out = {}
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            parts = list(path.relative_to(ROOT).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            out[".".join(parts)] = (path, ast.parse(path.read_text(), filename=str(path)))
+    return out
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module → the project modules it imports anywhere in its body (lazy imports count too)."""
+    modules = _modules()
+
+    def owner(name: str) -> str | None:
+        while name and name not in modules:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph: dict[str, set[str]] = {}
+    for name, (path, tree) in modules.items():
+        edges = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                edges |= {owner(a.name) for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    pkg = name if path.name == "__init__.py" else name.rpartition(".")[0]
+                    for _ in range(node.level - 1):
+                        pkg = pkg.rpartition(".")[0]
+                    base = f"{pkg}.{base}" if base else pkg
+                for a in node.names:  # `from pkg import submodule` depends on the submodule
+                    full = f"{base}.{a.name}"
+                    edges.add(full if full in modules else owner(base))
+        graph[name] = {e for e in edges if e and e != name}
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[frozenset[str]]:
+    """The strongly connected components with more than one module (Tarjan, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found = []
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            v, children = work[-1]
+            for w in children:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on_stack.add(w)
+                    work.append((w, iter(sorted(graph[w]))))
+                    break
+                if w in on_stack:
+                    low[v] = min(low[v], index[w])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    component = set()
+                    while True:
+                        w = stack.pop()
+                        on_stack.discard(w)
+                        component.add(w)
+                        if w == v:
+                            break
+                    if len(component) > 1:
+                        found.append(frozenset(component))
+    return found
+
+
+def test_the_cycle_finder_finds_a_circle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}
+    assert cycles(graph) == [frozenset({"a", "b", "c"})]
+    assert cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_circles():
+    graph = import_graph()
+    assert "g1runtime.runtime.loop" in graph and "g1runtime.transport.base" in graph["g1runtime.runtime.loop"]
+    circles = [sorted(c) for c in cycles(graph) if c not in KNOWN_CYCLES]
+    assert circles == [], f"import circles: {circles}"
+
+
+def test_imports_point_down_the_data_path():
+    """The wire layer imports nothing of the runtime; the runtime knows no simulator, backend or CLI."""
+    graph = import_graph()
+    above = {"firmware_msgs": ("g1runtime",),
+             "g1runtime.geometry": ("g1runtime.",),
+             "g1runtime.transport": ("g1runtime.runtime", "g1runtime.sim", "g1runtime.backends", "g1runtime.cli"),
+             "g1runtime.runtime": ("g1runtime.sim", "g1runtime.backends", "g1runtime.cli", "g1runtime.telemetry")}
+    wrong = []
+    for module, deps in graph.items():
+        for layer, forbidden in above.items():
+            if module == layer or module.startswith(layer + "."):
+                wrong += [f"{module} → {d}" for d in deps
+                          if d.startswith(forbidden) and not (d == layer or d.startswith(layer + "."))]
+    assert wrong == []
+
+
+def test_the_package_root_holds_only_packages():
+    root = ROOT / "g1runtime"
+    loose = sorted(p.name for p in root.iterdir()
+                   if p.suffix == ".py" and p.name != "__init__.py")
+    assert loose == [], f"modules at the root of g1runtime/ (put them in a package): {loose}"
+    for d in root.iterdir():
+        if d.is_dir() and any(d.glob("*.py")):
+            assert (d / "__init__.py").is_file(), f"{d.name}/ has modules but no __init__.py"
+
+
+def test_modules_stay_small_or_say_why():
+    long_ones = []
+    for path, tree in _modules().values():
+        rel = path.relative_to(ROOT).as_posix()
+        n = len(path.read_text().splitlines())
+        if n > MAX_LINES and rel not in KNOWN_LONG and LONG_REASON not in (ast.get_docstring(tree) or ""):
+            long_ones.append(f"{rel} ({n} lines)")
+    assert long_ones == [], (f"modules over {MAX_LINES} lines without '{LONG_REASON}' in their docstring: "
+                             f"{long_ones}; split them by job")
