@@ -21,8 +21,6 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
-from onnx_factory import linear_actor, mjlab_metadata
-from transport_peer import fresh_domain
 
 from firmware_msgs import crc
 from firmware_msgs import unitree_hg as hg
@@ -34,6 +32,8 @@ from g1runtime.record.schema import IDL_PATH
 from g1runtime.runtime.loop import LoopConfig
 from g1runtime.transport.base import Role, Topic
 from g1runtime.transport.inproc import InprocBus
+from tests.support.loopback import fresh_domain
+from tests.support.onnx_factory import linear_actor, mjlab_metadata
 
 PY = sys.executable
 
