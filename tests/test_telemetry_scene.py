@@ -8,6 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from g1runtime.geometry.rotations import normalized, quat_to_matrix
 from g1runtime.sim.model import SEATED, STOOD_BESIDE, SceneIndex, build_model, set_pose
 from g1runtime.telemetry.scene import SceneGeometry, capsule_base
 
@@ -18,13 +19,9 @@ def model():
 
 
 def quat_to_mat(q_wxyz: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion, written out (the hand-computed reference)."""
-    w, x, y, z = q_wxyz / np.linalg.norm(q_wxyz)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    """Rotation matrix of a quaternion (the reference: g1runtime.geometry, tested against MuJoCo; the
+    scene itself poses by MuJoCo's forward kinematics)."""
+    return quat_to_matrix(normalized(np.asarray(q_wxyz, dtype=np.float64)))
 
 
 def reference(model, pose, *, chair_xy=(0.3, -0.2), chair_yaw=0.7, hinge=0.4, joint_offset=0.05):

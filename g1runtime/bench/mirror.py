@@ -27,7 +27,6 @@ import timeit
 from dataclasses import dataclass
 from typing import Callable
 
-import mujoco
 import numpy as np
 
 from firmware_msgs.codec import LOWSTATE, LowCmdEncoder
@@ -38,6 +37,7 @@ from g1runtime.sim.model import SEATED
 from g1runtime.sim.physics import SeatedG1Sim
 from g1runtime.sim.wire import StateWriter
 from g1runtime.transport import InprocBus, Role, Topic
+from g1runtime.bench.sim import physics_cases, settle
 from g1runtime.bench.timing import time_repeats
 
 
@@ -67,30 +67,12 @@ def run(cfg: BenchConfig) -> None:
     zeros = np.zeros(29)
     ctrl.publish(Topic.LOWCMD, LowCmdEncoder().encode(q=SEATED.joint_array(), dq=zeros, tau=zeros, kp=KP_MJLAB,
                                                       kd=KD_MJLAB, mode_machine=5))
-    sim.step(int(round(cfg.settle_s / sim.timestep_s)))
-    model, data = sim.model, sim.data
-    settled = mujoco.MjData(model)
-    mujoco.mj_copyData(settled, model, data)
-
-    def restore() -> None:
-        mujoco.mj_copyData(data, model, settled)
-
+    restore = settle(sim, cfg.settle_s)
+    data = sim.data
     writer = StateWriter(sim, mode_machine=5)
     remote = bytes(40)
     n = cfg.steps
-
-    def raw() -> None:
-        for _ in range(n):
-            mujoco.mj_step(model, data)
-
-    def pd() -> None:
-        for _ in range(n):
-            sim.step(1)
-
-    def pd_state() -> None:
-        for _ in range(n):
-            sim.step(1)
-            sim.robot_state()
+    raw, pd, pd_state = physics_cases(sim, n)
 
     def pd_encode() -> None:
         for k in range(n):

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
+from typing import Callable
 
 import mujoco
 import numpy as np
@@ -46,10 +47,9 @@ class BenchConfig:
     """Simulated seconds of seated hold before timing."""
 
 
-def run(cfg: BenchConfig) -> None:
-    sim = SeatedG1Sim.from_config(SceneConfig(solver=SolverConfig(cone=cfg.cone, jacobian=cfg.jacobian)))
-    sim.reset(command=MotorCommand.hold(SEATED.joint_array()))
-    sim.step(int(round(cfg.settle_s / sim.timestep_s)))
+def settle(sim: SeatedG1Sim, seconds: float) -> Callable[[], None]:
+    """Step `seconds` of simulated time from now; return what puts the sim back to that settled state."""
+    sim.step(int(round(seconds / sim.timestep_s)))
     model, data = sim.model, sim.data
     settled = mujoco.MjData(model)
     mujoco.mj_copyData(settled, model, data)
@@ -57,8 +57,12 @@ def run(cfg: BenchConfig) -> None:
     def restore() -> None:
         mujoco.mj_copyData(data, model, settled)
 
-    n = cfg.steps
-    n_control = max(1, n // CONTROL_DECIMATION)
+    return restore
+
+
+def physics_cases(sim: SeatedG1Sim, n: int) -> tuple[Callable[[], None], Callable[[], None], Callable[[], None]]:
+    """(raw mj_step, PD every step, PD + robot_state every step), `n` physics steps each."""
+    model, data = sim.model, sim.data
 
     def raw() -> None:
         for _ in range(n):
@@ -72,6 +76,18 @@ def run(cfg: BenchConfig) -> None:
         for _ in range(n):
             sim.step(1)
             sim.robot_state()
+
+    return raw, pd, pd_state
+
+
+def run(cfg: BenchConfig) -> None:
+    sim = SeatedG1Sim.from_config(SceneConfig(solver=SolverConfig(cone=cfg.cone, jacobian=cfg.jacobian)))
+    sim.reset(command=MotorCommand.hold(SEATED.joint_array()))
+    restore = settle(sim, cfg.settle_s)
+    model, data = sim.model, sim.data
+    n = cfg.steps
+    n_control = max(1, n // CONTROL_DECIMATION)
+    raw, pd, pd_state = physics_cases(sim, n)
 
     def control() -> None:
         for _ in range(n_control):
