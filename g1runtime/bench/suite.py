@@ -172,6 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--zenoh-duration", type=float, default=10.0)
     p.add_argument("--skip-realtime", action="store_true", help="only the in-process sections")
     p.add_argument("--json", help="also write the numbers here")
+    if argv and not argv[0].startswith("-"):
+        p.error(f"unknown section {argv[0]!r}; expected one of {', '.join(SECTIONS)}, or options only for "
+                "the default set")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname).1s %(name)s: %(message)s")
     results: dict = {"codec": codec_bench.run()}
