@@ -29,7 +29,7 @@ from g1runtime.policy import DEFAULT_POLICY
 from g1runtime.policy import load_policy
 from g1runtime.record import FORMAT_VERSION, Recorder, RecorderConfig, RecordingError, SessionInfo, read_recording, replay
 from g1runtime.record.schema import IDL_PATH
-from g1runtime.runtime.loop import LoopConfig
+from g1runtime.runtime.loop import Fault, LoopConfig, TickRecord
 from g1runtime.transport.base import Role, Topic
 from g1runtime.transport.inproc import InprocBus
 from tests.support.loopback import fresh_domain
@@ -74,16 +74,17 @@ def test_dry_run_recording_holds_the_wire_bytes_foxglove_and_the_idl_types_decod
             assert channels[topic].message_encoding == "json"
             assert s.schemas[channels[topic].schema_id].encoding == "jsonschema"
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
-        decoded = {"rt/lowcmd": [], "rt/lowstate": []}
+        decoded: dict[str, list] = {"rt/lowcmd": [], "rt/lowstate": [], "rt/lf/bmsstate": []}
+        types = {"rt/lowcmd": hg.LowCmd_, "rt/lowstate": hg.LowState_, "rt/lf/bmsstate": hg.BmsState_}
         for _, channel, message in reader.iter_messages(topics=list(decoded)):
-            cls = hg.LowCmd_ if channel.topic == "rt/lowcmd" else hg.LowState_
-            decoded[channel.topic].append(cls.deserialize(message.data))
+            decoded[channel.topic].append(types[channel.topic].deserialize(message.data))
     assert meta["g1runtime.format"] == {"name": "g1runtime-record", "version": str(FORMAT_VERSION)}
     assert meta["g1runtime.policy"]["sha256"] == hashlib.sha256(DEFAULT_POLICY.read_bytes()).hexdigest()
     assert json.loads(meta["g1runtime.summary"]["dropped"])["rt/lowcmd"] == 0
     assert len(decoded["rt/lowcmd"]) == summary["sends"]  # every command sent, none twice
     assert len(decoded["rt/lowstate"]) >= summary["ticks"]
     assert all(crc.verify(m) for m in decoded["rt/lowcmd"]) and all(crc.verify(m) for m in decoded["rt/lowstate"])
+    assert decoded["rt/lf/bmsstate"] and all(m.bmsvoltage[0] > 0 for m in decoded["rt/lf/bmsstate"])
     engaged = [m for m in decoded["rt/lowcmd"] if m.motor_cmd[0].kp > 0]
     assert engaged and {m.mode_machine for m in decoded["rt/lowcmd"]} == {5}
 
@@ -274,3 +275,26 @@ def test_another_policy_shows_where_the_safety_layer_would_have_intervened(dry_r
     knee = result.joint_stats["left_knee_joint"]
     assert knee["safety_ticks"] > 0.9 * policy_ticks and knee["safety_max_rad"] > 1.0 and knee["max_abs_rad"] > 0.1
     assert result.faults == []
+
+
+def test_tick_channels_carry_clamps_faults_and_non_finite_values(tmp_path):
+    session = SessionInfo(backend="inproc", policy_path=DEFAULT_POLICY, spec_path=None, policy=load_policy(DEFAULT_POLICY),
+                          loop=LoopConfig())
+    z = np.zeros(29)
+    q_target = z.copy()
+    q_target[3] = np.nan
+    record = TickRecord(t=0.02, state="DAMPING", q=z, dq=z, tau_est=z, q_target=q_target, command=np.zeros(3),
+                        gravity=np.array([0.0, 0.0, -1.0]), tilt_rad=0.0, period_err_us=1.5, compute_us=300.0,
+                        inference_us=float("inf"), faults=1, kp=z, kd=np.full(29, 8.0), clamps=(1, 2, 3),
+                        new_faults=(Fault(0.02, "nan_action", "non-finite action"),), wanted=np.array([0.1, 0, 0]))
+    with Recorder(tmp_path / "t.mcap", session=session) as recorder:
+        recorder.on_tick(record)
+    rec = read_recording(tmp_path / "t.mcap")
+    (clamps,), (fault,), (target,), (tick,) = (rec.channels[c] for c in ("g1/clamps", "g1/faults", "g1/target", "g1/tick"))
+    assert (clamps["joint_limit"], clamps["effort"], clamps["step"]) == (1, 2, 3)
+    assert (fault["tick"], fault["kind"], fault["detail"]) == (0, "nan_action", "non-finite action")
+    assert target["q_target"][3] == "nan" and target["kd"] == [8.0] * 29 and tick["inference_us"] == "inf"
+    assert rec.schemas["g1/clamps"] == ("g1runtime.Clamps", "jsonschema")
+    with open(tmp_path / "t.mcap", "rb") as f:  # strict JSON (what Foxglove parses): no bare NaN/Infinity tokens
+        for _, _, message in make_reader(f).iter_messages(topics=["g1/target", "g1/tick"]):
+            json.loads(message.data, parse_constant=lambda token: pytest.fail(f"bare {token} in {message.data!r}"))
