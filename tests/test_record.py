@@ -25,8 +25,7 @@ from mcap.writer import Writer
 from firmware_msgs import crc
 from firmware_msgs import unitree_hg as hg
 from firmware_msgs.g1_joints import JOINT_NAMES
-from g1runtime.policy import DEFAULT_POLICY
-from g1runtime.policy import load_policy
+from g1runtime.policy import DEFAULT_POLICY, load_policy
 from g1runtime.record import FORMAT_VERSION, Recorder, RecorderConfig, RecordingError, SessionInfo, read_recording, replay
 from g1runtime.record.schema import IDL_PATH
 from g1runtime.runtime.loop import Fault, LoopConfig, TickRecord
