@@ -2,33 +2,21 @@
 
 from __future__ import annotations
 
-import os
 import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from firmware_msgs.codec import BMSSTATE, TRUTH
-from firmware_msgs.g1_joints import JOINT_NAMES
 from g1runtime.runtime.commands import FixedCommand
-from g1runtime.runtime.loop import ControlLoop, LoopConfig, TickRecord
+from g1runtime.runtime.loop import ControlLoop, LoopConfig
 from g1runtime.policy import DEFAULT_POLICY, load_policy
-from firmware_msgs.bms import bms_fields_from
-from g1runtime.sim.battery import Battery
-from g1runtime.sim.model import SEATED
 from g1runtime.runtime.state_machine import StateMachineConfig
 from g1runtime.telemetry import Telemetry, TelemetryConfig, open_telemetry, parse_spec
-from g1runtime.transport.base import Role, Sample, Topic
+from g1runtime.transport.base import Role, Topic
 from g1runtime.transport.inproc import InprocBus
 from tests.support.fake_robot import FakeRobot
-
-
-def record(t: float, state: str = "HOLD", faults: int = 0) -> TickRecord:
-    q = SEATED.joint_array() + 0.01 * np.arange(29)
-    return TickRecord(t=t, state=state, q=q, dq=np.full(29, 0.1), tau_est=np.full(29, 2.0), q_target=q + 0.001,
-                      command=np.array([0.3, 0.0, 0.1]), gravity=np.array([0.0, 0.0, -1.0]), tilt_rad=0.02,
-                      period_err_us=4.0, compute_us=250.0, inference_us=60.0, faults=faults)
+from tests.support.telemetry_samples import bms_sample, listening_addresses_of, record, truth_bytes
 
 
 class StalledSink:
@@ -59,13 +47,6 @@ class FailingSink:
 
     def close(self, timeout_s):
         pass
-
-
-def bms_sample(seq: int) -> Sample:
-    rec = BMSSTATE.new()
-    for name, value in bms_fields_from(Battery().reading()).items():
-        rec[name] = value
-    return Sample(data=BMSSTATE.encode(rec), t_recv_ns=0, seq=seq)
 
 
 def test_submit_never_blocks_on_a_stalled_sink_and_counts_what_it_drops():
@@ -152,16 +133,6 @@ def test_the_3d_scene_needs_the_mirror_truth(tmp_path):
     assert not (tmp_path / "x.rrd").exists()
 
 
-def _truth_bytes(t: float) -> bytes:
-    rec = TRUTH.new()
-    rec["time_s"] = t
-    rec["pelvis_pos_m"] = [-0.06, 0.0, 0.45]
-    rec["pelvis_quat_wxyz"] = [1.0, 0.0, 0.0, 0.0]
-    rec["chair_quat_wxyz"] = [1.0, 0.0, 0.0, 0.0]
-    rec["pelvis_twist_heading"] = [0.25, 0.0, 0.05]
-    return TRUTH.encode(rec)
-
-
 def test_save_writes_an_rrd_with_batched_joint_entities_that_rerun_reads_back(tmp_path):
     from rerun.chunk import RrdReader
 
@@ -173,7 +144,7 @@ def test_save_writes_an_rrd_with_batched_joint_entities_that_rerun_reads_back(tm
     n = 60
     for k in range(n):
         tel.submit(record(0.02 * k, state="HOLD" if k < 30 else "POLICY", faults=0 if k < 50 else 1))
-        robot.publish(Topic.SIM_TRUTH, _truth_bytes(0.02 * k))
+        robot.publish(Topic.SIM_TRUTH, truth_bytes(0.02 * k))
         if k % 5 == 0:
             robot.publish(Topic.BMS, bms_sample(k).data)
     tel.close()
@@ -228,7 +199,7 @@ def test_live_without_a_display_serves_a_loopback_web_viewer_with_analytics_off(
         for k in range(20):
             tel.submit(record(0.02 * k))
         pid = viewer.process.pid
-        listening = _listening_addresses(pid)
+        listening = listening_addresses_of(pid)
         assert listening and all(addr == LOOPBACK for addr, _ in listening), listening
         assert {viewer.grpc_port, viewer.web_port} <= {port for _, port in listening}
         env = dict(kv.split("=", 1) for kv in Path(f"/proc/{pid}/environ").read_text().split("\0") if "=" in kv)
@@ -239,31 +210,3 @@ def test_live_without_a_display_serves_a_loopback_web_viewer_with_analytics_off(
         tel.close()
     assert tel.errors == 0 and tel.logged_ticks == 20
     assert viewer.process.poll() is not None and not viewer.workdir.exists()
-
-
-def _listening_addresses(pid: int) -> list[tuple[str, int]]:
-    """(address, port) of every TCP socket `pid` listens on (from /proc; IPv4 and IPv6)."""
-    inodes = set()
-    for fd in os.listdir(f"/proc/{pid}/fd"):
-        try:
-            target = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    out = []
-    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
-        if not os.path.exists(table):
-            continue
-        for line in Path(table).read_text().splitlines()[1:]:
-            fields = line.split()
-            local, state, inode = fields[1], fields[3], fields[9]
-            if state != "0A" or inode not in inodes:  # 0A = LISTEN
-                continue
-            hex_addr, hex_port = local.split(":")
-            if len(hex_addr) == 8:
-                addr = ".".join(str(int(hex_addr[i:i + 2], 16)) for i in (6, 4, 2, 0))
-            else:
-                addr = "::" if int(hex_addr, 16) == 0 else hex_addr
-            out.append((addr, int(hex_port, 16)))
-    return out

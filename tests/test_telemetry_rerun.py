@@ -11,12 +11,12 @@ import time
 import numpy as np
 import pytest
 from rerun.chunk import RrdReader
-from test_telemetry import _listening_addresses, _truth_bytes, bms_sample, record
 
 from g1runtime.telemetry import TelemetryError, open_telemetry
 from g1runtime.telemetry.blueprint import TRACKED_ENTITY
 from g1runtime.transport.base import Role, Topic
 from g1runtime.transport.inproc import InprocBus
+from tests.support.telemetry_samples import bms_sample, listening_addresses_of, record, truth_bytes
 
 
 def _record_run(path, seconds: float, spec: str = "save") -> None:
@@ -28,7 +28,7 @@ def _record_run(path, seconds: float, spec: str = "save") -> None:
         for k in range(int(seconds * 50)):
             if k % 25 == 0:
                 robot.publish(Topic.BMS, bms_sample(k).data)
-            robot.publish(Topic.SIM_TRUTH, _truth_bytes(0.02 * k))
+            robot.publish(Topic.SIM_TRUTH, truth_bytes(0.02 * k))
             tel.submit(record(0.02 * k, state="HOLD" if k < 100 else "POLICY", faults=int(k > 400)))
             if k % 100 == 99:
                 time.sleep(0.05)  # several worker batches, as in a real run
@@ -108,9 +108,9 @@ def test_live_plus_save_feeds_a_loopback_viewer_and_a_file(tmp_path, monkeypatch
     try:
         assert viewer.web and "live (web)" in tel.description and f"save:{path}" in tel.description
         for k in range(100):
-            robot.publish(Topic.SIM_TRUTH, _truth_bytes(0.02 * k))
+            robot.publish(Topic.SIM_TRUTH, truth_bytes(0.02 * k))
             tel.submit(record(0.02 * k))
-        listening = _listening_addresses(viewer.process.pid)
+        listening = listening_addresses_of(viewer.process.pid)
         assert listening and all(addr == "127.0.0.1" for addr, _ in listening)
     finally:
         tel.close()
@@ -154,7 +154,7 @@ def test_a_viewer_that_dies_during_the_run_is_replaced_by_a_web_viewer(monkeypat
             time.sleep(0.02)
         second = tel.viewer
         assert second is not first and second.process.poll() is None and second.web
-        assert {p for _, p in _listening_addresses(second.process.pid)} >= {second.grpc_port, second.web_port}
+        assert {p for _, p in listening_addresses_of(second.process.pid)} >= {second.grpc_port, second.web_port}
         for j in range(10):
             tel.submit(record(0.02 * (k + j)))
     finally:
