@@ -159,3 +159,17 @@ def test_modules_stay_small_or_say_why():
             long_ones.append(f"{rel} ({n} lines)")
     assert long_ones == [], (f"modules over {MAX_LINES} lines without '{LONG_REASON}' in their docstring: "
                              f"{long_ones}; split them by job")
+
+
+def test_tests_import_shared_helpers_from_tests_support():
+    """`tests` is a package: a helper imported by bare name (`from fake_robot import …`) fails to
+    collect; shared helpers live in tests/support/, never in another test module."""
+    local = {p.stem for p in (ROOT / "tests").glob("*.py")} | {"fake_robot", "onnx_factory", "transport_peer"}
+    wrong = []
+    for path in sorted((ROOT / "tests").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                first = node.module.split(".")[0]
+                if first in local or node.module.startswith("tests.test_"):
+                    wrong.append(f"{path.relative_to(ROOT)}: from {node.module}")
+    assert wrong == [], f"import these from tests.support.…: {wrong}"
