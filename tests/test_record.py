@@ -123,8 +123,10 @@ def test_replay_with_another_policy_reports_per_joint_differences(dry_run):
 
 def test_a_fault_is_recorded_and_replayed_at_the_same_tick(tmp_path):
     path, summary_path, report = tmp_path / "f.mcap", tmp_path / "s.json", tmp_path / "r.json"
-    # The seated robot leans ~0.1° while the ramp moves it: a 0.05° limit trips mid-ramp.
-    result = _g1run("--duration", "4", "--max-tilt-deg", "0.05", "--record", str(path), "--summary", str(summary_path))
+    # The seated robot leans ~0.1° while the ramp moves it: a 0.05° limit trips mid-ramp. The IMU
+    # override is part of what ran, so it is recorded and replayed too.
+    result = _g1run("--duration", "4", "--max-tilt-deg", "0.05", "--imu-source", "torso_from_pelvis",
+                    "--record", str(path), "--summary", str(summary_path))
     assert result.returncode == 1, result.stderr[-3000:]  # a fault
     summary = json.loads(summary_path.read_text())
     assert [f["kind"] for f in summary["faults"]] == ["tilt"]
@@ -136,6 +138,10 @@ def test_a_fault_is_recorded_and_replayed_at_the_same_tick(tmp_path):
     assert replayed.returncode == 0, replayed.stderr[-3000:]
     r = json.loads(report.read_text())
     assert r["bit_exact"] and r["faults"] == [[fault["tick"], "tilt"]] == r["recorded_faults"]
+    assert rec.policy["imu_source_override"] == "torso_from_pelvis" == rec.policy["ang_vel_source"]
+    rec.policy["imu_source_override"] = ""  # as if the override had not been recorded
+    with pytest.raises(RecordingError, match="reloads with IMU sources"):
+        replay(rec)
 
 
 def _children(pid: int) -> list[int]:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from g1runtime.policy import PolicyError
 from g1runtime.record import ReplayResult, RecordingError, read_recording, replay
+from g1runtime.runtime.observations import ImuSource
 
 log = logging.getLogger("g1replay")
 
@@ -34,6 +35,8 @@ class ReplayConfig:
     """Replay with this policy instead of the recorded one (None: the one attached to the file)."""
     spec: Path | None = None
     """Spec TOML for `policy` (default: beside it, or embedded in it)."""
+    imu_source: ImuSource | None = None
+    """Which IMU feeds `policy`'s base_ang_vel (as g1run --imu-source; default: its contract)."""
     rerun: str = "off"
     """save:PATH.rrd writes the replayed ticks as telemetry; off does not."""
     report_path: Path | None = None
@@ -45,16 +48,17 @@ def parse_args(argv: list[str] | None = None) -> ReplayConfig:
     p.add_argument("recording", type=Path, help="a file written by g1run --record")
     p.add_argument("--policy", type=Path, help="another ONNX policy to run over the recorded states")
     p.add_argument("--spec", type=Path, help="spec TOML for --policy")
+    p.add_argument("--imu-source", choices=[s.value for s in ImuSource], help="as g1run --imu-source, for --policy")
     p.add_argument("--rerun", default="off", metavar="save:PATH.rrd|off", help="write the replayed ticks to a Rerun file")
     p.add_argument("--report", type=Path, help="write the result as JSON here")
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname).1s %(name)s: %(message)s")
-    if args.spec is not None and args.policy is None:
-        p.error("--spec goes with --policy")
+    if (args.spec is not None or args.imu_source is not None) and args.policy is None:
+        p.error("--spec and --imu-source go with --policy (the recorded policy replays as it ran)")
     return ReplayConfig(recording=args.recording, policy=args.policy, spec=args.spec, rerun=args.rerun,
-                        report_path=args.report)
+                        report_path=args.report, imu_source=ImuSource(args.imu_source) if args.imu_source else None)
 
 
 def _as_dict(result: ReplayResult) -> dict:
@@ -110,7 +114,7 @@ def main_with(config: ReplayConfig) -> int:
             except TelemetryError as exc:
                 raise ValueError(str(exc)) from exc
             sink = telemetry.submit
-        result = replay(rec, policy_path=config.policy, spec_path=config.spec, sink=sink)
+        result = replay(rec, policy_path=config.policy, spec_path=config.spec, imu_source=config.imu_source, sink=sink)
     except (RecordingError, PolicyError, ValueError) as exc:
         print(f"g1replay: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

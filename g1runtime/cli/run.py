@@ -255,7 +255,7 @@ def main_with(config: RunConfig) -> int:
             try:
                 recorder = Recorder(config.record, session=SessionInfo(
                     backend=backend.name, policy_path=Path(config.policy), spec_path=config.spec, policy=policy,
-                    loop=config.loop))
+                    loop=config.loop, imu_source=config.imu_source))
             except (RecordError, OSError) as exc:
                 log.error("refusing to start: %s", exc)
                 _write_summary(config.summary_path, {**summary, "final_state": "REFUSED", "error": str(exc)})

@@ -32,6 +32,7 @@ from g1runtime.policy import LoadedPolicy, load_policy
 from g1runtime.record import schema as S
 from g1runtime.record.reader import Recording, RecordingError, targets_of
 from g1runtime.runtime.loop import ControlLoop, LoopConfig, LoopError, TickRecord
+from g1runtime.runtime.observations import ImuSource
 from g1runtime.runtime.state_machine import Event
 from g1runtime.transport.base import Role, Sample, Topic
 
@@ -120,7 +121,15 @@ def recorded_policy(rec: Recording, workdir: Path) -> LoadedPolicy:
     onnx.write_bytes(data)
     if rec.policy.get("spec_text"):
         onnx.with_suffix(".toml").write_text(rec.policy["spec_text"])
-    return load_policy(onnx)
+    override = rec.policy.get("imu_source_override", "")
+    policy = load_policy(onnx, imu_source=ImuSource(override) if override else None)
+    spec = policy.spec
+    loaded = (spec.ang_vel_source.value, spec.gravity_source.value)
+    recorded = (rec.policy.get("ang_vel_source", loaded[0]), rec.policy.get("gravity_source", loaded[1]))
+    if loaded != recorded:
+        raise RecordingError(f"'{rec.path}': the recorded policy reloads with IMU sources {loaded} (ang_vel, gravity), "
+                             f"but ran with {recorded}; replay it with the g1runtime release that recorded it")
+    return policy
 
 
 def is_recorded_policy(rec: Recording, path: Path) -> bool:
@@ -345,9 +354,11 @@ def _num(value) -> float:
 
 
 def replay(rec: Recording, *, policy_path: Path | None = None, spec_path: Path | None = None,
-           sink: Callable[[TickRecord], None] | None = None) -> ReplayResult:
-    """Replay `rec` with its own policy (None, or a file with the recorded sha256) or another one."""
+           imu_source: ImuSource | None = None, sink: Callable[[TickRecord], None] | None = None) -> ReplayResult:
+    """Replay `rec` with its own policy (None, or a file with the recorded sha256) or another one
+    (loaded with `spec_path` and `imu_source` as g1run would)."""
     with tempfile.TemporaryDirectory(prefix="g1replay-") as tmp:
-        if policy_path is None or (spec_path is None and is_recorded_policy(rec, policy_path)):
+        if policy_path is None or (spec_path is None and imu_source is None and is_recorded_policy(rec, policy_path)):
             return _Replayer(rec, recorded_policy(rec, Path(tmp)), compare=True, sink=sink).run()
-        return _Replayer(rec, load_policy(policy_path, spec_path), compare=False, sink=sink).run()
+        policy = load_policy(policy_path, spec_path, imu_source=imu_source)
+        return _Replayer(rec, policy, compare=False, sink=sink).run()

@@ -29,6 +29,7 @@ from mcap.writer import CompressionType, Writer
 from g1runtime.policy import LoadedPolicy, spec_file_path
 from g1runtime.record import schema as S
 from g1runtime.runtime.loop import LoopConfig, TickRecord
+from g1runtime.runtime.observations import ImuSource
 from g1runtime.transport.base import PUBLISHES, SUBSCRIBES, Sample, Topic, Transport
 
 log = logging.getLogger(__name__)
@@ -81,6 +82,8 @@ class SessionInfo:
     """The loaded policy (its contract goes into the metadata)."""
     loop: LoopConfig
     """The loop's config, all of it: replay rebuilds the loop from it."""
+    imu_source: ImuSource | None = None
+    """The `--imu-source` override the policy was loaded with (None: its contract's)."""
 
 
 def _sha256(path: Path) -> str:
@@ -97,6 +100,9 @@ def _policy_metadata(info: SessionInfo) -> dict[str, str]:
         "spec_path": "" if spec_path is None else str(spec_path),
         "spec_text": "" if spec_path is None else spec_path.read_text(),
         "control_period_s": repr(info.policy.spec.control_period_s),
+        "imu_source_override": "" if info.imu_source is None else info.imu_source.value,
+        "ang_vel_source": info.policy.spec.ang_vel_source.value,
+        "gravity_source": info.policy.spec.gravity_source.value,
     }
 
 
