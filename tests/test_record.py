@@ -29,6 +29,7 @@ from g1runtime.policy import DEFAULT_POLICY, load_policy
 from g1runtime.record import FORMAT_VERSION, Recorder, RecorderConfig, RecordingError, SessionInfo, read_recording, replay
 from g1runtime.record.schema import IDL_PATH
 from g1runtime.runtime.loop import Fault, LoopConfig, TickRecord
+from g1runtime.system.process import stop_process
 from g1runtime.transport.base import Role, Topic
 from g1runtime.transport.inproc import InprocBus
 from tests.support.loopback import fresh_domain
@@ -303,3 +304,26 @@ def test_tick_channels_carry_clamps_faults_and_non_finite_values(tmp_path):
     with open(tmp_path / "t.mcap", "rb") as f:  # strict JSON (what Foxglove parses): no bare NaN/Infinity tokens
         for _, _, message in make_reader(f).iter_messages(topics=["g1/target", "g1/tick"]):
             json.loads(message.data, parse_constant=lambda token: pytest.fail(f"bare {token} in {message.data!r}"))
+
+
+def test_real_backend_in_real_time_records_and_replays_bit_exact(tmp_path):
+    """`--backend real` against a g1sim playing the robot: real-time ticks (500 Hz re-sends between
+    them; on this loaded VM usually a few ticks without a fresh state) replay bit-exact too."""
+    domain = fresh_domain()
+    sim = subprocess.Popen([PY, "-m", "g1runtime.cli.sim", "--headless", "--iface", "lo", "--domain", str(domain)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    path, summary_path = tmp_path / "real.mcap", tmp_path / "s.json"
+    try:
+        result = subprocess.run([PY, "-m", "g1runtime.cli.run", "--backend", "real", "--iface", "lo", "--domain",
+                                 str(domain), "--yes", "--autostart", "--duration", "3", "--ramp-s", "1",
+                                 "--stale-periods", "15", "--record", str(path), "--summary", str(summary_path)],
+                                capture_output=True, text=True, timeout=120)
+    finally:
+        stop_process(sim, timeout_s=10.0)
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = json.loads(summary_path.read_text())
+    rec = read_recording(path)
+    assert rec.metadata["g1runtime.session"]["backend"] == "real" and rec.metadata["g1runtime.session"]["lockstep"] == "false"
+    assert len(rec.raw[Topic.LOWCMD]) == summary["sends"] > 2 * summary["ticks"]  # 500 Hz re-sends between ticks
+    replayed = replay(rec)
+    assert replayed.bit_exact and replayed.ticks_replayed == summary["ticks"], replayed.mismatch
