@@ -30,6 +30,14 @@ class WireFormatError(ValueError):
     """Bytes that are not a valid sample of the expected type."""
 
 
+class NonFiniteCommandError(ValueError):
+    """A LowCmd_ field would carry NaN or ±inf (or a value beyond float32): refused, nothing encoded.
+
+    On the robot 0·NaN is undefined and a driver that rejects the frame keeps the previous, stiff
+    one, so no such frame may ever reach the wire.
+    """
+
+
 class Record:
     """One message as its zero-padded C image, with numpy views of the fields."""
 
@@ -137,6 +145,11 @@ class LowCmdEncoder:
         self._record = LOWCMD.new()
         motors = self._record.fields["motor_cmd"]
         self._views = {name: motors[name] for name in ("mode", "q", "dq", "tau", "kp", "kd")}
+        start = LOWCMD.layout.c_dtype.fields["motor_cmd"][1] + motors.dtype.fields["q"][1]
+        stride = motors.dtype.itemsize // 4
+        words = self._record.buffer[start: start + NUM_MOTOR_SLOTS * motors.dtype.itemsize].view(np.float32)
+        self._floats = words.reshape(NUM_MOTOR_SLOTS, stride)[:, :5]
+        """(35, 5) float32 view of q, dq, tau, kp, kd of every motor: one finiteness check."""
 
     def encode(
         self,
@@ -150,7 +163,10 @@ class LowCmdEncoder:
         mode_machine: int,
         mode_pr: int = 0,
     ) -> bytes:
-        """Framed LowCmd_ bytes with the CRC set. Arrays hold motors 0..n-1; the rest stay zero."""
+        """Framed LowCmd_ bytes with the CRC set. Arrays hold motors 0..n-1; the rest stay zero.
+
+        Raises `NonFiniteCommandError` if any value is NaN or ±inf once stored as float32.
+        """
         n = None
         for name, value in (("q", q), ("dq", dq), ("tau", tau), ("kp", kp), ("kd", kd)):
             arr = _motor_array(name, value, NUM_MOTOR_SLOTS)
@@ -164,6 +180,9 @@ class LowCmdEncoder:
         mode_view = self._views["mode"]
         mode_view[:n] = mode
         mode_view[n:] = 0
+        if not np.isfinite(self._floats).all():
+            bad = sorted({name for name in ("q", "dq", "tau", "kp", "kd") if not np.isfinite(self._views[name]).all()})
+            raise NonFiniteCommandError(f"LowCmd_ refused: non-finite value(s) in {', '.join(bad)}; nothing was encoded")
         self._record.fields["mode_machine"] = mode_machine
         self._record.fields["mode_pr"] = mode_pr
         return LOWCMD.encode(self._record)

@@ -32,6 +32,13 @@ GAIN_WARN_RTOL = 0.01
 """Metadata gains more than 1 % away from mjlab's G1 actuator model are reported."""
 AGREE_ATOL = 1.5e-3
 """Metadata rounds to 3 decimals: spec and metadata agree within this."""
+DEFAULT_MAX_ABS_ACTION = 6.0
+"""`[policy] max_abs_action` when a spec does not set it: a raw action beyond this is a fault
+(DAMPING). The shipped seated policy peaks at |a| = 2.44 (p99.9 2.20) over 34 g1eval rollouts
+(checks, 20 random full-range commands, direction/speed; 31 204 policy steps), the hold policies
+at 0; a runaway (constant |a| of 50–99 threw the mirror over in 9–11 ticks) is far above it."""
+MAX_ABS_ACTION_CEILING = 100.0
+"""No spec may allow more: at 100 the action scale puts any joint far beyond its range."""
 
 
 class PolicyError(ValueError):
@@ -78,6 +85,8 @@ class PolicySpec:
     ang_vel_source: ImuSource
     gravity_source: ImuSource
     commands: CommandRanges
+    max_abs_action: float = DEFAULT_MAX_ABS_ACTION
+    """A raw action element beyond ± this is a fault (the policy has run away)."""
     sources: tuple[str, ...] = field(default=())
     """Where the values came from, e.g. ('metadata', 'spec:policies/x.toml')."""
     imu_origin: str = "spec"
@@ -333,6 +342,14 @@ def resolve(
     period = float(spec.get("policy", "control_period_s", 0.02))
     if not 0.001 <= period <= 0.1:
         raise PolicyError(f"[policy] control_period_s {period} is outside [0.001, 0.1] s")
+    max_abs_action = spec.get("policy", "max_abs_action", DEFAULT_MAX_ABS_ACTION)
+    if isinstance(max_abs_action, bool) or not isinstance(max_abs_action, (int, float)) or not (
+        0.0 < max_abs_action <= MAX_ABS_ACTION_CEILING
+    ):
+        raise PolicyError(
+            f"[policy] max_abs_action {max_abs_action!r} must be a number in (0, {MAX_ABS_ACTION_CEILING:g}]; "
+            f"omit it for the default {DEFAULT_MAX_ABS_ACTION:g}"
+        )
     commands = CommandRanges(
         vx_mps=_pair(spec, "vx_range_mps", (-1.0, 1.0)),
         vy_mps=_pair(spec, "vy_range_mps", (-1.0, 1.0)),
@@ -357,6 +374,7 @@ def resolve(
         ang_vel_source=ang_src,
         gravity_source=grav_src,
         commands=commands,
+        max_abs_action=float(max_abs_action),
         sources=sources,
         imu_origin=imu_origin,
     )

@@ -13,16 +13,26 @@ G1 or the MuJoCo mirror. Timing:
 - Lockstep (evaluation against the mirror): publish, then wait for the state that answers it;
   time is the simulated time of the control ticks, and nothing sleeps.
 
-Safety is independent of the policy and runs every control tick: CRC-bad states are dropped and
-counted; staleness is judged by how many control ticks the loop really ran without a fresh state
-(so the loop's own stall never looks like a dead robot); NaN/inf anywhere, excessive tilt, or an
-exception → DAMPING in the same tick. An exception is recorded and re-raised after damping has
-been sent — never swallowed.
+Safety is independent of the policy and runs every control tick. Every state passes the intake
+(`intake.py`: CRC, robot tick, plausibility) before anything reads it; an implausible state, a
+tick going backwards or a changed mode_machine → DAMPING in the same tick. Freshness means the
+robot's tick advanced; staleness is judged by how many control ticks the loop really ran without a
+fresh state (so the loop's own stall never looks like a dead robot). Non-finite or out-of-bound
+actions, excessive tilt, a lapsed remote e-stop or an exception → DAMPING in the same tick.
+Passive and damping frames are constant (q = dq = τ = kp = 0, kd > 0, the live mode_machine), so
+nothing the robot measured can put a NaN on the wire; the encoder refuses non-finite values
+anyway. An exception is recorded and re-raised after damping has been sent — never swallowed.
+An abnormal end (exception, `abort()`) still sends `final_damping_s` of damping.
+
+After a fault the loop stays in DAMPING. Only an explicit operator *start* (remote start, key r)
+re-arms it (→ RAMP from the measured posture), and only once fresh, plausible state without any
+active fault condition has flowed for `rearm_s`; `--autostart` never re-arms.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import time
 import traceback
@@ -32,13 +42,15 @@ from typing import Callable
 import numpy as np
 
 from firmware_msgs import g1_joints as gj
-from firmware_msgs import remote as remote_bytes
-from firmware_msgs.codec import IMUSTATE, LowCmdEncoder, WireFormatError, decode_lowstate, lowstate_tick
-from firmware_msgs.remote import Key, KeyEdges, RemoteState
+from firmware_msgs.codec import LowCmdEncoder, lowstate_tick
+from firmware_msgs.remote import Key, KeyEdges
 from g1runtime.runtime.commands import CommandSource
 from g1runtime.runtime.cycle import DeadlineSchedule, Stats
+from g1runtime.runtime.estop import EstopSource
+from g1runtime.runtime.intake import StateIntake
 from g1runtime.geometry.rotations import projected_gravity, tilt_of_gravity, tilt_scalar
 from g1runtime.runtime.observations import ObservationBuilder, Proprioception, TermContext
+from g1runtime.runtime.plausibility import PlausibilityLimits, StateBounds
 from g1runtime.policy import LoadedPolicy
 from g1runtime.runtime.safety import SafetyConfig, TargetBounds, all_finite, bound_gains, clamp_targets
 from g1runtime.runtime.state_machine import Event, State, StateMachine, StateMachineConfig
@@ -73,16 +85,29 @@ class LoopConfig:
     autostart: bool = False
     """Start the ramp at once and engage the policy `autostart_hold_s` after reaching HOLD."""
     autostart_hold_s: float = 1.0
+    exit_on_fault: bool = False
+    """End the run (after `damping_exit_s` of damping) on the first fault: unattended runs."""
+    rearm_s: float = 1.0
+    """Fresh, plausible state needed (in control ticks the loop ran) before an operator may re-arm."""
+    final_damping_s: float = 0.25
+    """Damping sent at an abnormal end (exception, `abort()`), real time only."""
+    estop_timeout_s: float = 0.5
+    """With a remote e-stop: no keep-alive across this long of control ticks → DAMPING."""
     state_machine: StateMachineConfig = field(default_factory=StateMachineConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    plausibility: PlausibilityLimits = field(default_factory=PlausibilityLimits)
 
     def __post_init__(self):
-        if self.duration_s is not None and self.duration_s <= 0:
-            raise ValueError("duration_s must be positive")
+        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ValueError("duration_s must be a positive, finite number of seconds")
         if not 10.0 <= self.send_rate_hz <= 2000.0:
             raise ValueError("send_rate_hz must be in [10, 2000]")
         if not 0.0 <= self.state_window_s <= 0.005:
             raise ValueError("state_window_s must be in [0, 5 ms]")
+        if not 0.0 <= self.rearm_s <= 60.0 or not 0.0 <= self.final_damping_s <= 5.0:
+            raise ValueError("rearm_s must be in [0, 60] s and final_damping_s in [0, 5] s")
+        if not 0.05 <= self.estop_timeout_s <= 10.0:
+            raise ValueError("estop_timeout_s must be in [0.05, 10] s")
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,40 +171,19 @@ class LoopError(RuntimeError):
     """The loop could not start (no state, bad state) — nothing unsafe was sent."""
 
 
-@dataclass
-class _Measured:
-    """The latest valid robot state, decoded."""
-
-    q: np.ndarray
-    """(29,) float32 views, motor order."""
-    dq: np.ndarray
-    tau: np.ndarray
-    pelvis_quat: np.ndarray
-    pelvis_gyro: np.ndarray
-    mode_machine: int
-    remote: RemoteState
-    t_recv_ns: int
-    seq: int = 0
-    """Transport seq of the sample it was decoded from."""
+FAULT_HINTS: dict[str, str] = {
+    "stale_state": "--stale-periods",
+    "stale_torso_imu": "--stale-periods",
+    "tilt": "--max-tilt-deg",
+    "action_bound": "[policy] max_abs_action in the policy spec",
+    "estop_lapsed": "--estop-timeout-s",
+}
+"""Fault kind → what tunes it (named in the fault's log line)."""
 
 
-def _decode_state(data: bytes, t_recv_ns: int) -> _Measured | None:
-    """Views into a freshly decoded record (each decode owns its buffer, so views stay valid)."""
-    rec = decode_lowstate(data)
-    if not rec.crc_ok:
-        return None
-    motors, imu = rec["motor_state"], rec["imu_state"]
-    n = gj.NUM_JOINTS
-    return _Measured(
-        q=motors["q"][:n],
-        dq=motors["dq"][:n],
-        tau=motors["tau_est"][:n],
-        pelvis_quat=imu["quaternion"],
-        pelvis_gyro=imu["gyroscope"],
-        mode_machine=int(rec["mode_machine"]),
-        remote=remote_bytes.decode(rec["wireless_remote"].tobytes()),
-        t_recv_ns=t_recv_ns,
-    )
+def _with_hint(kind: str, detail: str) -> str:
+    hint = FAULT_HINTS.get(kind)
+    return f"{detail}; tune with {hint}" if hint else detail
 
 
 class ControlLoop:
@@ -193,6 +197,7 @@ class ControlLoop:
         commands: CommandSource,
         config: LoopConfig = LoopConfig(),
         hooks: tuple[Callable[[TickRecord], None], ...] = (),
+        estop: EstopSource | None = None,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ):
@@ -202,6 +207,7 @@ class ControlLoop:
         self.commands = commands
         self.config = config
         self.hooks = hooks
+        self.estop = estop
         self._clock, self._sleep = clock, sleep
         self.sm = StateMachine(config.state_machine)
         self.events: queue.SimpleQueue[tuple[Event, str]] = queue.SimpleQueue()
@@ -216,38 +222,50 @@ class ControlLoop:
                 gravity_source=spec.gravity_source,
             ),
         )
+        self.intake = StateIntake(transport, StateBounds.of(config.plausibility))
         self._encoder = LowCmdEncoder()
         self._bounds = TargetBounds.of(config.safety, spec.control_period_s)
         self._needs_torso_imu = spec.needs_torso_imu
         self._edges = KeyEdges()
         n = gj.NUM_JOINTS
-        self._q_target = np.zeros(n)
-        self._kp = np.zeros(n)
-        self._kd = np.full(n, config.safety.passive_kd)
         self._zeros = np.zeros(n)
-        self._last_action = np.zeros(spec.n_actions, dtype=np.float32)
-        self._command = np.zeros(3)
-        self._blend_from = np.zeros(n)
-        self._measured: _Measured | None = None
-        self._torso: tuple[np.ndarray, np.ndarray] | None = None
-        self._torso_seq = 0
+        self._zeros.setflags(write=False)
+        self._passive_kd = np.full(n, config.safety.passive_kd)
+        self._damping_kd = np.full(n, config.safety.damping_kd)
+        for arr in (self._passive_kd, self._damping_kd):
+            arr.setflags(write=False)
+        self._q_target: np.ndarray = self._zeros
+        self._kp: np.ndarray = self._zeros
+        self._kd: np.ndarray = self._passive_kd
         self._tick_inputs: dict = {}
         """What the current tick consumed and decided beyond the loop's state (for `TickRecord`)."""
-        self._seen_state_seq = 0
-        self._seen_imu_seq = 0
+        self._frame: bytes | None = None
+        """The encoded command of the latest control tick, re-sent between ticks."""
+        self._last_action = np.zeros(spec.n_actions, dtype=np.float32)
+        self._command = np.zeros(3)
+        self._command_clamped = False
+        self._blend_from = np.zeros(n)
         self._stale_ticks = 0
         self._stale_imu_ticks = 0
+        self._healthy_ticks = 0
+        self._rearm_ticks = math.ceil(config.rearm_s / spec.control_period_s - 1e-9)
+        self._estop_beats = 0
+        self._estop_quiet_ticks = 0
+        self._estop_lapse_ticks = math.ceil(config.estop_timeout_s / spec.control_period_s - 1e-9)
+        self._start_refused_logged = False
         self._t0 = 0.0
+        self._t_last = 0.0
         self._hold_since: float | None = None
         self._last_tick_start: float | None = None
         self._error: BaseException | None = None
+        self._abort_reason: str | None = None
         # Counters and statistics for the summary.
         self.ticks = 0
         self.sends = 0
-        self.crc_rejected = 0
-        self.decode_errors = 0
         self.faults: list[Fault] = []
         self.clamp_counts = {"joint_limit": 0, "effort": 0, "step": 0}
+        self.commands_clamped = 0
+        self.max_abs_action = 0.0
         self.period_err = Stats()
         self.compute = Stats()
         self.inference = Stats()
@@ -256,79 +274,35 @@ class ControlLoop:
         self.max_tilt_rad = 0.0
         self.duration_s = 0.0
 
-    # ----------------------------------------------------------------------------------- inputs
-    def _take_state(self) -> bool:
-        """Consume a new LowState_ if one arrived; returns whether it was fresh and valid."""
-        sample = self.transport.latest(Topic.LOWSTATE)
-        if sample is None or sample.seq == self._seen_state_seq:
-            return False
-        self._seen_state_seq = sample.seq
-        try:
-            measured = _decode_state(sample.data, sample.t_recv_ns)
-        except WireFormatError as exc:
-            self.decode_errors += 1
-            log.warning("dropped LowState_: %s", exc)
-            return False
-        if measured is None:
-            self.crc_rejected += 1
-            if self.crc_rejected in (1, 10, 100, 1000) or self.crc_rejected % 10000 == 0:
-                log.warning("dropped LowState_ with a bad CRC (%d so far)", self.crc_rejected)
-            return False
-        measured.seq = sample.seq
-        self._measured = measured
-        return True
+    @property
+    def crc_rejected(self) -> int:
+        return self.intake.crc_rejected
 
-    def _take_torso_imu(self) -> bool:
-        sample = self.transport.latest(Topic.SECONDARY_IMU)
-        if sample is None or sample.seq == self._seen_imu_seq:
-            return False
-        self._seen_imu_seq = sample.seq
-        try:
-            rec = IMUSTATE.decode(sample.data)
-        except WireFormatError as exc:
-            self.decode_errors += 1
-            log.warning("dropped IMUState_: %s", exc)
-            return False
-        self._torso = (rec["quaternion"], rec["gyroscope"])
-        self._torso_seq = sample.seq
-        return True
+    def abort(self, reason: str) -> None:
+        """End the run as soon as possible, with `final_damping_s` of damping (thread/signal safe)."""
+        if self._abort_reason is None:
+            self._abort_reason = reason
 
+    # ----------------------------------------------------------------------------------- faults
     def _fault(self, t: float, kind: str, detail: str) -> None:
         """Record a fault and go to DAMPING; a condition that persists is recorded once."""
         if self.sm.state in (State.DAMPING, State.EXIT) and any(f.kind == kind for f in self.faults):
             return
+        detail = _with_hint(kind, detail)
         self.faults.append(Fault(t, kind, detail))
         log.error("fault at %.3f s: %s (%s)", t, kind, detail)
         self.sm.handle(Event.FAULT, t, f"{kind}: {detail}")
-
-    # ----------------------------------------------------------------------------- the control
-    def _events(self, t: float, fresh: bool) -> None:
-        if fresh and self._measured is not None:
-            for key in Key(self._edges.update(self._measured.remote.keys)):
-                if key in REMOTE_EVENTS:
-                    self.sm.handle(REMOTE_EVENTS[key], t, f"remote {key.name}")
-        while True:
-            try:
-                event, reason = self.events.get_nowait()
-            except queue.Empty:
-                break
-            self.sm.handle(event, t, reason)
-            self._tick_inputs["events"] += ((event.value, reason),)
-        cfg = self.config
-        if cfg.duration_s is not None and t >= cfg.duration_s and not self.sm.stopping:
-            self.sm.handle(Event.EXIT, t, f"duration {cfg.duration_s:g} s reached")
-        if cfg.autostart:
-            if self.sm.state is State.PASSIVE and not self.sm.stopping:
-                self.sm.handle(Event.START, t, "autostart")
-            if self.sm.state is State.HOLD and not self.sm.stopping:
-                self._hold_since = self._hold_since if self._hold_since is not None else t
-                if t - self._hold_since >= cfg.autostart_hold_s:
-                    self.sm.handle(Event.ENGAGE, t, "autostart")
-            else:
-                self._hold_since = None
+        if self.config.exit_on_fault:
+            self.sm.handle(Event.EXIT, t, f"fault: {kind}")
 
     def _safety_checks(self, t: float, fresh: bool, fresh_imu: bool) -> None:
-        m, cfg = self._measured, self.config.safety
+        """Faults from this tick's inputs; counts the healthy ticks that re-arming needs."""
+        cfg = self.config.safety
+        healthy = fresh
+        problem, self.intake.problem = self.intake.problem, None
+        if problem is not None:
+            self._fault(t, *problem)
+            healthy = False
         self._stale_ticks = 0 if fresh else self._stale_ticks + 1
         if self._stale_ticks >= cfg.stale_control_periods:
             self._fault(t, "stale_state", f"no fresh LowState_ for {self._stale_ticks} control ticks")
@@ -336,67 +310,161 @@ class ControlLoop:
             self._stale_imu_ticks = 0 if fresh_imu else self._stale_imu_ticks + 1
             if self._stale_imu_ticks >= cfg.stale_control_periods:
                 self._fault(t, "stale_torso_imu", f"no fresh rt/secondary_imu for {self._stale_imu_ticks} control ticks")
-        if m is None:
-            return
-        if not all_finite(m.q, m.dq, m.pelvis_quat, m.pelvis_gyro):
-            self._fault(t, "nan_state", "non-finite value in LowState_")
-            return
+                healthy = False
+        if self.estop is not None and not self._estop_ok(t):
+            healthy = False
+        m = self.intake.measured
         tilt = tilt_scalar(m.pelvis_quat)  # scalar maths: ~1 µs every tick, the array path ~10
         self.max_tilt_rad = max(self.max_tilt_rad, tilt)
         if tilt > cfg.max_tilt_rad:
             self._fault(t, "tilt", f"pelvis tilt {np.degrees(tilt):.1f}° > {np.degrees(cfg.max_tilt_rad):.1f}°")
+            healthy = False
+        self._healthy_ticks = self._healthy_ticks + 1 if healthy else 0
+
+    def _estop_ok(self, t: float) -> bool:
+        """Remote e-stop: a stop request or a lapsed keep-alive is a fault; False until armed."""
+        estop = self.estop
+        beats = estop.beats
+        if beats != self._estop_beats:
+            self._estop_beats, self._estop_quiet_ticks = beats, 0
+        else:
+            self._estop_quiet_ticks += 1
+        if beats == 0:
+            return False
+        if estop.stop_requested:
+            self._fault(t, "estop_remote", f"stop requested on {estop.name}")
+            return False
+        if self._estop_quiet_ticks >= self._estop_lapse_ticks:
+            self._fault(t, "estop_lapsed", f"no keep-alive on {estop.name} for {self._estop_quiet_ticks} control ticks")
+            return False
+        return True
+
+    # ----------------------------------------------------------------------------- the control
+    def _start_allowed(self, event: Event) -> bool:
+        """START and ENGAGE need an armed remote e-stop, when there is one."""
+        if self.estop is None or event not in (Event.START, Event.ENGAGE) or self.estop.beats > 0:
+            return True
+        if not self._start_refused_logged:
+            log.warning("%s refused: no keep-alive yet from the remote e-stop on %s", event.value, self.estop.name)
+            self._start_refused_logged = True
+        return False
+
+    def _operator(self, event: Event, t: float, reason: str) -> None:
+        """An event from a person (remote, keys, signals): a START in DAMPING asks to re-arm."""
+        if not self._start_allowed(event):
+            return
+        if event is Event.START and self.sm.state is State.DAMPING:
+            self._rearm(t, reason)
+            return
+        self.sm.handle(event, t, reason)
+
+    def _rearm(self, t: float, reason: str) -> None:
+        if self.sm.exit_requested:
+            log.warning("re-arm (%s) refused: the run is ending", reason)
+        elif self._healthy_ticks < self._rearm_ticks:
+            period = self.spec.control_period_s
+            log.warning("re-arm (%s) refused: fresh, plausible state without a fault for %.2f s, %.2f s needed",
+                        reason, self._healthy_ticks * period, self._rearm_ticks * period)
+        else:
+            self.sm.rearm(t, f"re-armed by the operator ({reason})")
+
+    def _events(self, t: float, fresh: bool) -> None:
+        m = self.intake.measured
+        if fresh:
+            for key in Key(self._edges.update(m.remote.keys)):
+                if key in REMOTE_EVENTS:
+                    self._operator(REMOTE_EVENTS[key], t, f"remote {key.name}")
+        while True:
+            try:
+                event, reason = self.events.get_nowait()
+            except queue.Empty:
+                break
+            self._operator(event, t, reason)
+            self._tick_inputs["events"] += ((event.value, reason),)
+        cfg = self.config
+        if cfg.duration_s is not None and t >= cfg.duration_s and not self.sm.stopping:
+            self.sm.handle(Event.EXIT, t, f"duration {cfg.duration_s:g} s reached")
+        if cfg.autostart:  # only ever from PASSIVE and HOLD: autostart never re-arms after a fault
+            if self.sm.state is State.PASSIVE and not self.sm.stopping and self._start_allowed(Event.START):
+                self.sm.handle(Event.START, t, "autostart")
+            if self.sm.state is State.HOLD and not self.sm.stopping:
+                self._hold_since = self._hold_since if self._hold_since is not None else t
+                if t - self._hold_since >= cfg.autostart_hold_s and self._start_allowed(Event.ENGAGE):
+                    self.sm.handle(Event.ENGAGE, t, "autostart")
+            else:
+                self._hold_since = None
 
     def _on_enter(self, state: State) -> None:
         """Capture what a newly entered state blends from."""
         if state is State.RAMP:
-            self._blend_from = self._measured.q.astype(np.float64)
-            self._q_target = self._measured.q.astype(np.float64)
+            self._blend_from = self.intake.measured.q.astype(np.float64)
+            self._q_target = self._blend_from.copy()
         elif state is State.HOLD:
             self._blend_from = self._q_target.copy()
         elif state is State.POLICY:
             self._obs.reset()
             self._last_action[:] = 0.0
 
-    def _policy_targets(self, blend: float) -> np.ndarray | None:
-        m, spec = self._measured, self.spec
-        torso_quat, torso_gyro = self._torso if self._torso is not None else (None, None)
+    def _policy_targets(self, t: float, blend: float) -> np.ndarray | None:
+        m, spec = self.intake.measured, self.spec
+        torso_quat, torso_gyro = self.intake.torso if self.intake.torso is not None else (None, None)
         proprio = Proprioception(
             q=m.q, dq=m.dq, pelvis_quat=m.pelvis_quat, pelvis_gyro=m.pelvis_gyro,
             torso_quat=torso_quat, torso_gyro=torso_gyro,
         )
         obs = self._obs.build(proprio, self._last_action, self._command)
         if not all_finite(obs):
+            self._fault(t, "nan_action", "non-finite observation")
             return None
         t_inf = time.perf_counter()
         action = self.policy.actor(obs)
         self.inference.add(time.perf_counter() - t_inf)
-        if not all_finite(action) or np.max(np.abs(action)) > self.config.safety.max_abs_action:
+        peak = float(np.max(np.abs(action)))  # NaN propagates
+        if not math.isfinite(peak):
+            self._fault(t, "nan_action", "non-finite action")
+            return None
+        self.max_abs_action = max(self.max_abs_action, peak)
+        if peak > spec.max_abs_action:
+            self._fault(t, "action_bound", f"|action| {peak:.3g} > {spec.max_abs_action:g} (the policy ran away)")
             return None
         self._last_action[:] = action
         self._tick_inputs["obs"], self._tick_inputs["action"] = obs.copy(), action.copy()
-        return spec.motor_targets(action, blend)
+        target = spec.default_q_motor.copy()
+        target[spec.joint_index] += blend * spec.action_scale * action
+        return target
+
+    def _take_command(self, t: float) -> None:
+        wanted = self.commands.command(t, self.intake.measured.remote)
+        self._tick_inputs["wanted"] = np.array(wanted, dtype=np.float64)
+        if not all_finite(wanted):
+            self._command = np.zeros(3)
+            return
+        self._command = self.spec.commands.clamp(wanted)
+        clamped = bool((self._command != wanted).any())
+        if clamped:
+            self.commands_clamped += 1
+            if not self._command_clamped:
+                log.warning("command %s clamped to the policy's ranges: %s", np.round(wanted, 3).tolist(),
+                            np.round(self._command, 3).tolist())
+        self._command_clamped = clamped
 
     def _control_tick(self, t: float, fresh: bool) -> None:
         """One 50 Hz step: inputs, faults, state machine, targets, safety. Sets the command."""
         self._tick_inputs = {"events": (), "faults_before": len(self.faults), "clamps": (0, 0, 0)}
-        fresh_imu = self._tick_inputs["imu_fresh"] = self._take_torso_imu()
+        fresh_imu = self._tick_inputs["imu_fresh"] = self.intake.take_torso_imu()
         entered_with = len(self.sm.transitions)
         self._safety_checks(t, fresh, fresh_imu)
         self._events(t, fresh)
         self.sm.update(t)
-        m, spec, cfg = self._measured, self.spec, self.config.safety
-        wanted = self.commands.command(t, m.remote)
-        self._tick_inputs["wanted"] = np.array(wanted, dtype=np.float64)
-        self._command = spec.commands.clamp(wanted) if all_finite(wanted) else np.zeros(3)
-        if len(self.sm.transitions) != entered_with:
+        m, spec, cfg = self.intake.measured, self.spec, self.config.safety
+        self._take_command(t)
+        if len(self.sm.transitions) != entered_with and self.sm.state in (State.RAMP, State.HOLD, State.POLICY):
             self._on_enter(self.sm.state)
         state, progress = self.sm.state, self.sm.progress(t)
         kp_spec, kd_spec = spec.kp_motor, spec.kd_motor
         if state is State.POLICY:
-            target = self._policy_targets(progress)
-            if target is None:
-                self._fault(t, "nan_action", "non-finite observation or action, or |action| beyond bound")
-                state = self.sm.state
+            target = self._policy_targets(t, progress)
+            state = self.sm.state  # a fault above went to DAMPING
             kp, kd = kp_spec, kd_spec
         if state is State.RAMP:
             target = self._blend_from + progress * (spec.default_q_motor - self._blend_from)
@@ -405,10 +473,9 @@ class ControlLoop:
         elif state is State.HOLD:
             target = self._blend_from + progress * (spec.default_q_motor - self._blend_from)
             kp, kd = kp_spec, kd_spec
-        elif state is not State.POLICY:  # PASSIVE, DAMPING, EXIT: no stiffness, only damping
-            target = m.q.astype(np.float64)
-            kp = self._zeros
-            kd = np.full(gj.NUM_JOINTS, cfg.passive_kd if state is State.PASSIVE else cfg.damping_kd)
+        elif state is not State.POLICY:  # PASSIVE, DAMPING, EXIT: a constant frame, no stiffness
+            target, kp = self._zeros, self._zeros
+            kd = self._passive_kd if state is State.PASSIVE else self._damping_kd
         if state in (State.RAMP, State.HOLD, State.POLICY):
             kp, kd = bound_gains(kp, kd, kp_spec, np.maximum(kd_spec, cfg.passive_kd))
             target, report = clamp_targets(
@@ -421,66 +488,83 @@ class ControlLoop:
         self._q_target, self._kp, self._kd = target, kp, kd
 
     def _encode(self) -> bytes:
-        """The current command as LowCmd_ bytes: all 29 motors enabled, live mode_machine, CRC."""
+        """The current command as LowCmd_ bytes: all 29 motors enabled, live mode_machine, CRC.
+
+        Raises NonFiniteCommandError rather than encode a NaN (the caller then damps)."""
         return self._encoder.encode(
             q=self._q_target, dq=self._zeros, tau=self._zeros, kp=self._kp, kd=self._kd,
-            mode=1, mode_machine=self._measured.mode_machine,
+            mode=1, mode_machine=self.intake.mode_machine,
         )
 
     def _send(self) -> None:
-        if self._measured is None:
+        if self._frame is None:
             return
-        self.transport.publish(Topic.LOWCMD, self._encode())
+        self.transport.publish(Topic.LOWCMD, self._frame)
         self.sends += 1
 
     # ---------------------------------------------------------------------------------- running
     def _wait_first_state(self) -> None:
+        """The first fresh, plausible LowState_ (and torso IMU), inside the tilt limit — or LoopError."""
         deadline = self._clock() + self.config.first_state_timeout_s
-        while self._clock() < deadline:
+        intake = self.intake
+        while self._clock() < deadline and self._abort_reason is None:
             remaining = deadline - self._clock()
-            sample = self.transport.wait_newer(Topic.LOWSTATE, self._seen_state_seq, min(remaining, 0.1))
-            if sample is not None and self._take_state():
-                if not all_finite(self._measured.q, self._measured.dq, self._measured.pelvis_quat):
-                    raise LoopError("the first LowState_ holds non-finite values; nothing was sent")
+            sample = self.transport.wait_newer(Topic.LOWSTATE, intake.seen_state_seq, min(remaining, 0.1))
+            if sample is None:
+                continue
+            if intake.take_state():
+                self._check_start_tilt()
                 self._wait_first_torso_imu(deadline)
                 return
+            if intake.problem is not None:
+                raise LoopError(f"the first LowState_ is refused: {intake.problem[0]}: {intake.problem[1]}; "
+                                "nothing was sent")
+        if self._abort_reason is not None:
+            raise LoopError(f"interrupted ({self._abort_reason}) before the first state; nothing was sent")
         raise LoopError(
             f"no valid LowState_ within {self.config.first_state_timeout_s:g} s on {Topic.LOWSTATE.value} "
-            f"(CRC-rejected: {self.crc_rejected}); check the interface, the domain id and that the robot "
+            f"(CRC-rejected: {intake.crc_rejected}); check the interface, the domain id and that the robot "
             "or mirror is running; nothing was sent"
         )
+
+    def _check_start_tilt(self) -> None:
+        tilt, limit = tilt_scalar(self.intake.measured.pelvis_quat), self.config.safety.max_tilt_rad
+        if tilt > limit:
+            raise LoopError(f"the robot is tilted {np.degrees(tilt):.1f}° at start (limit {np.degrees(limit):.1f}°, "
+                            "--max-tilt-deg); sit it upright on the chair; nothing was sent")
 
     def _wait_first_torso_imu(self, deadline: float) -> None:
         if not self._needs_torso_imu:
             return
+        intake = self.intake
         while self._clock() < deadline:
-            sample = self.transport.wait_newer(Topic.SECONDARY_IMU, self._seen_imu_seq, min(deadline - self._clock(), 0.1))
-            if sample is not None and self._take_torso_imu():
+            sample = self.transport.wait_newer(Topic.SECONDARY_IMU, intake.seen_imu_seq, min(deadline - self._clock(), 0.1))
+            if sample is not None and intake.take_torso_imu():
                 return
         raise LoopError(
-            f"the policy observes the torso IMU (angular_velocity_source = \"torso\") but nothing arrived on "
-            f"{Topic.SECONDARY_IMU.value} within {self.config.first_state_timeout_s:g} s; if this robot does not "
+            f"the policy observes the torso IMU (angular_velocity_source = \"torso\") but nothing plausible arrived "
+            f"on {Topic.SECONDARY_IMU.value} within {self.config.first_state_timeout_s:g} s; if this robot does not "
             "publish it, set angular_velocity_source = \"torso_from_pelvis\" in the policy spec (the same "
             "quantity, computed from the pelvis IMU and the waist joints); nothing was sent"
         )
 
     def _tick(self, t: float, fresh: bool, t_start: float) -> None:
         """Control tick + publish. `compute` spans state decode → … → encoded command (no I/O)."""
+        self._t_last = t
         self._control_tick(t, fresh)
-        data = self._encode()
+        self._frame = self._encode()
         t_end = time.perf_counter()
         self.compute.add(t_end - t_start)
-        self.transport.publish(Topic.LOWCMD, data)
-        self.sends += 1
+        self._send()
         if fresh:
-            self.latency.add((time.monotonic_ns() - self._measured.t_recv_ns) / 1e9)
+            self.latency.add((time.monotonic_ns() - self.intake.measured.t_recv_ns) / 1e9)
         self.ticks += 1
         self._emit(t, t_start, t_end, fresh)
 
     def _emit(self, t: float, t_start: float, t_end: float, fresh: bool = False) -> None:
-        if not self.hooks or self._measured is None:
+        if not self.hooks:
             return
-        m, inputs = self._measured, self._tick_inputs
+        m, inputs, intake = self.intake.measured, self._tick_inputs, self.intake
         gravity = projected_gravity(m.pelvis_quat)
         record = TickRecord(
             t=t,
@@ -488,7 +572,7 @@ class ControlLoop:
             q=m.q.astype(np.float64),
             dq=m.dq.copy(),
             tau_est=m.tau.copy(),
-            q_target=self._q_target.copy(),
+            q_target=np.array(self._q_target, dtype=np.float64),
             command=self._command.copy(),
             gravity=gravity,
             tilt_rad=float(tilt_of_gravity(gravity)),
@@ -497,10 +581,10 @@ class ControlLoop:
             inference_us=self.inference.last * 1e6,
             faults=len(self.faults),
             fresh=fresh,
-            state_seq=self._seen_state_seq,
+            state_seq=intake.seen_state_seq,
             measured_seq=m.seq,
-            imu_seq=self._seen_imu_seq,
-            torso_seq=self._torso_seq if self._torso is not None else 0,
+            imu_seq=intake.seen_imu_seq,
+            torso_seq=intake.torso_seq if intake.torso is not None else 0,
             imu_fresh=inputs.get("imu_fresh", False),
             wanted=inputs.get("wanted"),
             events=inputs.get("events", ()),
@@ -527,6 +611,10 @@ class ControlLoop:
         if self._error is not None:
             raise self._error
 
+    @property
+    def _running(self) -> bool:
+        return not self.sm.finished and self._abort_reason is None
+
     def _guarded_tick(self, t: float, fresh: bool, t_start: float) -> None:
         try:
             self._tick(t, fresh, t_start)
@@ -536,17 +624,14 @@ class ControlLoop:
             log.error("exception in control tick:\n%s", traceback.format_exc())
             self.faults.append(Fault(t, "exception", f"{type(exc).__name__}: {exc}"))
             self.sm.handle(Event.FAULT, t, f"exception: {type(exc).__name__}")
-            self.sm.handle(Event.EXIT, t, "exception")
-            self._damp_now()
+            self.abort(f"exception: {type(exc).__name__}")
 
-    def _damp_now(self) -> None:
-        m = self._measured
-        self._q_target = m.q.astype(np.float64) if m is not None else self._q_target
-        self._kp, self._kd = self._zeros, np.full(gj.NUM_JOINTS, self.config.safety.damping_kd)
-        try:
-            self._send()
-        except Exception:  # the transport itself failed; nothing more can be sent
-            log.exception("could not send damping")
+    def _damping_frame(self) -> bytes | None:
+        """The constant damping frame (kp 0, kd, q = dq = τ = 0) with the live mode_machine."""
+        if self.intake.mode_machine is None:
+            return None
+        self._q_target, self._kp, self._kd = self._zeros, self._zeros, self._damping_kd
+        return self._encode()
 
     def _run_realtime(self) -> None:
         period = self.spec.control_period_s
@@ -556,10 +641,10 @@ class ControlLoop:
         schedule = DeadlineSchedule(period, self._t0)
         self._schedule = schedule
         next_send = self._t0
-        while not self.sm.finished:
+        while self._running:
             deadline = schedule.deadline
             # Re-send the latest command until the state window of the next control tick opens.
-            while True:
+            while self._abort_reason is None:
                 now = self._clock()
                 opens = deadline - window
                 if now >= opens:
@@ -571,6 +656,8 @@ class ControlLoop:
                         next_send = now + send_period
                     continue
                 self._sleep(max(min(next_send, opens) - now, 0.0))
+            if self._abort_reason is not None:
+                break
             # Fire on the first fresh state inside the window, or at its end.
             seq_at_open = self.transport.latest(Topic.LOWSTATE)
             seq_at_open = seq_at_open.seq if seq_at_open is not None else 0
@@ -582,7 +669,7 @@ class ControlLoop:
             if self._last_tick_start is not None:
                 self.period_err.add((now - self._last_tick_start) - period)
             self._last_tick_start = now
-            fresh = self._take_state()
+            fresh = self.intake.take_state()
             self._guarded_tick(now - self._t0, fresh, t_start)
             next_send = now + send_period
             schedule.advance(self._clock())
@@ -591,13 +678,13 @@ class ControlLoop:
     def _run_lockstep(self) -> None:
         period = self.spec.control_period_s
         k = 0
-        while not self.sm.finished:
+        while self._running:
             t_start = time.perf_counter()
-            fresh = self._take_state()
+            fresh = self.intake.take_state()
             tick_used = lowstate_tick(self.transport.latest(Topic.LOWSTATE).data)
             self._guarded_tick(k * period, fresh, t_start)
             k += 1
-            if self.sm.finished:
+            if not self._running:
                 break
             if not self._await_answer(tick_used):
                 log.error("lockstep: no state answered command %d within %.1f s", k, self.config.lockstep_timeout_s)
@@ -611,7 +698,7 @@ class ControlLoop:
         keep-last-1 reader on the robot side would drop one.
         """
         deadline = self._clock() + self.config.lockstep_timeout_s
-        seq = self._seen_state_seq
+        seq = self.intake.seen_state_seq
         while (remaining := deadline - self._clock()) > 0:
             sample = self.transport.wait_newer(Topic.LOWSTATE, seq, remaining)
             if sample is None:
@@ -622,9 +709,26 @@ class ControlLoop:
         return False
 
     def _finish(self) -> None:
-        """If the loop ended anywhere but EXIT (e.g. KeyboardInterrupt), leave the robot damped."""
-        if self.sm.state is not State.EXIT:
-            self._damp_now()
+        """An abnormal end (exception, abort, KeyboardInterrupt): leave the robot damped.
+
+        Real time: the damping frame for `final_damping_s` at the send rate (a reader that drops
+        samples still gets it), lockstep: once. Then the state machine records EXIT.
+        """
+        if self.sm.state is State.EXIT:
+            return
+        reason = self._abort_reason or "loop ended early"
+        try:
+            self._frame = self._damping_frame()
+            self._send()
+            if not self.config.lockstep:
+                send_period = 1.0 / self.config.send_rate_hz
+                end = self._clock() + self.config.final_damping_s
+                while (now := self._clock()) < end:
+                    self._sleep(min(send_period, end - now))
+                    self._send()
+        except Exception:  # the transport itself failed; nothing more can be sent
+            log.exception("could not send damping")
+        self.sm.force_exit(self._t_last, reason)
 
     # ----------------------------------------------------------------------------- offline replay
     def start(self) -> None:
@@ -637,7 +741,7 @@ class ControlLoop:
         The same path as `run`'s ticks (state, safety, state machine, policy, clamps, encode,
         publish, hooks); an exception is recorded and damped as there, and kept in `error`.
         """
-        fresh = self._take_state()
+        fresh = self.intake.take_state()
         self._guarded_tick(t, fresh, time.perf_counter())
 
     @property
@@ -653,6 +757,7 @@ class ControlLoop:
     def summary(self) -> dict:
         """The run summary (`--summary PATH.json`)."""
         period = self.period_err.summary_us()
+        intake = self.intake
         return {
             "policy": self.spec.name,
             "ticks": self.ticks,
@@ -671,8 +776,12 @@ class ControlLoop:
             "tick_compute_us": self.compute.summary_us(),
             "inference_us": self.inference.summary_us(("p50", "p99")),
             "state_to_command_us": self.latency.summary_us(),
-            "crc_rejected": self.crc_rejected,
-            "decode_errors": self.decode_errors,
+            "crc_rejected": intake.crc_rejected,
+            "decode_errors": intake.decode_errors,
+            "repeated_states": intake.repeated,
+            "implausible_states": intake.implausible,
             "clamped_joint_ticks": dict(self.clamp_counts),
+            "commands_clamped_ticks": self.commands_clamped,
+            "max_abs_action": round(self.max_abs_action, 4),
             "max_tilt_deg": round(float(np.degrees(self.max_tilt_rad)), 2),
         }

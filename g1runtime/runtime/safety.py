@@ -5,10 +5,18 @@ trust their input: a NaN anywhere is a fault (the caller goes to DAMPING in the 
 every clamp is counted so a summary shows how often the policy was overruled.
 
 Order of the target clamps, each bounding the previous result:
-1. joint limits shrunk by a margin (the PD then never drives a joint into its hard stop);
-2. what the effort limit allows at the current position, |kp·(q_target − q)| ≤ τmax (beyond it the
+1. what the effort limit allows at the current position, |kp·(q_target − q)| ≤ τmax (beyond it the
    motor saturates anyway, so this changes no trained behaviour but caps spikes);
-3. the step from the previous target, ≤ velocity limit × control period (no jump in a tick).
+2. the step from the previous target, ≤ velocity limit × control period (no jump in a tick);
+3. joint limits shrunk by a margin (the PD then never drives a joint into its hard stop) — last,
+   so it always wins: the effort and step clamps centre on the *measured* q and the previous
+   target, which may lie outside the range, and run before it could move a target back out.
+   (With the joint limits first, a wrist measured beyond its range once took 784 stiff targets up
+   to 0.59 rad past its limit.) When the measured q is outside, the limit may exceed the effort
+   reach; the motor then saturates at τmax, which is what the effort clamp models anyway.
+Invariant (`tests/test_safety.py`, a property over random states, targets and gains): every
+finite output lies inside [lower + margin, upper − margin]. NaN propagates (to the encoder, which
+refuses it); plausibility keeps non-finite states away from here in the first place.
 Gains are bounded elementwise by the spec's gains (a ramp may lower them, nothing may raise them).
 """
 
@@ -33,8 +41,6 @@ class SafetyConfig:
     """DAMPING when no fresh LowState_ arrived across this many control periods the loop really ran."""
     velocity_limit_factor: float = 1.0
     """Max target step per tick = factor × joint velocity limit × control period."""
-    max_abs_action: float = 100.0
-    """Raw policy outputs beyond this are treated as a fault (mjlab/rsl_rl actions are O(1))."""
     damping_kd: float = 8.0
     """kd of the DAMPING state (kp = 0), as Unitree's examples use."""
     passive_kd: float = 3.0
@@ -100,16 +106,16 @@ def clamp_targets(
     bounds: TargetBounds,
 ) -> tuple[np.ndarray, ClampReport]:
     """Safe (29,) targets in motor order and what was clamped (see module docstring)."""
-    limited = _clamp(q_target, bounds.lower_rad, bounds.upper_rad)
-    n_limit = int(np.count_nonzero(limited != q_target))
-
     reach = gj.EFFORT_LIMIT_NM / np.maximum(kp, 1e-6)
-    effort = _clamp(limited, q_measured - reach, q_measured + reach)
-    n_effort = int(np.count_nonzero(effort != limited))
+    effort = _clamp(q_target, q_measured - reach, q_measured + reach)
+    n_effort = int(np.count_nonzero(effort != q_target))
 
     stepped = _clamp(effort, q_previous_target - bounds.max_step_rad, q_previous_target + bounds.max_step_rad)
     n_step = int(np.count_nonzero(stepped != effort))
-    return stepped, ClampReport(n_limit, n_effort, n_step)
+
+    limited = _clamp(stepped, bounds.lower_rad, bounds.upper_rad)
+    n_limit = int(np.count_nonzero(limited != stepped))
+    return limited, ClampReport(n_limit, n_effort, n_step)
 
 
 def bound_gains(kp: np.ndarray, kd: np.ndarray, kp_max: np.ndarray, kd_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

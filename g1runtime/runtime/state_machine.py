@@ -14,6 +14,10 @@
   the end of an orderly *stop* (POLICY → HOLD, blended out, → DAMPING after `stop_hold_s`).
 - EXIT: after *exit* was requested and damping has been sent for at least `damping_exit_s`.
 
+Re-arming (DAMPING → RAMP, `rearm`) is never automatic: the loop calls it only for an explicit
+operator *start* (remote start, key r) once fresh, plausible state has flowed long enough, and
+never after an exit was requested.
+
 Events are edge-triggered by the caller (remote buttons, keys, signals, `--autostart`). The
 machine is pure logic on a given time base; every transition is recorded with time and reason.
 """
@@ -154,6 +158,26 @@ class StateMachine:
             self._go(State.HOLD, t, why)
             return True
         return False
+
+    def rearm(self, t: float, reason: str) -> bool:
+        """DAMPING → RAMP on the operator's word; refused once an exit was requested."""
+        if self.state is not State.DAMPING or self._exit_requested:
+            return False
+        self._stopping = False
+        self._go(State.RAMP, t, reason)
+        return True
+
+    def force_exit(self, t: float, reason: str) -> None:
+        """End now (the loop has sent its final damping itself): → DAMPING → EXIT."""
+        self._exit_requested = True
+        if self.state not in (State.DAMPING, State.EXIT):
+            self._go(State.DAMPING, t, reason)
+        if self.state is not State.EXIT:
+            self._go(State.EXIT, t, reason)
+
+    @property
+    def exit_requested(self) -> bool:
+        return self._exit_requested
 
     def update(self, t: float) -> bool:
         """Time-driven transitions; returns whether the state changed."""
