@@ -191,3 +191,18 @@ def test_lowstate_tick_is_read_in_place():
     rec = LOWSTATE.new()
     rec["tick"] = 123456789
     assert codec.lowstate_tick(LOWSTATE.encode(rec)) == 123456789
+
+
+@pytest.mark.parametrize("field", ["q", "dq", "tau", "kp", "kd"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 1e39])  # 1e39 is inf once stored as float32
+def test_the_lowcmd_encoder_refuses_non_finite_values(field, bad):
+    from firmware_msgs.codec import LowCmdEncoder, NonFiniteCommandError
+
+    enc = LowCmdEncoder()
+    arrays_ = {name: np.zeros(29) for name in ("q", "dq", "tau", "kp", "kd")}
+    good = enc.encode(**arrays_, mode_machine=5)
+    arrays_[field][7] = bad
+    with np.errstate(over="ignore"), pytest.raises(NonFiniteCommandError, match=field):
+        enc.encode(**arrays_, mode_machine=5)
+    arrays_[field][7] = 0.0
+    assert enc.encode(**arrays_, mode_machine=5) == good  # nothing of the refused frame remains

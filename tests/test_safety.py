@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from firmware_msgs import g1_joints as gj
+from g1runtime.policy.spec import MAX_KP
+from g1runtime.runtime.plausibility import PlausibilityLimits
 from g1runtime.runtime.safety import SafetyConfig, TargetBounds, all_finite, bound_gains, clamp_targets
 
 CFG = SafetyConfig()
@@ -74,3 +79,37 @@ def test_gain_bounds_and_finite_checks():
 def test_config_rejects_unsafe_values(kwargs, match):
     with pytest.raises(ValueError, match=match):
         SafetyConfig(**kwargs)
+
+
+# Issue #13: with the joint-limit clamp first, the effort clamp (centred on a measured q beyond the
+# range) moved a wrist target 0.59 rad back out of its range. Whatever the inputs, no more.
+_joint_vec = arrays(np.float64, 29, elements=st.floats(-1.0, 1.0))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    target_u=_joint_vec,
+    measured_u=_joint_vec,
+    previous_u=_joint_vec,
+    kp_u=arrays(np.float64, 29, elements=st.floats(0.0, 1.0)),
+    spread=st.sampled_from([0.0, 0.1, 1.0, 100.0]),
+)
+def test_every_clamped_target_lies_inside_the_joint_limits_minus_the_margin(target_u, measured_u, previous_u, kp_u, spread):
+    # States as far out as plausibility lets through (range + 0.1 rad), targets and previous targets
+    # anywhere up to `spread` rad beyond the range, gains from 0 to the spec bound.
+    mid, half = (gj.UPPER_RAD + gj.LOWER_RAD) / 2, (gj.UPPER_RAD - gj.LOWER_RAD) / 2
+    q = mid + measured_u * (half + PlausibilityLimits().joint_margin_rad)
+    target = mid + target_u * (half + spread)
+    previous = mid + previous_u * (half + spread)
+    kp = kp_u * MAX_KP
+    safe, _ = clamp_targets(target, q_measured=q, q_previous_target=previous, kp=kp, bounds=TargetBounds.of(CFG, 0.02))
+    assert np.all(safe >= gj.LOWER_RAD + CFG.joint_margin_rad - 1e-12)
+    assert np.all(safe <= gj.UPPER_RAD - CFG.joint_margin_rad + 1e-12)
+
+
+def test_the_wrist_case_from_the_issue_stays_inside():
+    q = np.zeros(29)
+    q[20] = 2.5  # left wrist pitch measured beyond its 1.614 rad limit
+    target = q.copy()
+    safe, report = _clamp(target, q, q)
+    assert safe[20] == pytest.approx(gj.UPPER_RAD[20] - CFG.joint_margin_rad) and report.joint_limit >= 1

@@ -12,7 +12,12 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
+import numpy as np
+
 from firmware_msgs.codec import Record, decode_lowstate
+from firmware_msgs.g1_joints import NUM_JOINTS
+from g1runtime.geometry.rotations import tilt_scalar
+from g1runtime.runtime.plausibility import PlausibilityLimits, StateBounds, check_imu, check_joints, describe
 from g1runtime.transport import Role, Topic, Transport, open_transport
 
 
@@ -59,8 +64,12 @@ class Backend(Protocol):
 
     def open(self) -> Transport: ...
 
-    def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False) -> dict:
-        """Checks before the first command; facts for the log. Raises PreflightError."""
+    def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False,
+                  max_tilt_rad: float | None = None) -> dict:
+        """Checks before the first command; facts for the log. Raises PreflightError.
+
+        The start state must be plausible and tilted at most `max_tilt_rad` (when given), whatever
+        the operator confirms."""
         ...
 
     def monitor(self) -> Transport:
@@ -133,6 +142,22 @@ def wait_for_state(transport: Transport, timeout_s: float) -> Record:
         f"no valid LowState_ on {Topic.LOWSTATE.value} within {timeout_s:g} s ({bad} with a bad CRC); "
         "check the interface, the domain id, and that the robot (or mirror) is on; nothing was sent"
     )
+
+
+def check_start_state(rec: Record, *, max_tilt_rad: float | None, limits: PlausibilityLimits = PlausibilityLimits()) -> float:
+    """The start state's pelvis tilt (degrees); PreflightError if it is implausible or tilted too far."""
+    bounds = StateBounds.of(limits)
+    motors, imu = rec["motor_state"], rec["imu_state"]
+    violations = check_joints(motors["q"][:NUM_JOINTS], motors["dq"][:NUM_JOINTS], motors["tau_est"][:NUM_JOINTS], bounds)
+    violations += check_imu(imu["quaternion"], imu["gyroscope"], imu["accelerometer"], bounds, name="pelvis_imu")
+    if violations:
+        raise PreflightError(f"the robot's state is implausible: {describe(violations)}; check the robot (a sensor "
+                             "or the link may be failing); nothing was sent")
+    tilt = float(np.degrees(tilt_scalar(imu["quaternion"])))
+    if max_tilt_rad is not None and tilt > np.degrees(max_tilt_rad):
+        raise PreflightError(f"the robot is tilted {tilt:.1f}° (limit {np.degrees(max_tilt_rad):.1f}°, --max-tilt-deg); "
+                             "sit it upright on the chair first; nothing was sent")
+    return tilt
 
 
 def check_torso_imu(transport: Transport, timeout_s: float) -> None:

@@ -17,10 +17,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-import numpy as np
 
-from g1runtime.backends.base import PreflightError, SessionExtras, WireBackend, WireConfig, check_torso_imu, wait_for_state
-from g1runtime.geometry.rotations import tilt_scalar
+from g1runtime.backends.base import PreflightError, SessionExtras, WireBackend, WireConfig, check_start_state, check_torso_imu, wait_for_state
 from g1runtime.system.process import stop_process
 from g1runtime.transport import Topic, Transport
 
@@ -97,12 +95,13 @@ class MirrorBackend(WireBackend):
         log.info("starting the MuJoCo mirror: %s", " ".join(cmd[1:]))
         self._sim = subprocess.Popen(cmd, start_new_session=True, preexec_fn=_prefer_the_mirror)
 
-    def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False) -> dict:
+    def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False,
+                  max_tilt_rad: float | None = None) -> dict:
         if self._sim is not None and self._sim.poll() is not None:
             raise PreflightError(f"the MuJoCo mirror exited at start (status {self._sim.returncode})")
         timeout = self.config.state_timeout_s
         state = wait_for_state(transport, timeout)
-        tilt = float(np.degrees(tilt_scalar(state["imu_state"]["quaternion"])))
+        tilt = check_start_state(state, max_tilt_rad=max_tilt_rad)
         if needs_torso_imu:
             check_torso_imu(transport, timeout)
         return {"mode_machine": int(state["mode_machine"]), "pelvis_tilt_deg": round(tilt, 1)}

@@ -7,10 +7,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-import numpy as np
 
-from g1runtime.backends.base import PreflightError, WireBackend, WireConfig, check_torso_imu, wait_for_state
-from g1runtime.geometry.rotations import tilt_scalar
+from g1runtime.backends.base import PreflightError, WireBackend, WireConfig, check_start_state, check_torso_imu, wait_for_state
 from g1runtime.transport import Transport
 
 log = logging.getLogger(__name__)
@@ -58,10 +56,11 @@ class RealBackend(WireBackend):
             }
         return self._open()
 
-    def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False) -> dict:
+    def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False,
+                  max_tilt_rad: float | None = None) -> dict:
         cfg = self.config
         state = wait_for_state(transport, cfg.state_timeout_s)
-        tilt = float(np.degrees(tilt_scalar(state["imu_state"]["quaternion"])))
+        tilt = check_start_state(state, max_tilt_rad=max_tilt_rad)
         facts: dict[str, object] = {"mode_machine": int(state["mode_machine"]), "pelvis_tilt_deg": round(tilt, 1)}
         if needs_torso_imu:
             check_torso_imu(transport, cfg.state_timeout_s)

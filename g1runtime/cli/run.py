@@ -6,8 +6,12 @@
 
 Operator inputs: Unitree remote (start = ramp in, A = policy, B = back to hold, select = damping)
 and the keyboard (r = ramp in, p = policy, h = hold, space = damping, q = stop and exit;
-w/s a/d j/l = ±vx ±vy ±wz, z = zero command). Ctrl-C damps and exits; a second Ctrl-C exits at once.
-Exit status: 0 after a normal end, 1 after a fault, 2 when the start was refused (nothing sent).
+w/s a/d j/l = ±vx ±vy ±wz, z = zero command). After a fault the robot stays damped; r or start
+re-arms (ramp from the measured posture) once fresh, plausible state has flowed for 1 s — never
+automatically; a dry run or an --autostart run ends instead (--on-fault). Ctrl-C damps and exits;
+a second Ctrl-C ends at once after 0.25 s of damping.
+Exit status: 0 after a normal end, 1 after a fault, 2 when the start was refused (nothing sent)
+or an argument is invalid.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -33,6 +38,7 @@ from g1runtime.runtime.commands import (
     RemoteSticks,
     ZenohCommand,
 )
+from g1runtime.runtime.estop import DEFAULT_ESTOP_ENDPOINT, ZenohEstop
 from g1runtime.runtime.loop import ControlLoop, LoopConfig, LoopError
 from g1runtime.runtime.observations import ImuSource
 from g1runtime.policy import DEFAULT_POLICY, PolicyError, load_policy
@@ -46,6 +52,11 @@ log = logging.getLogger("g1run")
 KEY_EVENTS = {"r": Event.START, "p": Event.ENGAGE, "h": Event.DISENGAGE, " ": Event.ESTOP, "q": Event.EXIT}
 
 EXIT_OK, EXIT_FAULT, EXIT_REFUSED = 0, 1, 2
+
+STALE_PERIODS = {"real": (3, 10), "mujoco": (25, 500)}
+"""--stale-periods (default, maximum) per backend. The mirror shares this machine's CPUs with
+everything else: a starved mirror is not a dead robot, so a dry run's watchdog is wider (0.5 s at
+50 Hz, stated in the log). On the robot, more than 10 periods would leave it unwatched too long."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -70,10 +81,61 @@ class RunConfig:
     summary_path: Path | None = None
     record: Path | None = None
     """Record every wire sample and control tick to this MCAP file (`g1replay` re-runs it)."""
+    estop_zenoh_key: str | None = None
+    """Remote e-stop: a keep-alive on this zenoh key; silence → DAMPING."""
+    estop_zenoh_listen: tuple[str, ...] = (DEFAULT_ESTOP_ENDPOINT,)
+
+
+class _Parser(argparse.ArgumentParser):
+    """Errors as one line (what, which flag, what is valid), exit status 2, no usage dump."""
+
+    def error(self, message: str):
+        self.exit(EXIT_REFUSED, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _number(text: str, *, lo: float, hi: float, unit: str = "", lo_open: bool = False, integer: bool = False,
+            valid: str | None = None):
+    """A finite number within [lo, hi] (or (lo, hi]), else argparse's one-line error (it names the flag)."""
+    kind = "an integer" if integer else "a number"
+    valid = valid or f"{'(' if lo_open else '['}{lo:g}, {hi:g}]{' ' + unit if unit else ''}"
+    try:
+        value = int(text) if integer else float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected {kind} in {valid}") from None
+    if not math.isfinite(value) or value > hi or value < lo or (lo_open and value == lo):
+        raise argparse.ArgumentTypeError(f"{text}: expected {kind} in {valid}")
+    return value
+
+
+def _ranged(**kwargs):
+    return lambda text: _number(text, **kwargs)
+
+
+def _command(text: str) -> FixedCommand:
+    try:
+        return FixedCommand.parse(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: three values vx,vy,wz expected (m/s, m/s, rad/s), e.g. --command 0.3,0,0") from None
+
+
+def _check_rerun(spec: str) -> str | None:
+    """Why a --rerun spec cannot work, checked before anything is opened (no directory is created)."""
+    try:
+        parsed = parse_spec(spec)
+    except ValueError as exc:
+        return f"--rerun: {exc}"
+    if parsed.mode == "save":
+        parent = parsed.path.resolve().parent
+        if not parent.is_dir():
+            return f"--rerun {spec}: directory '{parent}' does not exist; create it first (g1run does not)"
+        if not os.access(parent, os.W_OK):
+            return f"--rerun {spec}: directory '{parent}' is not writable"
+    return None
 
 
 def parse_args(argv: list[str] | None = None) -> RunConfig:
-    p = argparse.ArgumentParser(prog="g1run", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _Parser(prog="g1run", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", type=Path, default=DEFAULT_POLICY, help="ONNX actor (default: the seated-hold policy)")
     p.add_argument("--spec", type=Path, help="policy spec TOML (default: beside the ONNX, or embedded in it)")
     p.add_argument("--backend", choices=("real", "mujoco"), default="mujoco")
@@ -82,26 +144,41 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     p.add_argument("--domain", type=int, help="DDS domain id (real robot: 0; mirror: a private one)")
     p.add_argument("--zenoh-connect", action="append", default=[], help="zenoh endpoint to connect to, e.g. tcp/192.168.123.164:7447")
     p.add_argument("--zenoh-listen", action="append", default=[], help="zenoh endpoint to listen on (default: none)")
-    p.add_argument("--duration", type=float, help="seconds, then an orderly stop (default: until stopped)")
+    p.add_argument("--duration", type=_ranged(lo=0.0, hi=1e7, lo_open=True, valid="(0, 1e7] s, finite"),
+                   help="seconds, then an orderly stop (default: until stopped)")
     p.add_argument("--headless", action="store_true", help="mirror without a viewer window")
     p.add_argument("--autostart", action="store_true", help="ramp in and engage the policy without operator input")
     p.add_argument("--yes", action="store_true", help="real robot: skip the typed confirmation")
     p.add_argument("--release", action="store_true", help="real robot: release an active built-in controller")
-    p.add_argument("--command", type=FixedCommand.parse, help="fixed velocity command vx,vy,wz (m/s, m/s, rad/s)")
+    p.add_argument("--command", type=_command, help="fixed velocity command vx,vy,wz (m/s, m/s, rad/s); "
+                   "clamped to the policy's ranges (logged)")
     p.add_argument("--command-zenoh", metavar="KEY", help=f"take the command from a zenoh key (e.g. {DEFAULT_COMMAND_KEY}); "
                    f"listens on {DEFAULT_COMMAND_ENDPOINT} unless --command-zenoh-listen is given")
     p.add_argument("--command-zenoh-listen", action="append", default=[], help="endpoint for --command-zenoh")
     p.add_argument("--lockstep", action="store_true", help="mirror: one control period per command, faster than real time")
-    p.add_argument("--ramp-s", type=float, default=3.0, help="ramp from the measured posture to the seated default")
-    p.add_argument("--max-tilt-deg", type=float, default=45.0, help="pelvis tilt that trips damping")
-    p.add_argument("--stale-periods", type=int, default=3,
-                   help="control periods without a fresh LowState_ that trip damping (default 3)")
-    p.add_argument("--send-rate-hz", type=float, default=500.0, help="LowCmd_ re-send rate")
+    p.add_argument("--ramp-s", type=_ranged(lo=0.5, hi=60.0, unit="s"), default=3.0,
+                   help="ramp from the measured posture to the seated default (0.5..60 s)")
+    p.add_argument("--max-tilt-deg", type=_ranged(lo=0.0, hi=70.0, unit="°", lo_open=True), default=45.0,
+                   help="pelvis tilt that trips damping, and the most a start may show (0..70°)")
+    p.add_argument("--stale-periods", type=_ranged(lo=1, hi=STALE_PERIODS["mujoco"][1], unit="",
+                                                   integer=True),
+                   help="control periods the loop ran without a fresh LowState_ that trip damping "
+                        "(default: 3 on the robot, at most 10; 25 for the mirror)")
+    p.add_argument("--send-rate-hz", type=_ranged(lo=10.0, hi=2000.0, unit="Hz"), default=500.0,
+                   help="LowCmd_ re-send rate (10..2000 Hz)")
+    p.add_argument("--on-fault", choices=("exit", "stay"),
+                   help="after a fault: exit (after 1 s of damping) or stay damped for the operator to re-arm "
+                        "(default: stay on the robot, exit for the mirror and with --autostart)")
+    p.add_argument("--estop-zenoh", metavar="KEY", help="remote e-stop: keep-alives on this zenoh key; none for "
+                   f"--estop-timeout-s → damping, payload 'stop' → damping; listens on {DEFAULT_ESTOP_ENDPOINT}")
+    p.add_argument("--estop-zenoh-listen", action="append", default=[], help="endpoint for --estop-zenoh")
+    p.add_argument("--estop-timeout-s", type=_ranged(lo=0.05, hi=10.0, unit="s"), default=0.5,
+                   help="keep-alive lapse that trips damping (0.05..10 s, default 0.5)")
     p.add_argument("--sim-arg", action="append", default=[], help="extra argument for g1sim (repeatable)")
     p.add_argument("--imu-source", choices=[s.value for s in ImuSource],
                    help="which IMU feeds base_ang_vel: 'torso_from_pelvis' computes the torso IMU from the pelvis IMU "
                         "and the waist (for robots/simulators without rt/secondary_imu); default: the policy's contract")
-    p.add_argument("--rt-priority", type=int, metavar="N",
+    p.add_argument("--rt-priority", type=_ranged(lo=1, hi=99, unit="", integer=True), metavar="N",
                    help="run the loop under SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE)")
     p.add_argument("--rerun", default="off", metavar="live|save:PATH.rrd|off",
                    help="telemetry in Rerun: a viewer on loopback (live, live:web, live:native), a file, or off")
@@ -110,6 +187,16 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
                    help="record every LowState_/IMU/BMS/LowCmd_ sample and every control tick (g1replay re-runs it)")
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
+    stale_default, stale_max = STALE_PERIODS[args.backend]
+    if args.stale_periods is not None and args.stale_periods > stale_max:
+        p.error(f"--stale-periods {args.stale_periods}: expected an integer in [1, {stale_max}] for --backend "
+                f"{args.backend}" + (" (a longer watchdog leaves the robot unwatched)" if args.backend == "real" else ""))
+    rerun_problem = _check_rerun(args.rerun)
+    if rerun_problem:
+        p.error(rerun_problem)
+    if args.backend == "real" and args.transport == "dds" and not args.iface:
+        p.error("--iface: the real robot needs the network interface on its subnet (192.168.123.x), e.g. "
+                "--iface enp3s0; g1run never picks one for you")
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
@@ -135,13 +222,21 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
             backend = MirrorConfig(wire=wire, headless=args.headless, sim_args=tuple(args.sim_arg), lockstep=args.lockstep)
     except ValueError as exc:
         p.error(str(exc))
+    stale_periods = args.stale_periods if args.stale_periods is not None else stale_default
+    if args.backend == "mujoco" and args.stale_periods is None:
+        log.info("dry run: the stale-state watchdog trips after %d control periods without a fresh state (the mirror "
+                 "shares this machine's CPUs; the robot's default is %d; --stale-periods)",
+                 stale_periods, STALE_PERIODS["real"][0])
+    on_fault = args.on_fault or ("stay" if args.backend == "real" and not args.autostart else "exit")
     loop = LoopConfig(
         duration_s=args.duration,
         send_rate_hz=args.send_rate_hz,
         lockstep=args.lockstep,
         autostart=args.autostart,
+        exit_on_fault=on_fault == "exit",
+        estop_timeout_s=args.estop_timeout_s,
         state_machine=StateMachineConfig(ramp_s=args.ramp_s),
-        safety=SafetyConfig(max_tilt_rad=float(np.deg2rad(args.max_tilt_deg)), stale_control_periods=args.stale_periods),
+        safety=SafetyConfig(max_tilt_rad=float(np.deg2rad(args.max_tilt_deg)), stale_control_periods=stale_periods),
     )
     return RunConfig(
         policy=args.policy,
@@ -156,6 +251,8 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
         rerun=args.rerun,
         summary_path=args.summary,
         record=args.record,
+        estop_zenoh_key=args.estop_zenoh,
+        estop_zenoh_listen=tuple(args.estop_zenoh_listen) or (DEFAULT_ESTOP_ENDPOINT,),
     )
 
 
@@ -193,16 +290,52 @@ class _CombinedCommand:
         return sticks if sticks.any() else self.keyboard.command(t, remote_state)
 
 
+def _signal_handler(loop_ref: dict):
+    """First SIGINT/SIGTERM: damping, then exit. Second: end now, after `final_damping_s` of damping.
+    Third: KeyboardInterrupt (the loop itself is stuck; damping is still attempted on the way out)."""
+    count = {"n": 0}
+
+    def on_signal(signum, frame):
+        count["n"] += 1
+        name = signal.Signals(signum).name
+        loop = loop_ref.get("loop")
+        if loop is None or count["n"] > 2:
+            raise KeyboardInterrupt
+        if count["n"] == 1:
+            loop.events.put((Event.ESTOP, name))
+            loop.events.put((Event.EXIT, name))
+        else:
+            loop.abort(f"{name} twice")
+
+    return on_signal
+
+
+def _log_outcome(summary: dict) -> None:
+    """The summary line; after a fault, the fault and what tunes it come last."""
+    log.info(
+        "ended in %s after %.1f s: %d ticks, %d faults, %d missed deadlines, tick p99 %s µs",
+        summary["final_state"], summary["duration_s"], summary["ticks"], len(summary["faults"]),
+        summary["loop"]["missed_deadlines"], summary["tick_compute_us"]["p99"],
+    )
+    if summary["faults"]:
+        first = summary["faults"][0]
+        log.error("run ended by a fault at %.2f s: %s (%s)", first["t"], first["kind"], first["detail"])
+
+
 def main_with(config: RunConfig) -> int:
     """Run one session; returns the exit status."""
     backend = make_backend(config.backend)
     summary: dict = {"backend": backend.name, "policy": str(config.policy)}
+
+    def refuse(message: str) -> int:
+        log.error("refusing to start: %s", message)
+        _write_summary(config.summary_path, {**summary, "final_state": "REFUSED", "error": message})
+        return EXIT_REFUSED
+
     try:
         policy = load_policy(config.policy, config.spec, imu_source=config.imu_source)
     except PolicyError as exc:
-        log.error("refusing to start: %s", exc)
-        _write_summary(config.summary_path, {**summary, "final_state": "REFUSED", "error": str(exc)})
-        return EXIT_REFUSED
+        return refuse(str(exc))
     spec = policy.spec
     if config.rt_priority is not None:
         _set_rt_priority(config.rt_priority)
@@ -210,42 +343,44 @@ def main_with(config: RunConfig) -> int:
              ", ".join(t.name for t in spec.terms), ", ".join(spec.sources))
     log.info("IMU: base_ang_vel ← %s, projected_gravity ← %s (%s)", spec.ang_vel_source.value,
              spec.gravity_source.value, spec.imu_origin)
-
-    try:
-        parse_spec(config.rerun)
-    except ValueError as exc:
-        log.error("refusing to start: --rerun: %s", exc)
-        return EXIT_REFUSED
     keyboard = KeyboardCommand()
     zenoh_command = None
-    if config.command_zenoh_key:
-        zenoh_command = ZenohCommand(config.command_zenoh_key, listen=config.command_zenoh_listen)
-        log.info("command from zenoh key %s (%s)", config.command_zenoh_key, ", ".join(config.command_zenoh_listen))
-    commands: CommandSource = (
-        config.command or zenoh_command or _CombinedCommand(RemoteSticks(ranges=spec.commands), keyboard)
-    )
+    estop = None
     keys: KeyReader | None = None
     recorder = None
     loop: ControlLoop | None = None
     extras = None
     telemetry = None
     previous_handlers = {}
+    loop_ref: dict = {}
     try:
         try:
+            if threading.current_thread() is threading.main_thread():
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    previous_handlers[sig] = signal.signal(sig, _signal_handler(loop_ref))
+            if config.command_zenoh_key:
+                zenoh_command = ZenohCommand(config.command_zenoh_key, listen=config.command_zenoh_listen)
+                log.info("command from zenoh key %s (%s)", config.command_zenoh_key, ", ".join(config.command_zenoh_listen))
+            if config.estop_zenoh_key:
+                estop = ZenohEstop(config.estop_zenoh_key, listen=config.estop_zenoh_listen)
+                log.info("remote e-stop on zenoh key %s (%s): keep-alive within %.2f s, or damping",
+                         config.estop_zenoh_key, ", ".join(config.estop_zenoh_listen), config.loop.estop_timeout_s)
             transport = backend.open()
-            facts = backend.preflight(transport, confirm=_confirm, needs_torso_imu=spec.needs_torso_imu)
+            facts = backend.preflight(transport, confirm=_confirm, needs_torso_imu=spec.needs_torso_imu,
+                                      max_tilt_rad=config.loop.safety.max_tilt_rad)
+            summary["preflight"] = facts
+            extras = backend.extras(transport)
+            try:
+                telemetry = open_telemetry(config.rerun, monitor=extras.telemetry_source, sim_scene=extras.sim_scene)
+            except (TelemetryError, ValueError) as exc:
+                return refuse(f"telemetry: {exc}")
         except (PreflightError, TransportError, ValueError) as exc:
-            log.error("refusing to start: %s", exc)
-            _write_summary(config.summary_path, {**summary, "final_state": "REFUSED", "error": str(exc)})
-            return EXIT_REFUSED
-        summary["preflight"] = facts
-        extras = backend.extras(transport)
-        try:
-            telemetry = open_telemetry(config.rerun, monitor=extras.telemetry_source, sim_scene=extras.sim_scene)
-        except (TelemetryError, ValueError) as exc:
-            log.error("refusing to start: telemetry: %s", exc)
-            _write_summary(config.summary_path, {**summary, "final_state": "REFUSED", "error": str(exc)})
-            return EXIT_REFUSED
+            return refuse(str(exc))
+        except KeyboardInterrupt:
+            return refuse("interrupted during pre-flight; nothing was sent")
+        commands: CommandSource = (
+            config.command or zenoh_command or _CombinedCommand(RemoteSticks(ranges=spec.commands), keyboard)
+        )
         if telemetry.viewer_url:
             log.info("Rerun viewer: %s", telemetry.viewer_url)
         hooks = (telemetry.submit,)
@@ -257,11 +392,11 @@ def main_with(config: RunConfig) -> int:
                     backend=backend.name, policy_path=Path(config.policy), spec_path=config.spec, policy=policy,
                     loop=config.loop, imu_source=config.imu_source))
             except (RecordError, OSError) as exc:
-                log.error("refusing to start: %s", exc)
-                _write_summary(config.summary_path, {**summary, "final_state": "REFUSED", "error": str(exc)})
-                return EXIT_REFUSED
+                return refuse(str(exc))
             transport, hooks = recorder.wrap(transport), (*hooks, recorder.on_tick)
-        loop = ControlLoop(transport=transport, policy=policy, commands=commands, config=config.loop, hooks=hooks)
+        loop = ControlLoop(transport=transport, policy=policy, commands=commands, config=config.loop, hooks=hooks,
+                           estop=estop)
+        loop_ref["loop"] = loop
 
         def on_key(ch: str) -> None:
             if ch in KEY_EVENTS:
@@ -269,22 +404,10 @@ def main_with(config: RunConfig) -> int:
             else:
                 keyboard.key(ch)
 
-        interrupts = {"n": 0}
-
-        def on_signal(signum, frame):
-            interrupts["n"] += 1
-            name = signal.Signals(signum).name
-            if interrupts["n"] > 1:
-                raise KeyboardInterrupt
-            loop.events.put((Event.ESTOP, name))
-            loop.events.put((Event.EXIT, name))
-
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                previous_handlers[sig] = signal.signal(sig, on_signal)
         keys = KeyReader(on_key)
         if keys.start():
-            log.info("keys: r ramp in, p policy, h hold, space damping, q quit; w/s a/d j/l command, z zero")
+            log.info("keys: r ramp in (or re-arm after a fault), p policy, h hold, space damping, q quit; "
+                     "w/s a/d j/l command, z zero")
         try:
             loop.run()
         except LoopError as exc:
@@ -292,30 +415,27 @@ def main_with(config: RunConfig) -> int:
             _write_summary(config.summary_path, {**summary, **loop.summary(), "final_state": "REFUSED", "error": str(exc)})
             return EXIT_REFUSED
         except KeyboardInterrupt:
-            log.warning("interrupted twice: exiting at once (damping was sent)")
+            log.warning("interrupted three times: exiting at once (damping was sent)")
     finally:
         if keys is not None:
             keys.stop()
-        for sig, handler in previous_handlers.items():
-            signal.signal(sig, handler)
         if recorder is not None:
             recorder.close()
             summary["record"] = recorder.stats()
         if telemetry is not None:
             telemetry.close()
             summary["telemetry"] = telemetry.stats()
-        if zenoh_command is not None:
-            zenoh_command.close()
+        for source in (zenoh_command, estop):
+            if source is not None:
+                source.close()
         backend.close()
+        for sig, handler in previous_handlers.items():
+            signal.signal(sig, handler)
     summary.update(loop.summary())
     if extras is not None and extras.summary is not None:
         summary["sim"] = extras.summary()
     _write_summary(config.summary_path, summary)
-    log.info(
-        "ended in %s after %.1f s: %d ticks, %d faults, %d missed deadlines, tick p99 %s µs",
-        summary["final_state"], summary["duration_s"], summary["ticks"], len(summary["faults"]),
-        summary["loop"]["missed_deadlines"], summary["tick_compute_us"]["p99"],
-    )
+    _log_outcome(summary)
     return EXIT_FAULT if summary["faults"] or summary["final_state"] != "EXIT" else EXIT_OK
 
 
