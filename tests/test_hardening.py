@@ -9,25 +9,29 @@ exact and no VM stall can make a test flaky.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 from fake_robot import FakeRobot
 from onnx_factory import linear_actor, mjlab_metadata
-from transport_peer import fresh_domain
+from transport_peer import free_port, fresh_domain
 
 from firmware_msgs import g1_joints as gj
 from g1runtime.policy import DEFAULT_POLICY, POLICIES_DIR, load_policy
 from g1runtime.runtime.commands import FixedCommand
+from g1runtime.runtime.estop import ZenohEstop
 from g1runtime.runtime.loop import ControlLoop, LoopConfig, LoopError
 from g1runtime.runtime.safety import SafetyConfig
-from g1runtime.runtime.state_machine import StateMachineConfig
-from g1runtime.transport import Role, open_transport
+from g1runtime.runtime.state_machine import Event, StateMachineConfig
+from g1runtime.transport import InprocBus, Role, open_transport
 
 SPEC = POLICIES_DIR / "stay_seated_g1.toml"
 MARGIN = SafetyConfig().joint_margin_rad
 WRIST = gj.JOINT_NAMES.index("left_wrist_pitch_joint")
 HIP = gj.JOINT_NAMES.index("left_hip_pitch_joint")
 POLICY_TICK = 110  # ramp 1 s + autostart hold 1 s: the policy drives from tick ~101
+FAST = StateMachineConfig(ramp_s=1.0, blend_s=0.2, stop_hold_s=0.2, damping_exit_s=0.2)
 
 
 @pytest.fixture
@@ -163,3 +167,155 @@ def test_an_implausible_first_state_refuses_to_start_and_sends_nothing(wire):
     with pytest.raises(LoopError, match="left_wrist_pitch_joint"):
         loop.run()
     assert robot.commands == []
+
+
+# Re-arming after a fault: only an explicit operator start, only after 1 s of healthy state.
+def test_rearm_only_by_the_operator_and_only_after_a_second_of_healthy_state(caplog):
+    bus = InprocBus()
+    robot = FakeRobot(bus)
+    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=load_policy(DEFAULT_POLICY),
+                       commands=FixedCommand(), config=LoopConfig(lockstep=True, lockstep_timeout_s=0.05,
+                                                                   autostart=True, state_machine=FAST))
+    states = []
+
+    def hook(record):
+        n = len(states)
+        states.append(record.state)
+        if n == 130:
+            robot.tilt(np.deg2rad(60))  # pushed over while the policy drives
+        elif n == 140:
+            robot.tilt(0.0)  # sat back upright
+        elif n == 150:
+            loop.events.put((Event.START, "key 'r'"))  # too early: 10 healthy ticks
+        elif n == 260:
+            loop.events.put((Event.START, "key 'r'"))
+        elif n == 400:
+            loop.events.put((Event.EXIT, "key 'q'"))
+
+    loop.hooks = (hook,)
+    robot.publish()
+    with caplog.at_level("WARNING"):
+        loop.run()
+    s = loop.summary()
+    assert [t["to"] for t in s["transitions"]] == ["RAMP", "HOLD", "POLICY", "DAMPING", "RAMP", "HOLD", "DAMPING", "EXIT"]
+    assert "re-arm (key 'r') refused" in caplog.text and "1.00 s needed" in caplog.text
+    rearm = s["transitions"][4]
+    assert rearm["reason"] == "re-armed by the operator (key 'r')" and rearm["t"] == pytest.approx(261 * 0.02)
+    # Autostart did not re-arm (DAMPING from the fault to the operator's start) nor engage after it.
+    assert set(states[132:261]) == {"DAMPING"} and "POLICY" not in states[261:]
+    assert s["faults"][0]["kind"] == "tilt"
+
+
+def test_exit_on_fault_ends_the_run_after_the_damping_time_and_refuses_a_rearm():
+    bus = InprocBus()
+    robot = FakeRobot(bus)
+    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=load_policy(DEFAULT_POLICY),
+                       commands=FixedCommand(), config=LoopConfig(lockstep=True, lockstep_timeout_s=0.05, autostart=True,
+                                                                   exit_on_fault=True, state_machine=FAST))
+    count = {"n": 0}
+
+    def hook(record):
+        count["n"] += 1
+        if count["n"] == 130:
+            robot.nan_state = True
+        if count["n"] == 135:
+            robot.nan_state = False
+            loop.events.put((Event.START, "key 'r'"))
+
+    loop.hooks = (hook,)
+    robot.publish()
+    loop.run()
+    s = loop.summary()
+    assert [t["to"] for t in s["transitions"]][-2:] == ["DAMPING", "EXIT"]
+    assert s["transitions"][-1]["t"] - s["faults"][0]["t"] == pytest.approx(FAST.damping_exit_s, abs=0.021)
+
+
+def test_a_command_beyond_the_ranges_is_clamped_and_logged_once(caplog):
+    bus = InprocBus()
+    robot = FakeRobot(bus)
+    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=load_policy(DEFAULT_POLICY),
+                       commands=FixedCommand((5.0, 5.0, 5.0)),
+                       config=LoopConfig(lockstep=True, lockstep_timeout_s=0.05, autostart=True, duration_s=3.0,
+                                         state_machine=FAST))
+    robot.publish()
+    with caplog.at_level("WARNING"):
+        loop.run()
+    assert caplog.text.count("clamped to the policy's ranges") == 1
+    assert "[5.0, 5.0, 5.0] clamped to the policy's ranges: [1.0, 1.0, 0.5]" in caplog.text
+    assert loop.summary()["commands_clamped_ticks"] == loop.ticks
+
+
+# Remote e-stop keep-alive, real zenoh on loopback, the loop in real time.
+class _KeepAlive:
+    """An e-stop device: a zenoh session that publishes a keep-alive every 50 ms while `alive`."""
+
+    def __init__(self, endpoint: str, key: str):
+        import zenoh
+
+        from g1runtime.transport.zenoh import ZenohConfig, session_config
+
+        self.session = zenoh.open(session_config(ZenohConfig(mode="peer", connect=(endpoint,), listen=()), Role.MONITOR))
+        self.pub = self.session.declare_publisher(key)
+        self.alive = threading.Event()
+        self.payload = b"ok"
+        self.sent = 0
+        self._halt = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._halt.wait(0.05):
+            if self.alive.is_set():
+                self.pub.put(self.payload)
+                self.sent += 1
+
+    def close(self):
+        self._halt.set()
+        self._thread.join()
+        self.pub.undeclare()
+        self.session.close()
+
+
+@pytest.mark.parametrize("ending", ["lapse", "stop"])
+def test_remote_estop_start_waits_for_a_keepalive_and_a_lapse_or_stop_damps(ending):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    estop = ZenohEstop("test/estop", listen=(endpoint,))
+    device = _KeepAlive(endpoint, "test/estop")
+    bus = InprocBus()
+    robot = FakeRobot(bus)
+    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=load_policy(DEFAULT_POLICY),
+                       commands=FixedCommand(), estop=estop,
+                       config=LoopConfig(autostart=True, duration_s=8.0, state_machine=FAST, exit_on_fault=True,
+                                         safety=SafetyConfig(stale_control_periods=25)))
+    seen = {"ticks": 0, "alive_at": None, "lapse_at_tick": None}
+
+    def hook(record):
+        seen["ticks"] += 1
+        if seen["ticks"] == 25:
+            seen["alive_at"] = record.t
+            device.alive.set()
+        if record.state == "POLICY" and seen["lapse_at_tick"] is None:
+            seen["lapse_at_tick"] = seen["ticks"]
+            if ending == "lapse":
+                device.alive.clear()
+            else:
+                device.payload = b"stop"
+
+    loop.hooks = (hook,)
+    robot.stream(500.0)
+    try:
+        loop.run()
+    finally:
+        robot.stop()
+        device.close()
+        estop.close()
+    s = loop.summary()
+    ramp = next(t for t in s["transitions"] if t["to"] == "RAMP")
+    assert ramp["t"] > seen["alive_at"]  # autostart waited for the e-stop to be armed
+    fault = s["faults"][0]
+    assert fault["kind"] == ("estop_lapsed" if ending == "lapse" else "estop_remote"), s["faults"]
+    assert "test/estop" in fault["detail"]
+    if ending == "lapse":
+        assert "--estop-timeout-s" in fault["detail"] and "25 control ticks" in fault["detail"]
+    damping = next(t for t in s["transitions"] if t["to"] == "DAMPING")
+    assert damping["from"] == "POLICY" and s["final_state"] == "EXIT"

@@ -384,7 +384,7 @@ class ControlLoop:
         cfg = self.config
         if cfg.duration_s is not None and t >= cfg.duration_s and not self.sm.stopping:
             self.sm.handle(Event.EXIT, t, f"duration {cfg.duration_s:g} s reached")
-        if cfg.autostart:  # only ever from PASSIVE and HOLD: autostart never re-arms after a fault
+        if cfg.autostart and not self.faults:  # autostart ends at the first fault: it never re-arms
             if self.sm.state is State.PASSIVE and not self.sm.stopping and self._start_allowed(Event.START):
                 self.sm.handle(Event.START, t, "autostart")
             if self.sm.state is State.HOLD and not self.sm.stopping:
