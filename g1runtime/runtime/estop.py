@@ -84,8 +84,10 @@ class ZenohEstop(Heartbeat):
 
         config = ZenohConfig(mode="peer", connect=tuple(connect), listen=tuple(listen))
         self._session = zenoh.open(session_config(config, Role.MONITOR))
-        handler = zenoh.handlers.Callback(lambda sample: self.beat(bytes(sample.payload.to_bytes())), indirect=False)
-        self._sub = self._session.declare_subscriber(key, handler)
+        self._sub = self._session.declare_subscriber(key, zenoh.handlers.Callback(self._on_sample, indirect=False))
+
+    def _on_sample(self, sample) -> None:
+        self.beat(bytes(sample.payload.to_bytes()))
 
     def close(self) -> None:
         self._sub.undeclare()
