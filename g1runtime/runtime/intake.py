@@ -13,15 +13,16 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from firmware_msgs import g1_joints as gj
 from firmware_msgs import remote as remote_bytes
-from firmware_msgs.codec import IMUSTATE, WireFormatError, decode_lowstate
+from firmware_msgs.codec import IMUSTATE, Record, WireFormatError, decode_lowstate
 from firmware_msgs.remote import RemoteState
 from g1runtime.runtime.plausibility import StateBounds, TickVerdict, TickWatch, check_imu, check_joints, describe, fault_kind
-from g1runtime.transport.base import Topic, Transport
+from g1runtime.transport.base import Sample, Topic, Transport
 
 log = logging.getLogger(__name__)
 
@@ -76,18 +77,26 @@ class StateIntake:
         """CRC-valid states whose tick had not advanced (not fresh)."""
         self.implausible = 0
 
-    def take_state(self) -> bool:
-        """Consume a new LowState_ if one arrived; returns whether it was fresh and plausible."""
-        sample = self.transport.latest(Topic.LOWSTATE)
-        if sample is None or sample.seq == self.seen_state_seq:
-            return False
-        self.seen_state_seq = sample.seq
+    def _newer(self, topic: Topic, seen_seq: int, decode: Callable[[bytes], Record]) -> tuple[Sample | None, Record | None]:
+        """(sample, record) if a sample newer than `seen_seq` arrived; record None if it did not decode."""
+        sample = self.transport.latest(topic)
+        if sample is None or sample.seq == seen_seq:
+            return None, None
         try:
-            rec = decode_lowstate(sample.data)
+            return sample, decode(sample.data)
         except WireFormatError as exc:
             self.decode_errors += 1
             if _worth_logging(self.decode_errors):
-                log.warning("dropped LowState_ (%d so far): %s", self.decode_errors, exc)
+                log.warning("dropped a %s sample (%d so far): %s", topic.value, self.decode_errors, exc)
+            return sample, None
+
+    def take_state(self) -> bool:
+        """Consume a new LowState_ if one arrived; returns whether it was fresh and plausible."""
+        sample, rec = self._newer(Topic.LOWSTATE, self.seen_state_seq, decode_lowstate)
+        if sample is None:
+            return False
+        self.seen_state_seq = sample.seq
+        if rec is None:
             return False
         if not rec.crc_ok:
             self.crc_rejected += 1
@@ -129,16 +138,11 @@ class StateIntake:
 
     def take_torso_imu(self) -> bool:
         """Consume a new rt/secondary_imu sample; returns whether it was plausible."""
-        sample = self.transport.latest(Topic.SECONDARY_IMU)
-        if sample is None or sample.seq == self.seen_imu_seq:
+        sample, rec = self._newer(Topic.SECONDARY_IMU, self.seen_imu_seq, IMUSTATE.decode)
+        if sample is None:
             return False
         self.seen_imu_seq = sample.seq
-        try:
-            rec = IMUSTATE.decode(sample.data)
-        except WireFormatError as exc:
-            self.decode_errors += 1
-            if _worth_logging(self.decode_errors):
-                log.warning("dropped IMUState_ (%d so far): %s", self.decode_errors, exc)
+        if rec is None:
             return False
         violations = check_imu(rec["quaternion"], rec["gyroscope"], rec["accelerometer"], self.bounds, name="torso_imu")
         if violations:
