@@ -13,9 +13,6 @@ import threading
 
 import numpy as np
 import pytest
-from fake_robot import FakeRobot
-from onnx_factory import linear_actor, mjlab_metadata
-from transport_peer import free_port, fresh_domain
 
 from firmware_msgs import g1_joints as gj
 from g1runtime.policy import DEFAULT_POLICY, POLICIES_DIR, load_policy
@@ -25,6 +22,9 @@ from g1runtime.runtime.loop import ControlLoop, LoopConfig, LoopError
 from g1runtime.runtime.safety import SafetyConfig
 from g1runtime.runtime.state_machine import Event, StateMachineConfig
 from g1runtime.transport import InprocBus, Role, open_transport
+from tests.support.fake_robot import FakeRobot
+from tests.support.loopback import free_port, fresh_domain
+from tests.support.onnx_factory import linear_actor, mjlab_metadata
 
 SPEC = POLICIES_DIR / "stay_seated_g1.toml"
 MARGIN = SafetyConfig().joint_margin_rad

@@ -25,7 +25,7 @@ from mcap.writer import Writer
 from firmware_msgs import crc
 from firmware_msgs import unitree_hg as hg
 from firmware_msgs.g1_joints import JOINT_NAMES
-from g1runtime.policy import DEFAULT_POLICY, load_policy
+from g1runtime.policy import DEFAULT_POLICY, POLICIES_DIR, load_policy
 from g1runtime.record import FORMAT_VERSION, Recorder, RecorderConfig, RecordingError, SessionInfo, read_recording, replay
 from g1runtime.record.schema import IDL_PATH
 from g1runtime.runtime.loop import Fault, LoopConfig, TickRecord
@@ -272,8 +272,12 @@ def test_a_full_recorder_queue_drops_and_counts_and_the_producer_never_waits(tmp
 
 def test_another_policy_shows_where_the_safety_layer_would_have_intervened(dry_run, tmp_path):
     # A policy that always asks for +20 actions (≈ 5-10 rad from the default): safety must cut every one.
+    # Its contract allows that (the default action bound, 6, would call it a runaway and damp).
     wild = linear_actor(tmp_path / "wild.onnx", bias=np.full(29, 20.0), metadata=mjlab_metadata())
-    result = replay(read_recording(dry_run[0]), policy_path=wild)
+    spec = tmp_path / "wild.toml"
+    spec.write_text((POLICIES_DIR / "stay_seated_g1.toml").read_text().replace(
+        "[policy]\n", "[policy]\nmax_abs_action = 100.0\n", 1))
+    result = replay(read_recording(dry_run[0]), policy_path=wild, spec_path=spec)
     assert result.mode == "other" and result.ticks_replayed == result.ticks_recorded
     policy_ticks = len(read_recording(dry_run[0]).channels["g1/action"])
     # All but the first ticks of the blend-in (which starts at zero) are cut at the joint limits.

@@ -16,14 +16,15 @@ import time
 
 import numpy as np
 import pytest
-from fake_robot import FakeRobot
-from onnx_factory import linear_actor, mjlab_metadata
-from test_run_mirror import LowCmdSpy, _g1run
-from transport_peer import fresh_domain
 
 from firmware_msgs.codec import decode_lowcmd
 from g1runtime.policy import POLICIES_DIR
 from g1runtime.transport import Role, open_transport
+from tests.support.fake_robot import FakeRobot
+from tests.support.g1run import LowCmdSpy
+from tests.support.g1run import g1run as _g1run
+from tests.support.loopback import fresh_domain
+from tests.support.onnx_factory import linear_actor, mjlab_metadata
 
 PY = sys.executable
 SPEC = POLICIES_DIR / "stay_seated_g1.toml"

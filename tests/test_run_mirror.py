@@ -23,7 +23,7 @@ from g1runtime.runtime.commands import FixedCommand
 from g1runtime.runtime.loop import ControlLoop, LoopConfig
 from g1runtime.policy import DEFAULT_POLICY, load_policy
 from g1runtime.runtime.state_machine import StateMachineConfig
-from g1runtime.transport import Role, Topic, open_transport
+from tests.support.g1run import LowCmdSpy, g1run
 from tests.support.loopback import fresh_domain
 from tests.support.onnx_factory import linear_actor, mjlab_metadata
 
@@ -34,24 +34,7 @@ def _domain() -> int:
     return fresh_domain()  # never reused within a session: a leftover process cannot answer
 
 
-def _g1run(*args: str, timeout: float = 90.0) -> subprocess.CompletedProcess:
-    """g1run in a subprocess; a mirror backend gets a fresh DDS domain of its own."""
-    if "--backend" not in args or args[args.index("--backend") + 1] == "mujoco":
-        if "--domain" not in args:
-            args = (*args, "--domain", str(_domain()))
-    return subprocess.run([PY, "-m", "g1runtime.cli.run", *args], capture_output=True, text=True, timeout=timeout)
-
-
-class LowCmdSpy:
-    """A robot-side endpoint that records every LowCmd_ on the domain (a wire tap)."""
-
-    def __init__(self, domain: int):
-        self.endpoint = open_transport("dds", Role.ROBOT, iface="lo", domain=domain)
-        self.samples: list[tuple[float, bytes]] = []
-        self.endpoint.add_listener(Topic.LOWCMD, lambda s: self.samples.append((time.monotonic(), s.data)))
-
-    def close(self):
-        self.endpoint.close()
+_g1run = g1run
 
 
 def test_seated_hold_dry_run_stays_seated(tmp_path):
