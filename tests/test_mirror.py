@@ -12,7 +12,7 @@ import pytest
 
 from firmware_msgs import remote as remote_bytes
 from firmware_msgs import unitree_hg as hg
-from firmware_msgs.codec import BMSSTATE, TRUTH, LowCmdEncoder, decode_lowstate
+from firmware_msgs.codec import BMSSTATE, LOWCMD, TRUTH, LowCmdEncoder, decode_lowcmd, decode_lowstate
 from firmware_msgs.g1_joints import KD_MJLAB, KP_MJLAB
 from firmware_msgs.remote import Key
 from firmware_msgs.bms import bms_fields_from, power_from_bms
@@ -125,10 +125,10 @@ def faulty(kind: str) -> bytes:
         return hold_cmd(other, mode_machine=6)
     if kind == "ab_mode":
         return hold_cmd(other, mode_pr=1)
-    if kind == "nan":
-        q = other.copy()
-        q[3] = np.nan
-        return hold_cmd(q)
+    if kind == "nan":  # a hostile peer: our LowCmdEncoder refuses NaN, so write it into the image directly
+        rec = decode_lowcmd(hold_cmd(other))
+        rec["motor_cmd"]["q"][3] = np.nan
+        return LOWCMD.encode(rec)
     if kind == "absurd_kp":
         return hold_cmd(other, kp=np.full(29, 1e4))
     raise AssertionError(kind)
