@@ -321,6 +321,9 @@ class TrainConfig:
     """Also keep `checkpoint_<it>.pt` this often (a history to pick from)."""
     run_checks: bool = True
     """After each checkpoint, run the deterministic ±0.3 directional checks (≈ 1 % of wall time) into checks.jsonl."""
+    critic_warmup_iterations: int = 0
+    """First iterations of this run in which only the critic learns (the actor is restored after each update):
+    for a stage started from a shipped policy whose critic is gone."""
     env: EnvConfig = field(default_factory=EnvConfig)
     """The MDP."""
     ppo: PpoConfig = field(default_factory=PpoConfig)

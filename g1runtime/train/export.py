@@ -98,7 +98,7 @@ def check_parity(actor, path: Path, n: int = 16, seed: int = 0) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     from g1runtime.train.config import TrainConfig, from_dict
-    from g1runtime.train.train import (
+    from g1runtime.train.checkpoint import (
         CONFIG_FILE,
         LATEST_CHECKPOINT,
         build_models,

@@ -38,23 +38,26 @@ import torch
 from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
-from tensordict import TensorDict
 
 from g1runtime.train import symmetry as sym
+from g1runtime.train.checkpoint import (
+    CONFIG_FILE,
+    LATEST_CHECKPOINT,
+    actor_state_from_onnx,
+    build_models,
+    load_checkpoint_file,
+)
 from g1runtime.train.compat import check_rsl_rl
 from g1runtime.train.config import PpoConfig, TrainConfig, from_dict, to_dict
-from g1runtime.train.env import ACTOR_WIDTH, PRIVILEGED_WIDTH, SeatedLocomotionEnv
+from g1runtime.train.env import SeatedLocomotionEnv
 
 log = logging.getLogger(__name__)
 
-CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.jsonl"
 CHECKS_FILE = "checks.jsonl"
-LATEST_CHECKPOINT = "checkpoint_latest.pt"
 LATEST_POLICY = "policy_latest.onnx"
 BEST_CHECKPOINT = "checkpoint_best.pt"
 BEST_POLICY = "policy_best.onnx"
-OBS_GROUPS = {"actor": ["actor"], "critic": ["critic"]}
 
 
 class IterationKlPPO(PPO):
@@ -110,22 +113,6 @@ class IterationKlPPO(PPO):
         self.critic.update_normalization(obs)
         losses["kl"] = self.last_kl
         return losses
-
-
-def build_models(obs: TensorDict, ppo: PpoConfig, num_actions: int) -> tuple[MLPModel, MLPModel]:
-    """(actor, critic): MLPs with empirical observation normalization; Gaussian actor (Table II)."""
-    actor = MLPModel(obs, OBS_GROUPS, "actor", num_actions, hidden_dims=list(ppo.actor_hidden_dims),
-                     activation=ppo.activation, obs_normalization=True,
-                     distribution_cfg={"class_name": "GaussianDistribution", "init_std": ppo.init_noise_std,
-                                       "std_type": "scalar"})
-    critic = MLPModel(obs, OBS_GROUPS, "critic", 1, hidden_dims=list(ppo.critic_hidden_dims),
-                      activation=ppo.activation, obs_normalization=True)
-    return actor, critic
-
-
-def dummy_observations(critic_width: int = ACTOR_WIDTH + PRIVILEGED_WIDTH) -> TensorDict:
-    """A one-sample observation TensorDict with our group widths (to build models without an env)."""
-    return TensorDict({"actor": torch.zeros(1, ACTOR_WIDTH), "critic": torch.zeros(1, critic_width)}, batch_size=[1])
 
 
 def build_algorithm(env: SeatedLocomotionEnv, cfg: TrainConfig) -> IterationKlPPO:
@@ -200,13 +187,6 @@ def check_score(checks: dict) -> float:
     if not all(v["seated"] for v in checks.values()):
         return float("inf")
     return max(v["rmse"] for v in checks.values())
-
-
-def load_checkpoint_file(path: Path) -> dict:
-    try:
-        return torch.load(path, map_location="cpu", weights_only=False)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"checkpoint '{path}' does not exist; train first or pass --checkpoint") from None
 
 
 class Trainer:
@@ -297,7 +277,13 @@ class Trainer:
 
     def init_from(self, path: Path) -> None:
         """Start from another run's networks and normalizers (fresh optimizer, iteration 0): staged training,
-        e.g. a nominal run continued with --dr and a wider command range."""
+        e.g. a nominal run continued with --dr and a wider command range. A `.onnx` (a shipped policy)
+        gives the actor only; the critic starts fresh, so use --critic-warmup with it."""
+        path = Path(path)
+        if path.suffix == ".onnx":
+            self.alg.actor.load_state_dict(actor_state_from_onnx(path, self.alg.actor))
+            log.info("initialised the actor from %s (critic fresh)", path)
+            return
         state = load_checkpoint_file(path)
         self.alg.actor.load_state_dict(state["actor_state_dict"])
         self.alg.critic.load_state_dict(state["critic_state_dict"])
@@ -337,7 +323,11 @@ class Trainer:
                         alg.process_env_step(obs, rewards, dones, extras)
                     alg.compute_returns(obs)
                 t1 = time.monotonic()
+                warming_up = self.iteration < cfg.critic_warmup_iterations
+                frozen = {k: v.clone() for k, v in alg.actor.state_dict().items()} if warming_up else None
                 losses = alg.update()
+                if frozen is not None:  # critic warm-up: the value function learns, the actor stays as it was
+                    alg.actor.load_state_dict(frozen)
                 t2 = time.monotonic()
                 steps = cfg.num_envs * cfg.num_steps_per_env
                 self.iteration += 1
@@ -525,15 +515,19 @@ def write_report(run_dir: Path) -> dict:
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     base = TrainConfig()
     env = base.env
-    commands = dataclasses.replace(env.commands, curriculum=args.cc,
-                                   **({"lin_vel_max_mps": args.lin_vel_max} if args.lin_vel_max else {}))
+    command_overrides = {k: v for k, v in (("lin_vel_max_mps", args.lin_vel_max),
+                                           ("curriculum_start_fraction", args.cc_start),
+                                           ("curriculum_ramp_iterations", args.cc_ramp)) if v is not None}
+    commands = dataclasses.replace(env.commands, curriculum=args.cc, **command_overrides)
     rewards = dataclasses.replace(env.rewards, foot_slip=0.25 if args.fs else 0.0)
     dr = dataclasses.replace(env.domain_randomization, enabled=args.dr)
     env = dataclasses.replace(env, commands=commands, rewards=rewards, domain_randomization=dr)
-    ppo = dataclasses.replace(base.ppo, symmetry=args.sy)
+    ppo = dataclasses.replace(base.ppo, symmetry=args.sy,
+                              **({"init_noise_std": args.init_std} if args.init_std is not None else {}))
     overrides = {k: v for k, v in (("num_envs", args.envs), ("num_threads", args.threads), ("seed", args.seed),
                                    ("iterations", args.iterations), ("num_steps_per_env", args.steps_per_env),
-                                   ("checkpoint_interval_iterations", args.checkpoint_every)) if v is not None}
+                                   ("checkpoint_interval_iterations", args.checkpoint_every),
+                                   ("critic_warmup_iterations", args.critic_warmup)) if v is not None}
     return dataclasses.replace(base, env=env, ppo=ppo, run_checks=not args.no_checks, **overrides)
 
 
@@ -550,9 +544,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--sy", action="store_true", help="symmetry augmentation + mirror loss")
     p.add_argument("--fs", action="store_true", help="foot-slip penalty w_slip = 0.25")
     p.add_argument("--cc", action="store_true", help="command curriculum")
+    p.add_argument("--cc-start", type=float, help="CC: fraction of --lin-vel-max at iteration 0 (default 0.5)")
+    p.add_argument("--cc-ramp", type=int, help="CC: iterations to widen to the full range (default 1500)")
     p.add_argument("--dr", action="store_true", help="domain randomization (model + pushes)")
     p.add_argument("--lin-vel-max", type=float, help="largest |vx|, |vy| command, m/s (default 0.6; paper 1.0)")
     p.add_argument("--init-from", type=Path, help="a checkpoint whose networks start this new run (staged training)")
+    p.add_argument("--critic-warmup", type=int, help="iterations at the start in which only the critic learns "
+                   "(use with --init-from a policy .onnx, whose critic is fresh)")
+    p.add_argument("--init-std", type=float, help="initial action std (default 0.5)")
     p.add_argument("--no-checks", action="store_true", help="skip the deterministic checks after each checkpoint")
     p.add_argument("--export", type=Path, help="write the final actor to this ONNX path")
     p.add_argument("--report", action="store_true", help="only (re)write learning_curve.png and training_record.json")
