@@ -44,17 +44,20 @@ def test_29_hinge_joints_in_motor_order_with_table_limits_and_armature(model, in
     np.testing.assert_allclose(model.dof_frictionloss[index.joint_dof], 0.0)
 
 
-def test_motors_are_torque_actuators_named_like_joints_in_motor_order(model, index):
+def test_motors_are_pd_actuators_named_like_joints_in_motor_order(model, index):
+    """τ = ctrl + b1·q + b2·dq (affine bias; gains set per command, zero = off), clamped to ±effort."""
     assert model.nu == 29 and index.actuators == slice(0, 29)
     for i, name in enumerate(JOINT_NAMES):
         assert model.actuator(i).name == name
         assert model.actuator_trnid[i, 0] == model.joint(name).id
     np.testing.assert_allclose(model.actuator_gear[:, 0], 1.0)
     np.testing.assert_allclose(model.actuator_gainprm[:, 0], 1.0)
+    assert (model.actuator_biastype == mujoco.mjtBias.mjBIAS_AFFINE).all()
     np.testing.assert_allclose(model.actuator_biasprm, 0.0)
-    np.testing.assert_allclose(model.actuator_ctrlrange[:, 1], EFFORT_LIMIT_NM)
-    np.testing.assert_allclose(model.actuator_ctrlrange[:, 0], -EFFORT_LIMIT_NM)
-    assert model.actuator_ctrllimited.all()
+    np.testing.assert_allclose(model.actuator_forcerange[:, 1], EFFORT_LIMIT_NM)
+    np.testing.assert_allclose(model.actuator_forcerange[:, 0], -EFFORT_LIMIT_NM)
+    np.testing.assert_allclose(index.effort_limit_nm, EFFORT_LIMIT_NM)
+    assert model.actuator_forcelimited.all() and not model.actuator_ctrllimited.any()
 
 
 def test_masses(model, index):

@@ -290,25 +290,6 @@ def test_wrong_shape_is_rejected():
     assert "shape" in driver.last_rejection and driver.rejected_count == 1 and driver.accepted_count == 0
 
 
-def test_damping_command_is_capped_to_what_a_step_integrates_and_stays_stable(model, index):
-    sim = SeatedG1Sim(model, index)
-    z = np.zeros(NUM_JOINTS)
-    damping = MotorCommand(q_rad=z, dq_rad_s=z, tau_nm=z, kp=z, kd=np.full(NUM_JOINTS, 8.0),
-                           mode=np.ones(NUM_JOINTS, dtype=int))
-    sim.reset(SEATED, command=damping)
-    assert sim.driver.capped_count == 1
-    kp_cap, kd_cap = integration_gain_caps(model.dof_armature[index.joint_dof], model.opt.timestep)
-    _, kd_applied = sim.driver.applied_gains
-    np.testing.assert_allclose(kd_applied, np.minimum(8.0, kd_cap))
-    worst = 0.0
-    for _ in range(100):
-        sim.step(CONTROL_DECIMATION)
-        worst = max(worst, float(np.abs(sim.robot_state().dq_rad_s).max()))
-    assert worst < 5.0, "no explicit-integration chatter"
-    # mjlab's gains are below the caps and run unchanged.
-    assert np.all(KP_MJLAB <= kp_cap) and np.all(KD_MJLAB <= kd_cap)
-
-
 def test_diverged_state_raises_and_reset_recovers(seated_sim, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to ./MUJOCO_LOG.TXT
     sim = seated_sim

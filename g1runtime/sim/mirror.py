@@ -111,7 +111,7 @@ class Mirror:
                                      time_constant_s=cfg.motor_thermal_time_constant_s)
         self.remote = VirtualRemote(parse_remote_script(cfg.remote_script))
         ix = sim.index
-        self._tau = sim.data.ctrl[ix.actuators]
+        self._tau = sim.data.actuator_force[ix.actuators]
         self._dq = sim.data.sensordata[ix.joint_vel_sensor]
         self._dt = sim.timestep_s
         self._power = np.zeros(NUM_JOINTS)
@@ -296,8 +296,8 @@ class Mirror:
         try:
             for _ in range(n_steps):  # one at a time: Truth_.positive_work_j sums every step
                 sim.step(1)
-                # After a step, ctrl holds the torque applied during it and the jointvel sensor
-                # the velocity it started from: the explicit step's mechanical power, per motor.
+                # After a step, actuator_force holds the driver torque at the state the step started
+                # from and the jointvel sensor that state's velocity: the step's power, per motor.
                 np.multiply(tau, dq, out=power)
                 np.maximum(power, 0.0, out=power)
                 np.add(work, power, out=work)

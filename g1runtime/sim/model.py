@@ -4,11 +4,13 @@ The robot comes from an MJCF file (ours, `assets/g1_29dof.xml`, primitives only;
 `SceneConfig.robot_xml`, e.g. mjlab's mesh MJCF). To it we add, whatever the file:
 
 * joint armature from `firmware_msgs.g1_joints` (the single joint table);
-* 29 `motor` actuators, gear 1, ctrlrange ±effort limit, in motor order, each **named exactly
-  like its joint** (`left_hip_pitch_joint`, …; MuJoCo keeps separate namespaces per object
-  type). Actuator i is motor i. The PD law runs in Python every physics step (motors.py), as the
-  real drivers do at high rate; ctrl is the joint torque. Any actuator already in the file is
-  removed so that nothing else pushes on the joints;
+* 29 actuators, gear 1, in motor order, each **named exactly like its joint**
+  (`left_hip_pitch_joint`, …; MuJoCo keeps separate namespaces per object type). Actuator i is
+  motor i: the drivers' law τ = clip(ctrl − kp·q − kd·dq, ±effort limit) with an affine bias
+  whose kp, kd the motor model (motors.py) sets per command and ctrl = τ_ff + kp·q* + kd·dq*, so
+  MuJoCo evaluates it inside every physics step and, under implicitfast, integrates the kd term
+  implicitly (as mjlab's G1 actuators). Any actuator already in the file is removed so that
+  nothing else pushes on the joints;
 * the chair (chair.py), a floor, a light;
 * sensors: both IMUs (framequat w,x,y,z, gyro, accelerometer; velocimeter on the pelvis IMU for
   evaluation), 29 jointpos + 29 jointvel in motor order, the seat swivel angle, a touch sensor
@@ -288,8 +290,13 @@ def _prepare_robot(spec: mujoco.MjSpec, self_collision: bool) -> None:
         act = spec.add_actuator(name=row.name, target=row.name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_motor()
         act.gear = [1.0, 0, 0, 0, 0, 0]
-        act.ctrllimited = True
-        act.ctrlrange = [-row.effort_limit_nm, row.effort_limit_nm]
+        # The driver law τ = ctrl − kp·q − kd·dq (affine bias; motors.py sets kp, kd per command),
+        # clamped to the effort limit by MuJoCo; ctrl itself is unlimited (it carries kp·q*).
+        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        act.biasprm = [0.0] * 10
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.forcerange = [-row.effort_limit_nm, row.effort_limit_nm]
 
     conaffinity = _ROBOT_CONAFFINITY_SELF if self_collision else _ROBOT_CONAFFINITY_NO_SELF
     for geom in spec.geoms:
@@ -421,7 +428,7 @@ class SceneIndex:
     joint_range_rad: np.ndarray
     """(29, 2) joint limits from the compiled model."""
     effort_limit_nm: np.ndarray
-    """(29,) ctrlrange upper bound of each motor."""
+    """(29,) forcerange upper bound of each motor (the effort limit MuJoCo clamps to)."""
     robot_qpos: slice
     """qpos of the robot's free joint (7: pos, quat w,x,y,z)."""
     robot_dof: slice
@@ -519,7 +526,7 @@ class SceneIndex:
             joint_dof=_contiguous(model.jnt_dofadr[jids_a].astype(np.int64)),
             actuators=_contiguous(np.array(aids, dtype=np.int64)),
             joint_range_rad=_frozen(model.jnt_range[jids_a], np.float64),
-            effort_limit_nm=_frozen(model.actuator_ctrlrange[aids, 1], np.float64),
+            effort_limit_nm=_frozen(model.actuator_forcerange[aids, 1], np.float64),
             robot_qpos=slice(int(model.jnt_qposadr[robot_j]), int(model.jnt_qposadr[robot_j]) + 7),
             robot_dof=slice(int(model.jnt_dofadr[robot_j]), int(model.jnt_dofadr[robot_j]) + 6),
             chair_qpos=slice(int(model.jnt_qposadr[chair_j]), int(model.jnt_qposadr[chair_j]) + 7),

@@ -11,22 +11,32 @@ shape, a mode other than 0/1, negative or absurd gains, or a feed-forward torque
 effort limit is rejected and counted, and the motors keep running on the last good command (the
 start-up command is all motors disabled). CRC checks belong to the wire layer, not here.
 
-Integration limits. The law is applied explicitly once per physics step (5 ms), while the real
-drivers close the loop in well under a millisecond. An explicit step represents a joint damping
-only up to kd·dt/I ≈ 2 and a stiffness only up to kp·dt²/I ≈ 4 − 2·kd·dt/I (semi-implicit Euler on
-the joint's effective inertia I); beyond that the joint oscillates with growing amplitude (the
-damping mode of the runtime, kd = 8, does that to wrists and ankles: |dq| → 30 rad/s). The mass
-matrix satisfies M ⪰ diag(a) with a the joint armatures, so with kd_i ≤ 1.5·a_i/dt and
-kp_i ≤ 0.8·a_i/dt² the eigenvalues of dt·M⁻¹·Kd stay ≤ 1.5 and those of dt²·M⁻¹·Kp ≤ 0.8 for the
-whole coupled tree, in every configuration.
-`integration_gain_caps` computes these caps and `MotorDriver` applies gains capped to them
-(counted in `capped_count`): the command is still accepted and reported unchanged. mjlab's gains
-(kd·dt/a = 1.26, kp·dt²/a = 0.10 for every joint) are below the caps and run unchanged; a
-damping-mode command (kp 0, kd 8) is applied as kd ≈ 1.1 (wrists) … 7.5 (knees), which already
-removes a joint's velocity within about one step, as the real drivers' damping does.
+Inside MuJoCo's step. The scene's actuators (model.py) are this law: τ = ctrl − kp·q − kd·dq
+with an affine bias, clamped to ±effort limit by MuJoCo (actuator forcerange), so
+`actuator_parameters` folds a command into ctrl = τ_ff + kp·q_des + kd·dq_des and the bias gains
+(−kp, −kd), which `write_actuators` puts into a model and its data once per command. MuJoCo then
+evaluates the law on every physics step with that step's q, dq, and under `implicitfast` it
+integrates the velocity term implicitly (the actuator's ∂τ/∂dq = −kd enters the step's mass
+matrix), as mjlab's G1 actuators do. A disabled motor has kp = kd = ctrl = 0: no torque. No
+Python runs per physics step.
+
+Integration limits (measured, MuJoCo 4.1). While a motor is below its effort limit its damping
+is implicit and stable for any kd. But MuJoCo drops the implicit ∂τ/∂dq of an actuator whose
+force is clamped (forcerange or a joint's actuatorfrcrange alike), so a *saturated* damping
+torque is explicit again: kd 8 on a wrist (kd·dt/a = 11) kicked to 5 rad/s then jumps between
++5 and −26 rad/s every step for good. So the explicit caps stay: kd ≤ 1.5·a/dt (a saturated step
+then cannot overshoot into the other limit) and kp ≤ 0.8·a/dt² (the stiffness term is explicit
+anyway), with a the joint armature, a lower bound of each joint's effective inertia in every
+configuration (M ⪰ diag(a)). `integration_gain_caps` computes them and `MotorDriver` applies
+gains capped to them (counted in `capped_count`; the command is accepted and reported
+unchanged). mjlab's gains (kd·dt/a = 1.26, kp·dt²/a = 0.10) are below and run unchanged; a
+damping-mode command (kp 0, kd 8) runs as kd ≈ 1.1 (wrists) … 7.5 (knees), which removes a
+joint's velocity within about one step, as the real drivers' damping does. `explicit=True` on
+SeatedG1Sim keeps the old path for the trainer benchmark's reference: `torque_into` in Python
+before each physics step.
 
 Thread safety: `submit` (a transport thread) builds the new coefficients first and swaps one
-reference; `torque_into` (the physics thread) reads that reference once per call. No locks.
+reference; the physics thread reads that reference once per step call (`active`). No locks.
 """
 
 from __future__ import annotations
@@ -58,13 +68,13 @@ def pd_torque(q: np.ndarray, dq: np.ndarray, q_des: np.ndarray, dq_des: np.ndarr
 
 
 MAX_DAMPING_STEP_RATIO = 1.5
-"""Largest kd·dt/armature applied (explicit damping is unstable at 2)."""
+"""Largest kd·dt/armature applied (explicit, or saturated, damping is unstable at 2)."""
 MAX_STIFFNESS_STEP_RATIO = 0.8
 """Largest kp·dt²/armature applied (stable together with the damping cap: 0.8 < 4 − 2·1.5)."""
 
 
 def integration_gain_caps(armature_kgm2: np.ndarray, timestep_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """(kp_cap, kd_cap), each (29,), the largest gains an explicit step of `timestep_s` integrates stably.
+    """(kp_cap, kd_cap), each (29,), the largest gains a step of `timestep_s` integrates stably.
 
     kd_cap = 1.5·a/dt, kp_cap = 0.8·a/dt², with a the joint armature (a lower bound of the joint's
     effective inertia in every configuration).
@@ -177,8 +187,8 @@ class MotorDriver:
     """The 29 simulated motor drivers: latest good command in, joint torques out.
 
     `kp_cap`/`kd_cap` (29,) are the integration caps (see module docstring; SeatedG1Sim passes
-    `integration_gain_caps` of its model); None = no cap. One driver per simulator: the hot path
-    uses a scratch buffer.
+    `integration_gain_caps` of its model); None = no cap. One driver per simulator: the explicit
+    path uses a scratch buffer.
     """
 
     _LOG_EVERY_N = 500
@@ -236,7 +246,7 @@ class MotorDriver:
         if active.capped:
             self.capped_count += 1
             if self.capped_count % self._LOG_EVERY_N == 1:
-                logger.info("motor gains above what an explicit physics step integrates stably were capped "
+                logger.info("motor gains above what a physics step integrates stably were capped "
                             "(%d commands so far); see g1runtime.sim.motors", self.capped_count)
         return True
 
@@ -275,8 +285,8 @@ class MotorDriver:
     def torque_into(self, q: np.ndarray, dq: np.ndarray, out: np.ndarray) -> None:
         """Write the driver torques (29,) N·m for joint state q (rad), dq (rad/s) into `out`.
 
-        The hot path: five numpy calls, no allocation. Equals `pd_torque` with the applied (capped)
-        gains, up to rounding.
+        The explicit reference path (five numpy calls, no allocation); equals `pd_torque` with the
+        applied (capped) gains, up to rounding, and what the actuators compute for the same state.
         """
         active = self._active
         scratch = self._scratch
@@ -286,8 +296,28 @@ class MotorDriver:
         np.subtract(scratch, out, out=scratch)
         np.clip(scratch, self._lower, self._upper, out=out)
 
+    @property
+    def active(self) -> _Coefficients:
+        """The folded running command (a new object whenever the command changes)."""
+        return self._active
+
     def torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """(29,) N·m driver torques for joint state q, dq (allocating convenience form)."""
         out = np.empty(NUM_JOINTS)
         self.torque_into(q, dq, out)
         return out
+
+
+def write_actuators(active: _Coefficients, biasprm: np.ndarray, ctrl: np.ndarray) -> None:
+    """Put the folded command into the scene's 29 actuators: `biasprm` (29, ≥3) rows of
+    model.actuator_biasprm and `ctrl` (29,) of data.ctrl (views, motor order), so MuJoCo's
+    actuator force is clip(ctrl − kp·q − kd·dq, ±effort) = the driver law."""
+    biasprm[:, 0] = 0.0
+    np.negative(active.kp, out=biasprm[:, 1])
+    np.negative(active.kd, out=biasprm[:, 2])
+    ctrl[:] = active.bias
+
+
+def clear_actuator_gains(biasprm: np.ndarray) -> None:
+    """Bias gains zero: the actuators become plain torque motors (ctrl = τ, clamped), for the explicit path."""
+    biasprm[:, :3] = 0.0

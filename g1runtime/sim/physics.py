@@ -3,8 +3,15 @@
 Each `SeatedG1Sim` owns its MjData and MotorDriver and nothing global, so many instances can
 share one MjModel (read-only) and step in parallel threads (mj_step releases the GIL).
 
+Motors. The drivers' law runs inside MuJoCo's step as the scene's actuators (motors.py): the
+sim writes a command's gains and ctrl into the model and data once per command, and `step(n)`
+is one `mj_step(nstep=n)` call, with no Python per physics step. Sims sharing one MjModel share
+its actuator gains, so they must run the same kp, kd (the trainer's envs all run the contract's);
+`explicit=True` instead evaluates the law in Python before each physics step (the old path, kept
+as the trainer benchmark's reference).
+
 Timing convention. Every physics step first evaluates the motor law on the current q, dq, then
-calls mj_step. MuJoCo computes sensors, contacts and body poses in the forward pass *at the start*
+integrates. MuJoCo computes sensors, contacts and body poses in the forward pass *at the start*
 of a step, so after `step()` returns, sensordata/contacts/xpos describe the state the last step
 started from. `robot_state()` and `truth()` report exactly that snapshot — joint q, dq (from
 jointpos/jointvel sensors), the torque applied during that step, IMU readings, poses and
@@ -22,7 +29,13 @@ import numpy as np
 from firmware_msgs.g1_joints import NUM_JOINTS
 from g1runtime.geometry.rotations import rpy_scalar, tilt_of_matrix_scalar
 from g1runtime.sim.model import SEATED, Pose, SceneConfig, SceneIndex, build_model, set_pose
-from g1runtime.sim.motors import MotorCommand, MotorDriver, integration_gain_caps
+from g1runtime.sim.motors import (
+    MotorCommand,
+    MotorDriver,
+    clear_actuator_gains,
+    integration_gain_caps,
+    write_actuators,
+)
 
 _SEAT_TOUCH_THRESHOLD_N = 1.0
 """Touch-sensor force above which the robot counts as sitting on the seat."""
@@ -116,20 +129,23 @@ class GroundTruth:
 class SeatedG1Sim:
     """A G1 on the caster chair, stepped with the motor law applied every physics step.
 
-    Share `model` and `index` between instances; never share a `SeatedG1Sim` between threads.
-    Without `driver`, one is made with the model's integration gain caps (motors.py).
+    Share `model` and `index` between instances (with the same gains, see module docstring); never
+    share a `SeatedG1Sim` between threads. Without `driver`, one is made with the model's gain
+    caps (motors.py). `explicit`: the law in Python before each physics step (reference path).
     """
 
     def __init__(self, model: mujoco.MjModel, index: SceneIndex | None = None, *,
-                 driver: MotorDriver | None = None) -> None:
+                 driver: MotorDriver | None = None, explicit: bool = False) -> None:
         self.model = model
         self.data = mujoco.MjData(model)
         self.index = index if index is not None else SceneIndex.from_model(model)
+        self.explicit = explicit
         if driver is None:
             armature = model.dof_armature[self.index.joint_dof]
             kp_cap, kd_cap = integration_gain_caps(armature, self.index.timestep_s)
             driver = MotorDriver(kp_cap=kp_cap, kd_cap=kd_cap)
         self.driver = driver
+        self._written = None
         self._snapshot_time_s = 0.0
         self._divergence_count = 0
         if not (isinstance(self.index.joint_qpos, slice) and isinstance(self.index.joint_dof, slice)
@@ -140,6 +156,10 @@ class SeatedG1Sim:
         self._joint_q = self.data.qpos[self.index.joint_qpos]
         self._joint_dq = self.data.qvel[self.index.joint_dof]
         self._ctrl = self.data.ctrl[self.index.actuators]
+        self._biasprm = self.model.actuator_biasprm[self.index.actuators]
+        self._force = self.data.actuator_force[self.index.actuators]
+        if explicit:
+            clear_actuator_gains(self._biasprm)
         self.reset()
 
     @classmethod
@@ -175,7 +195,7 @@ class SeatedG1Sim:
         if command is not None and not self.driver.submit(command):
             raise ValueError(f"reset command rejected: {self.driver.last_rejection}")
         # The snapshot (sensors, tau_est) includes the torque the drivers apply from the start.
-        self.driver.torque_into(self._joint_q, self._joint_dq, self._ctrl)
+        self._write_command()
         mujoco.mj_forward(self.model, self.data)
         self._snapshot_time_s = float(self.data.time)
         self._divergence_count = self._count_divergence_warnings()
@@ -184,8 +204,18 @@ class SeatedG1Sim:
         warning = self.data.warning
         return sum(int(warning[w].number) for w in _DIVERGENCE_WARNINGS)
 
+    def _write_command(self) -> None:
+        """Bring the actuators up to the driver's running command (once per command)."""
+        if self.explicit:
+            self.driver.torque_into(self._joint_q, self._joint_dq, self._ctrl)
+            return
+        active = self.driver.active
+        if active is not self._written:
+            write_actuators(active, self._biasprm, self._ctrl)
+            self._written = active
+
     def step(self, n_substeps: int = 1) -> None:
-        """Advance `n_substeps` physics steps, re-evaluating the motor law before each.
+        """Advance `n_substeps` physics steps, the motor law evaluated in each.
 
         Raises SimulationDivergedError if MuJoCo met a bad qpos/qvel/qacc (it then resets the
         data to the model's default pose; call `reset()` before stepping on).
@@ -193,10 +223,14 @@ class SeatedG1Sim:
         if n_substeps < 1:
             raise ValueError(f"step: n_substeps={n_substeps}; expected >= 1")
         model, data, driver = self.model, self.data, self.driver
-        q, dq, ctrl = self._joint_q, self._joint_dq, self._ctrl
-        for _ in range(n_substeps):
-            driver.torque_into(q, dq, ctrl)
-            mujoco.mj_step(model, data)
+        if self.explicit:
+            q, dq, ctrl = self._joint_q, self._joint_dq, self._ctrl
+            for _ in range(n_substeps):
+                driver.torque_into(q, dq, ctrl)
+                mujoco.mj_step(model, data)
+        else:
+            self._write_command()
+            mujoco.mj_step(model, data, n_substeps)
         self._snapshot_time_s = float(data.time) - self.index.timestep_s
         count = self._count_divergence_warnings()
         if count != self._divergence_count:
@@ -220,7 +254,7 @@ class SeatedG1Sim:
             time_s=self._snapshot_time_s,
             q_rad=sd[ix.joint_pos_sensor].copy(),
             dq_rad_s=sd[ix.joint_vel_sensor].copy(),
-            tau_est_nm=self._ctrl.copy(),
+            tau_est_nm=self._force.copy(),
             pelvis_quat_wxyz=pelvis_quat,
             pelvis_gyro_rad_s=sd[ix.pelvis_imu_gyro].copy(),
             pelvis_acc_m_s2=sd[ix.pelvis_imu_acc].copy(),

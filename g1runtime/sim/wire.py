@@ -72,7 +72,7 @@ class StateWriter:
         self._src = (
             (sd[ix.joint_pos_sensor], "q"),
             (sd[ix.joint_vel_sensor], "dq"),
-            (sim.data.ctrl[ix.actuators], "tau_est"),
+            (sim.data.actuator_force[ix.actuators], "tau_est"),
         )
         self._pelvis = (sd[ix.pelvis_imu_quat], sd[ix.pelvis_imu_gyro], sd[ix.pelvis_imu_acc])
         self._torso = (sd[ix.torso_imu_quat], sd[ix.torso_imu_gyro], sd[ix.torso_imu_acc])
