@@ -15,6 +15,7 @@ import torch
 
 from g1runtime.policy import load_policy
 from g1runtime.train import train as train_cli
+from g1runtime.train.checkpoint import actor_state_from_onnx, build_models, dummy_observations
 from g1runtime.train.export import check_parity, export_actor
 
 TINY = ["--envs", "4", "--threads", "2", "--steps-per-env", "8", "--checkpoint-every", "1", "--sy", "--cc", "--no-checks"]
@@ -64,14 +65,35 @@ def test_train_checkpoint_resume_export(tmp_path):
     assert loaded.spec.commands.vx_mps == (-0.6, 0.6), "the contract carries the trained command range"
     assert loaded.spec.name == "stay-seated-g1-96"
     state = torch.load(run / "checkpoint_latest.pt", weights_only=False)
-    actor, _ = train_cli.build_models(train_cli.dummy_observations(), train_cli.TrainConfig().ppo, 29)
+    actor, _ = build_models(dummy_observations(), train_cli.TrainConfig().ppo, 29)
     actor.load_state_dict(state["actor_state_dict"])
     assert check_parity(actor, onnx_path) <= 1e-5
+
+    # A stage can also start from a shipped policy: the actor (MLP + normalizer) comes back from the
+    # ONNX graph; the critic starts fresh and learns alone during the warm-up, the actor unchanged.
+    from_onnx = tmp_path / "from_onnx"
+    assert train_cli.main(["--run-dir", str(from_onnx), "--iterations", "1", "--init-from", str(onnx_path),
+                           "--critic-warmup", "1", *TINY]) == 0
+    warmed = torch.load(from_onnx / "checkpoint_latest.pt", weights_only=False)
+    fresh, _ = build_models(dummy_observations(), train_cli.TrainConfig().ppo, 29)
+    fresh.load_state_dict(warmed["actor_state_dict"])
+    assert check_parity(fresh, onnx_path) <= 1e-5, "the actor is the shipped policy after the warm-up"
+
+
+def test_onnx_with_other_layer_sizes_is_refused(tmp_path):
+    actor, _ = build_models(dummy_observations(), train_cli.TrainConfig().ppo, 29)
+    path = export_actor(actor, tmp_path / "p.onnx", env_cfg=train_cli.TrainConfig().env)
+    import dataclasses
+
+    small, _ = build_models(dummy_observations(),
+                            dataclasses.replace(train_cli.TrainConfig().ppo, actor_hidden_dims=(64, 64)), 29)
+    with pytest.raises(ValueError, match="layer 'mlp.0.weight' has shape"):
+        actor_state_from_onnx(path, small)
 
 
 def test_export_output_matches_torch_on_normalized_input(tmp_path):
     """Normalizer baked in: ONNX(raw obs) == MLP((obs − mean)/(std + eps)) of the torch actor."""
-    actor, _ = train_cli.build_models(train_cli.dummy_observations(), train_cli.TrainConfig().ppo, 29)
+    actor, _ = build_models(dummy_observations(), train_cli.TrainConfig().ppo, 29)
     with torch.no_grad():
         actor.obs_normalizer._mean.uniform_(-1, 1)
         actor.obs_normalizer._std.uniform_(0.5, 2.0)
@@ -101,7 +123,7 @@ def test_deterministic_checks_report_every_direction():
     from g1runtime.train.config import EnvConfig
     from g1runtime.train.env import SeatedLocomotionEnv
 
-    actor, _ = train_cli.build_models(train_cli.dummy_observations(), train_cli.TrainConfig().ppo, 29)
+    actor, _ = build_models(dummy_observations(), train_cli.TrainConfig().ppo, 29)
     env = SeatedLocomotionEnv(EnvConfig(), num_envs=len(train_cli.CHECK_COMMANDS), num_threads=2, seed=0)
     try:
         result = train_cli.run_checks(actor, env, hold_s=0.2, score_from_s=0.1)

@@ -15,24 +15,27 @@ import torch
 
 from g1runtime.runtime.observations import ObservationBuilder, Proprioception, TermContext
 from g1runtime.train.config import EnvConfig, NoiseConfig
-from g1runtime.train.env import (
-    ACTOR_WIDTH,
-    PRIVILEGED_WIDTH,
-    SeatedLocomotionEnv,
-    noise_amplitudes,
-    termination_flags,
-)
+from g1runtime.train.contract import ACTOR_WIDTH, noise_amplitudes
+from g1runtime.train.env import PRIVILEGED_WIDTH, SeatedLocomotionEnv, termination_flags
 
 N_ENVS = 3
 
 
-@pytest.fixture(scope="module")
-def clean_env():
+@pytest.fixture(scope="module", params=["batched", "reference"])
+def clean_env(request):
     env = SeatedLocomotionEnv(dataclasses.replace(EnvConfig(), noise=NoiseConfig(enabled=False),
-                                                  random_initial_episode_time=False),
+                                                  random_initial_episode_time=False, stepping=request.param),
                               num_envs=N_ENVS, num_threads=2, seed=3)
     yield env
     env.close()
+
+
+def _synced_sims(env):
+    """The reference path's per-env SeatedG1Sim instances (batched rows are compared with SeatedG1Sim in
+    test_train_sims.py; the reading code after the buffers is the same for both paths)."""
+    if env.sims.stepping != "reference":
+        pytest.skip("batched stepping keeps envs as state rows; see test_train_sims.py")
+    return env.sims.sims
 
 
 def _random_actions(seed: int) -> torch.Tensor:
@@ -70,7 +73,7 @@ def test_actor_observation_is_what_the_runtime_builder_makes(clean_env):
     spec = env.spec
     ctx = TermContext(joint_index=spec.joint_index, default_q=spec.default_q, ang_vel_source=spec.ang_vel_source,
                       gravity_source=spec.gravity_source)
-    for i, sim in enumerate(env.sims):
+    for i, sim in enumerate(_synced_sims(env)):
         st = sim.robot_state()
         builder = ObservationBuilder(spec.terms, ctx)
         proprio = Proprioception(q=st.q_rad, dq=st.dq_rad_s, pelvis_quat=st.pelvis_quat_wxyz,
@@ -86,7 +89,7 @@ def test_batched_read_agrees_with_ground_truth(clean_env):
     env.step(_random_actions(4))
     snap = env._snapshot()
     kin = env._kinematics(snap)
-    for i, sim in enumerate(env.sims):
+    for i, sim in enumerate(_synced_sims(env)):
         t = sim.truth()
         assert kin["seat_contact"][i] == t.seat_contact
         np.testing.assert_array_equal(snap.foot_contact[i], t.foot_contact)
@@ -154,9 +157,9 @@ def test_commands_include_zero_and_single_axis_draws():
         ids = np.arange(1)
         cmds, modes = [], []
         for _ in range(3000):
-            env._draw_commands(ids)
+            env.commands.draw(ids)
             cmds.append(env.command[0].copy())
-            modes.append(env._cmd_mode[0])
+            modes.append(env.commands.mode[0])
         cmds, modes = np.array(cmds), np.array(modes)
         assert 0.05 < np.mean(np.all(cmds == 0, axis=1)) < 0.15
         single = np.sum(cmds != 0, axis=1) == 1
@@ -175,8 +178,8 @@ def test_domain_randomization_draws_models_biases_and_pushes():
     env = SeatedLocomotionEnv(cfg, num_envs=2, num_threads=2, seed=7)
     try:
         ix = env.index
-        frictions = [float(m.geom_friction[ix.sole_geoms[0], 0]) for m in env.models]
-        assert env.models[0] is not env.models[1] and frictions[0] != frictions[1]
+        frictions = [float(m.geom_friction[ix.sole_geoms[0], 0]) for m in env.sims.models]
+        assert env.sims.models[0] is not env.sims.models[1] and frictions[0] != frictions[1]
         assert all(0.3 <= f <= 1.2 for f in frictions)
         assert np.all(np.abs(env.encoder_bias) <= 0.015) and np.any(env.encoder_bias != 0.0)
         for _ in range(5):

@@ -16,12 +16,9 @@ from tensordict import TensorDict
 from firmware_msgs.g1_joints import JOINT_INDEX
 from g1runtime.train import symmetry as sym
 from g1runtime.train.config import EnvConfig, NoiseConfig
-from g1runtime.train.env import (
-    ACTOR_WIDTH,
-    PRIVILEGED_LAYOUT,
-    SeatedLocomotionEnv,
-    load_contract,
-)
+from g1runtime.train.contract import ACTOR_WIDTH, load_contract
+from g1runtime.train.env import SeatedLocomotionEnv
+from g1runtime.train.layout import PRIVILEGED_LAYOUT
 
 
 @pytest.fixture(scope="module")

@@ -77,6 +77,9 @@ ROBOT_SEAT_CONTACT = "robot_seat_contact"
 PELVIS_SEAT_CONTACT = "pelvis_seat_contact"
 FOOT_FLOOR_CONTACTS = ("left_foot_floor_contact", "right_foot_floor_contact")
 CASTER_FLOOR_CONTACTS = tuple(f"caster{k}_floor_contact" for k in range(chair_mod.NUM_CASTERS))
+FRAME_BODIES = (ROBOT_ROOT_BODY, TORSO_BODY, chair_mod.BASE_BODY, chair_mod.SEAT_BODY, *FOOT_BODIES)
+"""Bodies with frame sensors `<body>_frame_pos` (xpos) and `<body>_frame_quat` (xquat, w,x,y,z), last in
+sensordata: a batched rollout returns sensors but no MjData, so the trainer reads poses from them."""
 
 CONTROL_DECIMATION = 4
 """Physics steps per 50 Hz policy step (mjlab: 4 × 0.005 s)."""
@@ -341,6 +344,10 @@ def _add_sensors(spec: mujoco.MjSpec) -> None:
     for sensor_name, caster_geom in zip(CASTER_FLOOR_CONTACTS, chair_mod.CASTER_GEOMS):
         _add_sensor(spec, sensor_name, s.mjSENS_CONTACT, geom, caster_geom, geom, FLOOR_GEOM,
                     (_CONTACT_DATA_FOUND, _CONTACT_REDUCE_NETFORCE, 1))
+    for name in FRAME_BODIES:
+        _add_sensor(spec, f"{name}_frame_pos", s.mjSENS_FRAMEPOS, xbody, name)
+    for name in FRAME_BODIES:
+        _add_sensor(spec, f"{name}_frame_quat", s.mjSENS_FRAMEQUAT, xbody, name)
 
 
 def build_spec(cfg: SceneConfig | None = None) -> mujoco.MjSpec:

@@ -37,9 +37,9 @@ from g1runtime.sim.motors import (
     write_actuators,
 )
 
-_SEAT_TOUCH_THRESHOLD_N = 1.0
+SEAT_TOUCH_THRESHOLD_N = 1.0
 """Touch-sensor force above which the robot counts as sitting on the seat."""
-_CONTACT_FORCE_THRESHOLD_N = 1.0
+CONTACT_FORCE_THRESHOLD_N = 1.0
 """Net contact force above which a contact-sensor match counts as contact."""
 _DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                         mujoco.mjtWarning.mjWARN_BADQACC)
@@ -305,13 +305,13 @@ class SeatedG1Sim:
             seat_lin_vel_m_s=seat_v,
             seat_ang_vel_rad_s=seat_w,
             seat_hinge_rad=float(sd[ix.seat_hinge_sensor][0]),
-            seat_contact=touch > _SEAT_TOUCH_THRESHOLD_N,
+            seat_contact=touch > SEAT_TOUCH_THRESHOLD_N,
             seat_touch_force_n=touch,
             seat_force_on_robot_n=-robot_seat[1:4].copy(),
             pelvis_seat_contact=bool(pelvis_seat[0] > 0
-                                     and np.linalg.norm(pelvis_seat[1:4]) > _CONTACT_FORCE_THRESHOLD_N),
+                                     and np.linalg.norm(pelvis_seat[1:4]) > CONTACT_FORCE_THRESHOLD_N),
             pelvis_seat_force_n=-pelvis_seat[1:4].copy(),
-            foot_contact=(foot_counts > 0) & (feet[:, 2] > _CONTACT_FORCE_THRESHOLD_N),
+            foot_contact=(foot_counts > 0) & (feet[:, 2] > CONTACT_FORCE_THRESHOLD_N),
             foot_normal_force_n=feet[:, 2].copy(),
             foot_tangential_force_n=np.hypot(feet[:, 0], feet[:, 1]),
             caster_contact=np.array([sd[s][0] > 0 for s in ix.caster_contacts]),

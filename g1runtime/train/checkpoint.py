@@ -18,7 +18,8 @@ from rsl_rl.models import MLPModel
 from tensordict import TensorDict
 
 from g1runtime.train.config import PpoConfig
-from g1runtime.train.env import ACTOR_WIDTH, PRIVILEGED_WIDTH
+from g1runtime.train.contract import ACTOR_WIDTH
+from g1runtime.train.layout import PRIVILEGED_WIDTH
 
 log = logging.getLogger(__name__)
 

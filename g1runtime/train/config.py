@@ -236,8 +236,13 @@ class EnvConfig:
     """Model randomization and pushes (off unless --dr)."""
     spec_path: Path = DEFAULT_SPEC_PATH
     """The policy contract (observation terms, default posture, gains, action scale)."""
+    stepping: str = "batched"
+    """How the simulators step (g1runtime.train.sims): "batched" (motor law inside MuJoCo, one
+    mujoco.rollout call per control step) or "reference" (Python law per physics step, the old path)."""
 
     def __post_init__(self) -> None:
+        if self.stepping not in ("batched", "reference"):
+            raise ValueError(f"EnvConfig.stepping={self.stepping!r}; expected 'batched' or 'reference'")
         if not (self.episode_length_s > 0.0 and self.seat_loss_timeout_s > 0.0):
             raise ValueError("EnvConfig: episode_length_s and seat_loss_timeout_s must be > 0")
         if not 0.0 < self.max_tilt_rad < math.pi:

@@ -1,0 +1,41 @@
+"""The critic's privileged block and the names the trainer's modules share (bodies, directions)."""
+
+from __future__ import annotations
+
+from g1runtime.train import symmetry as sym
+
+BODIES = ("pelvis", "torso", "chair_base", "seat", "left_foot", "right_foot")
+"""The bodies whose poses the MDP reads, in g1runtime.sim.model.FRAME_BODIES order."""
+PELVIS, TORSO, BASE, SEAT, LFOOT, RFOOT = range(len(BODIES))
+
+M = sym.Mirror
+PRIVILEGED_LAYOUT: tuple[sym.Segment, ...] = (
+    ("pelvis_lin_vel_heading", M.POLAR, 3),
+    ("twist_filtered", M.COMMAND, 3),
+    ("foot_height", M.LR_PAIR, 2),
+    ("foot_air_time", M.LR_PAIR, 2),
+    ("foot_contact", M.LR_PAIR, 2),
+    ("foot_force_heading", M.LR_POLAR_PAIR, 6),
+    ("pelvis_pos_in_seat", M.POLAR, 3),
+    ("pelvis_rot_in_seat_col0", M.POLAR, 3),
+    ("pelvis_rot_in_seat_col1", M.AXIAL, 3),
+    ("pelvis_rel_lin_vel_seat", M.POLAR, 3),
+    ("pelvis_rel_ang_vel_seat", M.AXIAL, 3),
+    ("chair_gravity", M.POLAR, 3),
+    ("caster_contact", M.CASTERS, 5),
+    ("seat_flags", M.IDENTITY, 3),
+    ("seat_force_seat", M.POLAR, 3),
+    ("pelvis_seat_force_seat", M.POLAR, 3),
+    ("chair_lin_vel_base", M.POLAR, 3),
+    ("chair_ang_vel_base", M.AXIAL, 3),
+    ("seat_swivel", M.NEGATE, 1),
+)
+"""Critic-only terms (Table I's privileged block, as far as this scene has sensors for them):
+torso(pelvis) linear velocity, the filtered twist the reward tracks (reward state), foot heights / air times / contacts / forces, pelvis pose and
+velocity relative to the chair, chair gravity, caster contacts, seat contact flags
+(touch, pelvis-on-cushion, touch force/100 N) and forces, chair velocity, seat swivel angle.
+Chair–leg contacts and per-caster forces have no sensor in the scene and are left out."""
+PRIVILEGED_WIDTH = sum(w for _, _, w in PRIVILEGED_LAYOUT)
+
+DIRECTIONS = ("+vx", "-vx", "+vy", "-vy", "+wz", "-wz")
+"""The six single-axis command directions whose tracking is followed (and emphasised)."""
