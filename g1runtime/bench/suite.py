@@ -2,7 +2,7 @@
 
     g1bench                    # the default set below, ~1 min
     g1bench --duration 30 --json bench.json
-    g1bench SECTION [--help]   # one deeper benchmark: codec, sim, mirror, transport, telemetry
+    g1bench SECTION [--help]   # one deeper benchmark: codec, sim, mirror, transport, telemetry, train
 
 The default set:
 - codec: LowCmd_ encode + CRC and LowState_ decode + CRC check, fast numpy codec vs cyclonedds'
@@ -20,7 +20,9 @@ Sections (each its own module in g1runtime/bench/, with its own options):
 - sim: real-time factor of the seated scene (raw mj_step, PD, robot_state, per policy step);
 - mirror: what each layer of the mirror costs per physics step, and the wire part per state;
 - transport: two-process ping-pong at the control rate over dds / zenoh, and a stalled reader;
-- telemetry: the hook on the control thread, the worker's throughput, Rerun call styles.
+- telemetry: the hook on the control thread, the worker's throughput, Rerun call styles;
+- train: the trainer's control steps/s, reference vs batched stepping side by side (env alone
+  and whole PPO iterations), JSON with both figures.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from g1runtime.bench import codec as codec_bench
 
 log = logging.getLogger("g1bench")
 
-SECTIONS = ("codec", "sim", "mirror", "transport", "telemetry")
+SECTIONS = ("codec", "sim", "mirror", "transport", "telemetry", "train")
 """`g1bench SECTION`: the module g1runtime.bench.SECTION, whose `main(argv)` takes the rest of the line."""
 
 

@@ -326,6 +326,8 @@ class TrainConfig:
     """Also keep `checkpoint_<it>.pt` this often (a history to pick from)."""
     run_checks: bool = True
     """After each checkpoint, run the deterministic ±0.3 directional checks (≈ 1 % of wall time) into checks.jsonl."""
+    torch_threads: int = 0
+    """Torch (learner) threads; 0 = num_threads. 1 avoids OpenMP stalls on a crowded machine."""
     critic_warmup_iterations: int = 0
     """First iterations of this run in which only the critic learns (the actor is restored after each update):
     for a stage started from a shipped policy whose critic is gone."""

@@ -197,7 +197,7 @@ class Trainer:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)
-        torch.set_num_threads(cfg.num_threads)
+        torch.set_num_threads(cfg.torch_threads or cfg.num_threads)
         self.env = SeatedLocomotionEnv(cfg.env, num_envs=cfg.num_envs, num_threads=cfg.num_threads, seed=cfg.seed)
         self.alg = build_algorithm(self.env, cfg)
         self.iteration = 0
@@ -315,7 +315,7 @@ class Trainer:
         with metrics_path.open("a") as metrics_file:
             while self.iteration < cfg.iterations and not self.stop_requested:
                 env.set_iteration(self.iteration)
-                t0 = time.monotonic()
+                t0, c0 = time.monotonic(), time.process_time()
                 with torch.inference_mode():
                     for _ in range(cfg.num_steps_per_env):
                         actions = alg.act(obs)
@@ -328,7 +328,7 @@ class Trainer:
                 losses = alg.update()
                 if frozen is not None:  # critic warm-up: the value function learns, the actor stays as it was
                     alg.actor.load_state_dict(frozen)
-                t2 = time.monotonic()
+                t2, c2 = time.monotonic(), time.process_time()
                 steps = cfg.num_envs * cfg.num_steps_per_env
                 self.iteration += 1
                 self.total_steps += steps
@@ -341,6 +341,8 @@ class Trainer:
                     "collect_s": round(t1 - t0, 3),
                     "learn_s": round(t2 - t1, 3),
                     "steps_per_s": round(steps / (t2 - t0), 1),
+                    "cpu_s": round(c2 - c0, 3),
+                    "steps_per_cpu_s": round(steps / max(c2 - c0, 1e-9), 1),
                     "learning_rate": alg.learning_rate,
                     "action_std": float(alg.actor.output_std.mean()),
                     "losses": {k: float(v) for k, v in losses.items()},
@@ -522,12 +524,18 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     rewards = dataclasses.replace(env.rewards, foot_slip=0.25 if args.fs else 0.0)
     dr = dataclasses.replace(env.domain_randomization, enabled=args.dr)
     env = dataclasses.replace(env, commands=commands, rewards=rewards, domain_randomization=dr)
-    ppo = dataclasses.replace(base.ppo, symmetry=args.sy,
-                              **({"init_noise_std": args.init_std} if args.init_std is not None else {}))
+    ppo_overrides = {k: v for k, v in (("init_noise_std", args.init_std), ("learning_rate_max", args.lr_max),
+                                       ("desired_kl", args.desired_kl)) if v is not None}
+    if args.lr_max is not None and base.ppo.learning_rate > args.lr_max:
+        ppo_overrides["learning_rate"] = args.lr_max
+    ppo = dataclasses.replace(base.ppo, symmetry=args.sy, **ppo_overrides)
+    if args.stepping is not None:
+        env = dataclasses.replace(env, stepping=args.stepping)
     overrides = {k: v for k, v in (("num_envs", args.envs), ("num_threads", args.threads), ("seed", args.seed),
                                    ("iterations", args.iterations), ("num_steps_per_env", args.steps_per_env),
                                    ("checkpoint_interval_iterations", args.checkpoint_every),
-                                   ("critic_warmup_iterations", args.critic_warmup)) if v is not None}
+                                   ("critic_warmup_iterations", args.critic_warmup),
+                                   ("torch_threads", args.torch_threads)) if v is not None}
     return dataclasses.replace(base, env=env, ppo=ppo, run_checks=not args.no_checks, **overrides)
 
 
@@ -552,6 +560,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--critic-warmup", type=int, help="iterations at the start in which only the critic learns "
                    "(use with --init-from a policy .onnx, whose critic is fresh)")
     p.add_argument("--init-std", type=float, help="initial action std (default 0.5)")
+    p.add_argument("--lr-max", type=float, help="upper bound of the KL-adaptive learning rate (default 1e-2)")
+    p.add_argument("--desired-kl", type=float, help="KL target of the adaptive learning rate (default 0.01)")
+    p.add_argument("--torch-threads", type=int, help="torch threads (default: --threads)")
+    p.add_argument("--stepping", choices=("batched", "reference"), help="simulator stepping (default batched)")
     p.add_argument("--no-checks", action="store_true", help="skip the deterministic checks after each checkpoint")
     p.add_argument("--export", type=Path, help="write the final actor to this ONNX path")
     p.add_argument("--report", action="store_true", help="only (re)write learning_curve.png and training_record.json")
