@@ -525,7 +525,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     dr = dataclasses.replace(env.domain_randomization, enabled=args.dr)
     env = dataclasses.replace(env, commands=commands, rewards=rewards, domain_randomization=dr)
     ppo_overrides = {k: v for k, v in (("init_noise_std", args.init_std), ("learning_rate_max", args.lr_max),
-                                       ("desired_kl", args.desired_kl)) if v is not None}
+                                       ("learning_rate_min", args.lr_min), ("desired_kl", args.desired_kl))
+                     if v is not None}
     if args.lr_max is not None and base.ppo.learning_rate > args.lr_max:
         ppo_overrides["learning_rate"] = args.lr_max
     ppo = dataclasses.replace(base.ppo, symmetry=args.sy, **ppo_overrides)
@@ -561,6 +562,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "(use with --init-from a policy .onnx, whose critic is fresh)")
     p.add_argument("--init-std", type=float, help="initial action std (default 0.5)")
     p.add_argument("--lr-max", type=float, help="upper bound of the KL-adaptive learning rate (default 1e-2)")
+    p.add_argument("--lr-min", type=float, help="lower bound of the KL-adaptive learning rate (default 1e-4)")
     p.add_argument("--desired-kl", type=float, help="KL target of the adaptive learning rate (default 0.01)")
     p.add_argument("--torch-threads", type=int, help="torch threads (default: --threads)")
     p.add_argument("--stepping", choices=("batched", "reference"), help="simulator stepping (default batched)")
