@@ -84,3 +84,89 @@ def test_cli_checks_writes_json_and_markdown(tmp_path, capsys):
     for c in summary["checks"].values():  # the posture hold never moves the chair
         assert not c["right_direction"] and c["success"] and c["rmse_axis"] == pytest.approx(0.3, abs=0.02)
     assert "Directional checks" in (tmp_path / "eval.md").read_text()
+
+
+@pytest.mark.parametrize("flag", ["--n", "--workers"])
+def test_zero_rollouts_or_workers_are_refused(flag, capsys):
+    with pytest.raises(SystemExit) as exc:
+        eval_cli.main(["--protocol", "random", flag, "0"])
+    assert exc.value.code == 2
+    assert f"argument {flag}: expected a whole number >= 1, got 0" in capsys.readouterr().err
+
+
+def test_randomize_chair_and_conditions_reach_every_protocol():
+    from g1runtime.eval import protocols
+
+    scene = {"randomize_chair": True, "conditions": "paper"}
+    lower, upper = np.full(3, -0.5), np.full(3, 0.5)
+    all_specs = (protocols.checks("p.onnx", None, **scene)
+                 + protocols.random_command("p.onnx", None, n=2, lower=lower, upper=upper, **scene)
+                 + protocols.fixed_grid("p.onnx", None, plane="vx-vy", values_x=[0.0], values_y=[0.0], **scene)
+                 + protocols.direction_speed("p.onnx", None, speeds=(0.5,), **scene))
+    assert all(s.randomize_chair and s.conditions == "paper" for s in all_specs)
+
+
+def test_randomized_chair_and_paper_scene_differ_per_seed():
+    from g1runtime.eval.conditions import DisturbedSim, build_sim
+
+    def chair_friction(sim):
+        return float(sim.model.geom_friction[sim.index.caster_geoms[0], 0])
+
+    nominal = build_sim("nominal", seed=1, randomize_chair=False)
+    chairs = [build_sim("nominal", seed=s, randomize_chair=True) for s in (1, 2)]
+    assert not isinstance(chairs[0], DisturbedSim)
+    assert len({chair_friction(nominal), *(chair_friction(c) for c in chairs)}) == 3
+    papers = [build_sim("paper", seed=s, randomize_chair=False) for s in (1, 2)]
+    soles = [float(p.model.geom_friction[p.index.sole_geoms[0], 0]) for p in papers]
+    assert soles[0] != soles[1] and all(0.3 <= f <= 1.2 for f in soles)
+    with pytest.raises(ValueError, match="conditions='windy'; expected one of"):
+        build_sim("windy", seed=1, randomize_chair=False)
+
+
+def test_paper_conditions_push_and_noise_the_published_state_only():
+    from g1runtime.eval.conditions import build_sim
+    from g1runtime.sim.motors import MotorCommand
+    from g1runtime.train.config import NoiseConfig
+
+    sim = build_sim("paper", seed=4, randomize_chair=False)
+    sim.reset(command=MotorCommand.hold(sim.robot_state().q_rad))
+    assert np.all(np.abs(sim.encoder_bias) <= 0.015) and np.any(sim.encoder_bias != 0)
+    for _ in range(1500):  # 7.5 s: pushes every 2–5 s
+        sim.step(1)
+    assert sim.pushes >= 2
+    # The noise sits on top of the sensors, the truth is untouched.
+    ix, n = sim.index, NoiseConfig()
+    clean = sim.data.sensordata.copy()
+    diffs = []
+    for _ in range(200):
+        sim.data.sensordata[:] = clean
+        sim._perturb_sensors()
+        diffs.append(sim.data.sensordata[ix.joint_pos_sensor] - clean[ix.joint_pos_sensor])
+        assert np.all(np.abs(sim.data.sensordata[ix.joint_vel_sensor] - clean[ix.joint_vel_sensor]) <= n.joint_vel_radps)
+        assert np.array_equal(sim.data.sensordata[ix.seat_touch], clean[ix.seat_touch])
+    diffs = np.array(diffs)
+    assert np.all(np.abs(diffs - sim.encoder_bias) <= n.joint_pos_rad + 1e-12)
+    np.testing.assert_allclose(diffs.mean(axis=0), sim.encoder_bias, atol=0.004)
+
+
+def test_checks_are_scored_against_the_command_the_loop_sent():
+    """A 0.9 request clamped to the contract's 0.6: tracking 0.6 exactly is a perfect check."""
+    from g1runtime.eval import report
+    from g1runtime.eval.rollout import RolloutResult
+
+    spec = RolloutSpec(policy="p.onnx", segments=((10.0, (0.9, 0.0, 0.0)),), label="check/+vx")
+    series = _series(n=500, command=np.tile([0.6, 0.0, 0.0], (500, 1)), measured=np.tile([0.6, 0.0, 0.0], (500, 1)))
+    result = RolloutResult(spec=spec, series=series, terminated=None, policy_start_s=0.0, faults=(),
+                           robot_mass_kg=33.0, wall_s=1.0, sim_s=10.0)
+    c = report.checks([result])["+vx"]
+    assert c["requested"] == 0.9 and c["command"] == pytest.approx(0.6)
+    assert c["rmse_axis"] == pytest.approx(0.0) and c["right_direction"]
+
+
+def test_paper_conditions_rollout_through_the_real_loop():
+    spec = RolloutSpec(policy=str(DEFAULT_POLICY), segments=((5.0, (0.0, 0.0, 0.0)),), seed=3, conditions="paper")
+    result = run_rollout(spec)
+    nominal = run_rollout(RolloutSpec(policy=str(DEFAULT_POLICY), segments=spec.segments, seed=3))
+    assert result.success and result.faults == () and len(result.series) == 250
+    # Pushes and noise move the pelvis more than the undisturbed hold does.
+    assert np.abs(result.series.measured).max() > np.abs(nominal.series.measured).max()

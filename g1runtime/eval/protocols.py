@@ -19,14 +19,14 @@ AXES = ("vx", "vy", "wz")
 
 def random_command(
     policy: str, spec: str | None, *, n: int, lower: np.ndarray, upper: np.ndarray, seed: int = 0,
-    segment_s: float = 10.0, randomize_chair: bool = False,
+    segment_s: float = 10.0, randomize_chair: bool = False, conditions: str = "nominal",
 ) -> list[RolloutSpec]:
     rng = np.random.default_rng(seed)
     out = []
     for k in range(n):
         cmds = rng.uniform(lower, upper, size=(2, 3))
         out.append(RolloutSpec(
-            policy=policy, spec=spec, seed=seed * 100_003 + k, randomize_chair=randomize_chair,
+            policy=policy, spec=spec, seed=seed * 100_003 + k, randomize_chair=randomize_chair, conditions=conditions,
             segments=tuple((segment_s, tuple(float(v) for v in c)) for c in cmds), label=f"random/{k}",
         ))
     return out
@@ -34,7 +34,7 @@ def random_command(
 
 def fixed_grid(
     policy: str, spec: str | None, *, plane: str, values_x: np.ndarray, values_y: np.ndarray, hold_s: float = 10.0,
-    repeats: int = 1, seed: int = 0,
+    repeats: int = 1, seed: int = 0, randomize_chair: bool = False, conditions: str = "nominal",
 ) -> list[RolloutSpec]:
     """Commands on a grid; `plane` is "vx-vy" or "vx-wz"."""
     if plane not in ("vx-vy", "vx-wz"):
@@ -48,6 +48,7 @@ def fixed_grid(
             for r in range(repeats):
                 out.append(RolloutSpec(
                     policy=policy, spec=spec, seed=seed + 1000 * r + i * len(values_y) + j,
+                    randomize_chair=randomize_chair, conditions=conditions,
                     segments=((hold_s, tuple(cmd)),), label=f"grid/{plane}/{i}/{j}/{r}",
                 ))
     return out
@@ -58,26 +59,29 @@ DIRECTIONS = {"forward": (1.0, 0.0), "backward": (-1.0, 0.0), "left": (0.0, 1.0)
 
 def direction_speed(
     policy: str, spec: str | None, *, speeds=(0.5, 1.0), hold_s: float = 20.0, repeats: int = 1, seed: int = 0,
+    randomize_chair: bool = False, conditions: str = "nominal",
 ) -> list[RolloutSpec]:
     out = []
     for name, (ux, uy) in DIRECTIONS.items():
         for speed in speeds:
             for r in range(repeats):
                 out.append(RolloutSpec(
-                    policy=policy, spec=spec, seed=seed + r,
+                    policy=policy, spec=spec, seed=seed + r, randomize_chair=randomize_chair, conditions=conditions,
                     segments=((hold_s, (ux * speed, uy * speed, 0.0)),), label=f"direction/{name}/{speed:g}/{r}",
                 ))
     return out
 
 
-def checks(policy: str, spec: str | None, *, magnitude: float = 0.3, hold_s: float = 10.0, seed: int = 0) -> list[RolloutSpec]:
+def checks(policy: str, spec: str | None, *, magnitude: float = 0.3, hold_s: float = 10.0, seed: int = 0,
+           randomize_chair: bool = False, conditions: str = "nominal") -> list[RolloutSpec]:
     out = []
     for axis in range(3):
         for sign in (1.0, -1.0):
             cmd = [0.0, 0.0, 0.0]
             cmd[axis] = sign * magnitude
             out.append(RolloutSpec(
-                policy=policy, spec=spec, seed=seed, segments=((hold_s, tuple(cmd)),),
+                policy=policy, spec=spec, seed=seed, randomize_chair=randomize_chair, conditions=conditions,
+                segments=((hold_s, tuple(cmd)),),
                 label=f"check/{'+' if sign > 0 else '-'}{AXES[axis]}",
             ))
     return out

@@ -90,12 +90,14 @@ def checks(results: list[RolloutResult], *, score_from_s: float = 2.0) -> dict:
     out = {}
     for r in results:
         axis = AXES.index(r.spec.label.split("/")[1][1:])
-        commanded = r.spec.segments[0][1][axis]
+        requested = r.spec.segments[0][1][axis]
         w = r.series.window(score_from_s)
-        rmse = m.tracking_rmse(w)
+        rmse = m.tracking_rmse(w)  # against the command the loop sent (after the contract's clamp)
         mean_v = float(np.mean(w.measured[:, axis])) if len(w) else float("nan")
+        commanded = float(np.mean(w.command[:, axis])) if len(w) else requested
         out[r.spec.label.split("/")[1]] = {
-            "command": commanded,
+            "requested": requested,
+            "command": round(commanded, 4),
             "rmse_axis": round(float(rmse[axis]), 4),
             "rmse_all": [round(float(v), 4) for v in rmse],
             "mean_response": round(mean_v, 4),
@@ -107,7 +109,9 @@ def checks(results: list[RolloutResult], *, score_from_s: float = 2.0) -> dict:
 
 def markdown(summary: dict) -> str:
     """The results as markdown tables."""
-    lines = [f"# g1eval: {summary['policy']}", ""]
+    lines = [f"# g1eval: {summary['policy']}", "",
+             f"Conditions: {summary.get('conditions', 'nominal')}"
+             f"{', randomized chair' if summary.get('randomize_chair') else ''}.", ""]
     if "random_command" in summary:
         rc = summary["random_command"]
         lines += [

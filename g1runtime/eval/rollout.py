@@ -20,6 +20,7 @@ from functools import lru_cache
 import numpy as np
 
 from firmware_msgs.codec import TRUTH
+from g1runtime.eval.conditions import build_sim
 from g1runtime.eval.metrics import SEAT_LOSS_TERMINATION_S, TILT_TERMINATION_RAD, Series
 from g1runtime.runtime.loop import ControlLoop, LoopConfig, TickRecord
 from g1runtime.policy import LoadedPolicy, load_policy
@@ -43,6 +44,8 @@ class RolloutSpec:
     seed: int = 0
     randomize_chair: bool = False
     """Draw the chair's parameters from the paper's domain-randomization ranges (Table III)."""
+    conditions: str = "nominal"
+    """"nominal" or "paper" (Table III scene, pushes, actor noise; g1runtime.eval.conditions)."""
     label: str = ""
 
     @property
@@ -164,11 +167,14 @@ def _scene(randomized_seed: int | None):
     return model, SceneIndex.from_model(model)
 
 
-def _sim(randomized_seed: int | None):
-    """A fresh simulator (its own MjData and drivers) on the cached compiled scene."""
+def _sim(spec: RolloutSpec):
+    """A fresh simulator (its own MjData and drivers) per rollout: on the cached compiled scene, or
+    under the paper's conditions on a scene drawn from the rollout's seed (g1runtime.eval.conditions)."""
     from g1runtime.sim.physics import SeatedG1Sim
 
-    model, index = _scene(randomized_seed)
+    if spec.conditions != "nominal":
+        return build_sim(spec.conditions, seed=spec.seed, randomize_chair=spec.randomize_chair)
+    model, index = _scene(spec.seed if spec.randomize_chair else None)
     return SeatedG1Sim(model, index)
 
 
@@ -184,7 +190,7 @@ def run_rollout(spec: RolloutSpec) -> RolloutResult:
 
     t_wall = time.perf_counter()
     policy = _policy(spec.policy, spec.spec)
-    sim = _sim(spec.seed if spec.randomize_chair else None)
+    sim = _sim(spec)
     bus = InprocBus()
     controller = bus.endpoint(Role.CONTROLLER)
     monitor = bus.endpoint(Role.MONITOR)

@@ -30,12 +30,24 @@ from g1runtime.sim.chair import ChairConfig, with_randomization
 from g1runtime.sim.model import CONTROL_DECIMATION, FRAME_BODIES, SEATED, SceneConfig, SceneIndex, build_model, with_chair
 from g1runtime.sim.motors import MotorCommand, MotorDriver, integration_gain_caps
 from g1runtime.sim.physics import SeatedG1Sim, SimulationDivergedError
-from g1runtime.train.config import EnvConfig
+from g1runtime.train.config import DomainRandomizationConfig, EnvConfig
 
 log = logging.getLogger(__name__)
 
 STEPPING_MODES = ("batched", "reference")
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+def randomized_model(dr: DomainRandomizationConfig, rng: np.random.Generator) -> mujoco.MjModel:
+    """One scene with Table III's model parameters drawn from `rng`: the chair (if `dr.chair`), the
+    soles' friction and the torso's CoM (the encoder bias is a reading error, drawn by the caller)."""
+    chair = with_randomization(ChairConfig(), rng) if dr.chair else ChairConfig()
+    model = build_model(with_chair(SceneConfig(), chair), with_keyframes=False)
+    ix = SceneIndex.from_model(model)
+    lo, hi = dr.foot_friction
+    model.geom_friction[ix.sole_geoms, 0] = rng.uniform(lo, hi)
+    model.body_ipos[ix.torso_body] += rng.uniform(-1, 1, 3) * np.asarray(dr.torso_com_offset_m)
+    return model
 
 
 def build_models(cfg: EnvConfig, num_envs: int, seed: int) -> tuple[list[mujoco.MjModel], np.ndarray]:
@@ -45,15 +57,7 @@ def build_models(cfg: EnvConfig, num_envs: int, seed: int) -> tuple[list[mujoco.
     if not dr.enabled:
         return [build_model(SceneConfig(), with_keyframes=False)] * num_envs, np.zeros((num_envs, 29))
     dr_rng = np.random.default_rng([seed, 0xD0])
-    models = []
-    for _ in range(num_envs):
-        chair = with_randomization(ChairConfig(), dr_rng) if dr.chair else ChairConfig()
-        model = build_model(with_chair(SceneConfig(), chair), with_keyframes=False)
-        ix = SceneIndex.from_model(model)
-        lo, hi = dr.foot_friction
-        model.geom_friction[ix.sole_geoms, 0] = dr_rng.uniform(lo, hi)
-        model.body_ipos[ix.torso_body] += dr_rng.uniform(-1, 1, 3) * np.asarray(dr.torso_com_offset_m)
-        models.append(model)
+    models = [randomized_model(dr, dr_rng) for _ in range(num_envs)]
     bias = dr_rng.uniform(-dr.encoder_bias_rad, dr.encoder_bias_rad, (num_envs, 29))
     return models, bias
 
