@@ -16,7 +16,9 @@ import torch
 from g1runtime.policy import load_policy
 from g1runtime.train import train as train_cli
 from g1runtime.train.checkpoint import actor_state_from_onnx, build_models, dummy_observations
+from g1runtime.train.checks import CHECK_COMMANDS, check_score, run_checks
 from g1runtime.train.export import check_parity, export_actor
+from g1runtime.train.run_record import read_metrics
 
 TINY = ["--envs", "4", "--threads", "2", "--steps-per-env", "8", "--checkpoint-every", "1", "--sy", "--cc", "--no-checks"]
 
@@ -25,7 +27,7 @@ def test_train_checkpoint_resume_export(tmp_path):
     run = tmp_path / "run"
     onnx_path = tmp_path / "seated.onnx"
     assert train_cli.main(["--run-dir", str(run), "--iterations", "2", *TINY]) == 0
-    records = train_cli.read_metrics(run)
+    records = read_metrics(run)
     assert [r["iteration"] for r in records] == [1, 2]
     assert records[-1]["total_steps"] == 2 * 4 * 8
     for key in ("mean_step_reward", "timeout_fraction", "tracking_rmse", "wall_time_s", "learning_rate"):
@@ -52,13 +54,13 @@ def test_train_checkpoint_resume_export(tmp_path):
         resumed.close()
     assert train_cli.main(["--run-dir", str(run), "--resume", "--iterations", "3",
                            "--export", str(onnx_path)]) == 0
-    assert [r["iteration"] for r in train_cli.read_metrics(run)] == [1, 2, 3]
+    assert [r["iteration"] for r in read_metrics(run)] == [1, 2, 3]
 
     # A staged run starts from these networks with a fresh iteration count.
     staged = tmp_path / "staged"
     assert train_cli.main(["--run-dir", str(staged), "--iterations", "1", "--init-from",
                            str(run / "checkpoint_latest.pt"), "--dr", *TINY]) == 0
-    assert [r["iteration"] for r in train_cli.read_metrics(staged)] == [1]
+    assert [r["iteration"] for r in read_metrics(staged)] == [1]
 
     loaded = load_policy(onnx_path)
     assert loaded.actor.input_width == 96 and loaded.actor.output_width == 29
@@ -124,12 +126,12 @@ def test_deterministic_checks_report_every_direction():
     from g1runtime.train.env import SeatedLocomotionEnv
 
     actor, _ = build_models(dummy_observations(), train_cli.TrainConfig().ppo, 29)
-    env = SeatedLocomotionEnv(EnvConfig(), num_envs=len(train_cli.CHECK_COMMANDS), num_threads=2, seed=0)
+    env = SeatedLocomotionEnv(EnvConfig(), num_envs=len(CHECK_COMMANDS), num_threads=2, seed=0)
     try:
-        result = train_cli.run_checks(actor, env, hold_s=0.2, score_from_s=0.1)
+        result = run_checks(actor, env, hold_s=0.2, score_from_s=0.1)
     finally:
         env.close()
-    assert set(result) == set(train_cli.CHECK_COMMANDS)
+    assert set(result) == set(CHECK_COMMANDS)
     assert all(np.isfinite(v["rmse"]) and v["seated"] for v in result.values())
     assert result["+vx"]["rmse"] == pytest.approx(0.3, abs=0.1), "an untrained actor does not move the chair"
 
@@ -137,8 +139,8 @@ def test_deterministic_checks_report_every_direction():
 def test_check_score_is_the_worst_check_zero_hold_included_and_a_fall_disqualifies():
     ok = {"seated": True, "right_direction": True}
     checks = {"+vx": {"rmse": 0.1, **ok}, "-vx": {"rmse": 0.2, **ok}, "zero": {"rmse": 0.01, **ok}}
-    assert train_cli.check_score(checks) == 0.2
+    assert check_score(checks) == 0.2
     checks["zero"] = {"rmse": 0.9, **ok}  # turning when told to keep still is the worst check
-    assert train_cli.check_score(checks) == 0.9
+    assert check_score(checks) == 0.9
     checks["-vx"] = {"rmse": 0.05, "seated": False, "right_direction": True}
-    assert train_cli.check_score(checks) == float("inf")
+    assert check_score(checks) == float("inf")

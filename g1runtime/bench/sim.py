@@ -5,8 +5,8 @@
 Cases, all on one core, from the same settled seated state (the robot holding the seated default
 with mjlab's gains on the chair, ~42 contacts):
 
-* raw        — `mujoco.mj_step` alone (ctrl frozen at the hold torques);
-* pd         — `SeatedG1Sim.step(1)`: the motor law in Python before every physics step;
+* raw        — `mujoco.mj_step` alone (the hold command's actuators, law inside MuJoCo);
+* pd         — `SeatedG1Sim.step(1)`: the same through the simulator (command write, divergence check);
 * pd+state   — the same plus `robot_state()` after every step (the mirror publishes LowState_
                at 500 Hz, i.e. about every 5 ms physics step);
 * control    — `step(4)` + `truth()` per 50 Hz policy step (what an evaluator/trainer does).

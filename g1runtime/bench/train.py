@@ -59,8 +59,9 @@ def _env_config(stepping: str):
     return dataclasses.replace(EnvConfig(), stepping=stepping, domain_randomization=DomainRandomizationConfig(enabled=True))
 
 
-def env_rates(cfg: TrainBenchConfig) -> dict[str, list[float]]:
-    """{mode: [control steps/s per repeat]} for SeatedLocomotionEnv.step alone."""
+def env_rates(cfg: TrainBenchConfig) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """({mode: [control steps per wall second]}, {mode: [control steps per process CPU second]}) per
+    repeat, for SeatedLocomotionEnv.step alone."""
     import torch
 
     from g1runtime.train.env import SeatedLocomotionEnv
@@ -70,28 +71,34 @@ def env_rates(cfg: TrainBenchConfig) -> dict[str, list[float]]:
             for m in MODES}
     rng = np.random.default_rng(cfg.seed)
     rates: dict[str, list[float]] = {m: [] for m in MODES}
+    cpu_rates: dict[str, list[float]] = {m: [] for m in MODES}
     try:
         for _ in range(cfg.repeats):
             for mode, env in envs.items():
                 actions = [torch.from_numpy(rng.normal(0, 0.2, (cfg.envs, 29)).astype(np.float32))
                            for _ in range(cfg.steps)]
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 for a in actions:
                     env.step(a)
-                rates[mode].append(cfg.envs * cfg.steps / (time.perf_counter() - t0))
+                steps = cfg.envs * cfg.steps
+                rates[mode].append(steps / (time.perf_counter() - t0))
+                cpu_rates[mode].append(steps / max(time.process_time() - c0, 1e-9))
     finally:
         for env in envs.values():
             env.close()
-    return rates
+    return rates, cpu_rates
 
 
-def trainer_rates(cfg: TrainBenchConfig) -> dict[str, list[float]]:
-    """{mode: [end-to-end control steps/s per timed PPO iteration]} (SY on, checks off)."""
+def trainer_rates(cfg: TrainBenchConfig) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """({mode: [end-to-end control steps per wall second]}, {mode: [... per CPU second]}) per timed PPO
+    iteration (SY on, checks off)."""
     from g1runtime.train.config import TrainConfig
-    from g1runtime.train.train import Trainer, read_metrics
+    from g1runtime.train.run_record import read_metrics
+    from g1runtime.train.train import Trainer
 
     base = TrainConfig()
     rates: dict[str, list[float]] = {}
+    cpu_rates: dict[str, list[float]] = {}
     for mode in MODES:
         tc = dataclasses.replace(base, num_envs=cfg.envs, num_threads=cfg.threads, seed=cfg.seed,
                                  iterations=cfg.iterations + 1, checkpoint_interval_iterations=10_000,
@@ -105,7 +112,8 @@ def trainer_rates(cfg: TrainBenchConfig) -> dict[str, list[float]]:
                 trainer.close()
             records = read_metrics(Path(run_dir))[1:]
         rates[mode] = [r["steps_per_s"] for r in records]
-    return rates
+        cpu_rates[mode] = [r["steps_per_cpu_s"] for r in records]
+    return rates, cpu_rates
 
 
 def _summary(values: list[float]) -> dict:
@@ -115,28 +123,32 @@ def _summary(values: list[float]) -> dict:
 def run(cfg: TrainBenchConfig | None = None) -> dict:
     """Both figures for both modes, and the speed-ups (median batched / median reference)."""
     cfg = cfg or TrainBenchConfig()
-    out: dict = {"config": dataclasses.asdict(cfg), "env_steps_per_s": {}, "trainer_steps_per_s": {}}
-    env = env_rates(cfg)
-    out["env_steps_per_s"] = {m: _summary(v) for m, v in env.items()}
-    out["env_speedup"] = round(np.median(env["batched"]) / np.median(env["reference"]), 2)
+    out: dict = {"config": dataclasses.asdict(cfg)}
+
+    def record(name: str, wall: dict, cpu: dict) -> None:
+        out[f"{name}_steps_per_s"] = {m: _summary(v) for m, v in wall.items()}
+        out[f"{name}_steps_per_cpu_s"] = {m: _summary(v) for m, v in cpu.items()}
+        out[f"{name}_speedup"] = round(np.median(wall["batched"]) / np.median(wall["reference"]), 2)
+        out[f"{name}_cpu_speedup"] = round(np.median(cpu["batched"]) / np.median(cpu["reference"]), 2)
+
+    record("env", *env_rates(cfg))
     if cfg.iterations:
-        tr = trainer_rates(cfg)
-        out["trainer_steps_per_s"] = {m: _summary(v) for m, v in tr.items()}
-        out["trainer_speedup"] = round(np.median(tr["batched"]) / np.median(tr["reference"]), 2)
+        record("trainer", *trainer_rates(cfg))
     return out
 
 
 def print_report(result: dict) -> None:
     cfg = result["config"]
-    print(f"trainer speed, {cfg['envs']} envs, {cfg['threads']} threads, DR on (control steps/s)")
-    print(f"{'':28s}{'reference':>22s}{'batched':>22s}{'speed-up':>10s}")
-    for key, label, speed in (("env_steps_per_s", "env.step alone", "env_speedup"),
-                              ("trainer_steps_per_s", "PPO iterations end to end", "trainer_speedup")):
-        row = result.get(key) or {}
-        if not row:
-            continue
-        cells = "".join(f"{row[m]['median']:>10.0f} (best {row[m]['best']:>5.0f})" for m in MODES)
-        print(f"{label:28s}{cells}{result[speed]:>9.2f}x")
+    print(f"trainer speed, {cfg['envs']} envs, {cfg['threads']} threads, DR on; control steps per wall second "
+          "and per process CPU second (the CPU figure is what a crowded machine cannot distort)")
+    print(f"{'':34s}{'reference':>22s}{'batched':>22s}{'speed-up':>10s}")
+    for name, label in (("env", "env.step alone"), ("trainer", "PPO iterations end to end")):
+        for unit, suffix in (("s", ""), ("cpu_s", "_cpu")):
+            row = result.get(f"{name}_steps_per_{unit}")
+            if not row:
+                continue
+            cells = "".join(f"{row[m]['median']:>10.0f} (best {row[m]['best']:>5.0f})" for m in MODES)
+            print(f"{label + (' / CPU s' if unit == 'cpu_s' else ' / s'):34s}{cells}{result[f'{name}{suffix}_speedup']:>9.2f}x")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,7 +28,8 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from g1runtime.runtime.observations import ObservationBuilder, Proprioception, TermContext, projected_gravity
+from g1runtime.geometry.rotations import projected_gravity, tilt_of_matrix, yaw_of
+from g1runtime.runtime.observations import ObservationBuilder, Proprioception, TermContext
 from g1runtime.sim.model import CONTROL_DECIMATION, SEATED
 from g1runtime.sim.motors import MotorCommand
 from g1runtime.train import rewards as rw
@@ -48,9 +49,8 @@ from g1runtime.train.layout import (
     TORSO,
 )
 from g1runtime.train.metrics import TrainingMetrics
-from g1runtime.train.rotations import tilt_of, to_heading, yaw_of
 from g1runtime.train.sims import SimBatch
-from g1runtime.train.snapshot import Snapshot, snapshot_of
+from g1runtime.train.snapshot import Snapshot, snapshot_of, to_heading
 
 log = logging.getLogger(__name__)
 
@@ -275,8 +275,8 @@ class SeatedLocomotionEnv:
             "twist": np.column_stack([lin_vel_heading[:, :2], snap.pelvis_omega[:, 2]]),
             "torso_gravity": projected_gravity(snap.torso_quat),
             "chair_gravity": -snap.rot[:, BASE, 2, :],
-            "torso_tilt": tilt_of(snap.rot[:, TORSO]),
-            "chair_tilt": tilt_of(snap.rot[:, BASE]),
+            "torso_tilt": tilt_of_matrix(snap.rot[:, TORSO]),
+            "chair_tilt": tilt_of_matrix(snap.rot[:, BASE]),
             "pelvis_in_seat": pelvis_in_seat,
             "seat_offset_xy": pelvis_in_seat[:, :2] - np.asarray(SEATED.pelvis_xy_m),
             "seat_contact": snap.seat_contact,

@@ -9,7 +9,12 @@ import numpy as np
 from g1runtime.sim.model import SceneIndex
 from g1runtime.sim.physics import CONTACT_FORCE_THRESHOLD_N, SEAT_TOUCH_THRESHOLD_N
 from g1runtime.train.layout import BASE, PELVIS
-from g1runtime.train.rotations import quat_to_mat
+from g1runtime.geometry.rotations import quat_to_matrix as quat_to_mat, to_heading_frame
+
+
+def to_heading(v_world: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(..., 3) world vectors rotated by −yaw (...,) into the heading frame (z kept)."""
+    return np.concatenate([to_heading_frame(v_world, yaw), v_world[..., 2:3]], axis=-1)
 
 
 @dataclass(frozen=True, kw_only=True)

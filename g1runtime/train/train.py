@@ -35,158 +35,25 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from rsl_rl.algorithms import PPO
-from rsl_rl.models import MLPModel
-from rsl_rl.storage import RolloutStorage
 
-from g1runtime.train import symmetry as sym
 from g1runtime.train.checkpoint import (
     CONFIG_FILE,
     LATEST_CHECKPOINT,
     actor_state_from_onnx,
-    build_models,
     load_checkpoint_file,
 )
+from g1runtime.train.checks import CHECK_COMMANDS, check_score, run_checks
 from g1runtime.train.compat import check_rsl_rl
-from g1runtime.train.config import PpoConfig, TrainConfig, from_dict, to_dict
+from g1runtime.train.config import TrainConfig, from_dict, to_dict
 from g1runtime.train.env import SeatedLocomotionEnv
+from g1runtime.train.ppo import build_algorithm
+from g1runtime.train.run_record import CHECKS_FILE, METRICS_FILE, read_checks, read_metrics, write_report
 
 log = logging.getLogger(__name__)
 
-METRICS_FILE = "metrics.jsonl"
-CHECKS_FILE = "checks.jsonl"
 LATEST_POLICY = "policy_latest.onnx"
 BEST_CHECKPOINT = "checkpoint_best.pt"
 BEST_POLICY = "policy_best.onnx"
-
-
-class IterationKlPPO(PPO):
-    """rsl_rl PPO whose KL-adaptive learning rate moves once per iteration, within [lr_min, lr_max].
-
-    rsl_rl adapts after every minibatch (×1.5 or ÷1.5, floor 1e-5); with small minibatches the KL
-    estimate is noisy and the rate collapsed to the floor in an earlier run here. We run the
-    epochs at a fixed rate, then measure KL(old ‖ new) on the whole rollout and adapt once. The
-    observation normalizers are frozen during the epochs (so the KL compares like with like) and
-    updated from the rollout afterwards, as rsl_rl does.
-    """
-
-    def __init__(self, *args, learning_rate_min: float, learning_rate_max: float, **kwargs) -> None:
-        kwargs["schedule"] = "fixed"
-        super().__init__(*args, **kwargs)
-        self.learning_rate_min = learning_rate_min
-        self.learning_rate_max = learning_rate_max
-        self.adaptive = self.desired_kl is not None
-        self.last_kl = float("nan")
-
-    def _normalizers(self) -> list[torch.nn.Module]:
-        return [m.obs_normalizer for m in (self.actor, self.critic) if m.obs_normalization]
-
-    def rollout_kl(self) -> float:
-        """Mean KL(old ‖ current) over the stored rollout."""
-        st = self.storage
-        with torch.no_grad():
-            obs = st.observations.flatten(0, 1)
-            self.actor(obs, stochastic_output=True)
-            new = self.actor.output_distribution_params
-            old = tuple(p.flatten(0, 1) for p in st.distribution_params)
-            return float(self.actor.get_kl_divergence(old, new).mean())
-
-    def update(self) -> dict[str, float]:
-        norms = self._normalizers()
-        for n in norms:
-            n.train(False)
-        try:
-            losses = super().update()
-        finally:
-            for n in norms:
-                n.train(True)
-        self.last_kl = self.rollout_kl()
-        if self.adaptive:
-            if self.last_kl > 2.0 * self.desired_kl:
-                self.learning_rate = max(self.learning_rate_min, self.learning_rate / 1.5)
-            elif self.last_kl < 0.5 * self.desired_kl:
-                self.learning_rate = min(self.learning_rate_max, self.learning_rate * 1.5)
-            for group in self.optimizer.param_groups:
-                group["lr"] = self.learning_rate
-        obs = self.storage.observations.flatten(0, 1)
-        self.actor.update_normalization(obs)
-        self.critic.update_normalization(obs)
-        losses["kl"] = self.last_kl
-        return losses
-
-
-def build_algorithm(env: SeatedLocomotionEnv, cfg: TrainConfig) -> IterationKlPPO:
-    obs = env.get_observations()
-    ppo = cfg.ppo
-    actor, critic = build_models(obs, ppo, env.num_actions)
-    storage = RolloutStorage("rl", env.num_envs, cfg.num_steps_per_env, obs, [env.num_actions], "cpu")
-    symmetry_cfg = None
-    if ppo.symmetry:
-        symmetry_cfg = {"env": env, "data_augmentation_func": sym.augment, "use_data_augmentation": True,
-                        "use_mirror_loss": True, "mirror_loss_coeff": ppo.mirror_loss_coeff}
-    return IterationKlPPO(
-        actor, critic, storage, num_learning_epochs=ppo.num_learning_epochs, num_mini_batches=ppo.num_mini_batches,
-        clip_param=ppo.clip_param, gamma=ppo.gamma, lam=ppo.lam, value_loss_coef=ppo.value_loss_coef,
-        entropy_coef=ppo.entropy_coef, learning_rate=ppo.learning_rate, max_grad_norm=ppo.max_grad_norm,
-        desired_kl=ppo.desired_kl, device="cpu", symmetry_cfg=symmetry_cfg,
-        learning_rate_min=ppo.learning_rate_min, learning_rate_max=ppo.learning_rate_max,
-    )
-
-
-CHECK_COMMANDS: dict[str, tuple[float, float, float]] = {
-    "+vx": (0.3, 0.0, 0.0), "-vx": (-0.3, 0.0, 0.0), "+vy": (0.0, 0.3, 0.0), "-vy": (0.0, -0.3, 0.0),
-    "+wz": (0.0, 0.0, 0.3), "-wz": (0.0, 0.0, -0.3), "zero": (0.0, 0.0, 0.0),
-}
-"""Issue #8's directional checks (±0.3 on each axis alone, 10 s, scored over the last 8 s) plus a hold."""
-
-
-def run_checks(actor: MLPModel, env: SeatedLocomotionEnv, *, hold_s: float = 10.0, score_from_s: float = 2.0) -> dict:
-    """The deterministic actor (the Gaussian mean, as exported) on CHECK_COMMANDS, one env each, noise off.
-
-    Returns {name: {"rmse": on the commanded axis (for "zero": the worst axis), "mean": mean response on
-    that axis, "right_direction": bool, "seated": no termination}}. `env` must have len(CHECK_COMMANDS) envs.
-    """
-    names = list(CHECK_COMMANDS)
-    cmds = np.array([CHECK_COMMANDS[n] for n in names])
-    obs = env.start_fixed_commands(cmds)
-    steps, start = round(hold_s / env.dt_s), round(score_from_s / env.dt_s)
-    failed = np.zeros(len(names), dtype=bool)
-    measured = []
-    was_training = actor.training
-    actor.eval()
-    try:
-        with torch.inference_mode():
-            for k in range(steps):
-                obs, _, done, extras = env.step(actor(obs))
-                failed |= (done & ~extras["time_outs"]).numpy()
-                if k >= start:
-                    measured.append(env.last_twist.copy())
-    finally:
-        actor.train(was_training)
-        env.pop_metrics()
-    twist = np.array(measured)  # (T, n, 3)
-    out = {}
-    for i, name in enumerate(names):
-        axis = int(np.argmax(np.abs(cmds[i]))) if np.any(cmds[i]) else None
-        if axis is None:  # a zero command: the robot must keep still on every axis (no slow spin)
-            rmse = float(np.sqrt(np.mean(np.square(twist[:, i]), axis=0)).max())
-            mean, right = float(np.abs(twist[:, i]).mean()), True
-        else:
-            rmse = float(np.sqrt(np.mean(np.square(twist[:, i, axis] - cmds[i, axis]))))
-            mean = float(twist[:, i, axis].mean())
-            right = bool(mean * cmds[i, axis] > 0.0 and abs(mean) > 0.1 * abs(cmds[i, axis]))
-        out[name] = {"rmse": round(rmse, 4), "mean": round(mean, 4), "right_direction": right,
-                     "seated": not bool(failed[i])}
-    return out
-
-
-def check_score(checks: dict) -> float:
-    """Worst RMSE over the six directional checks and the zero-command hold (lower is better); inf if
-    any run fell off the seat. The hold counts: a policy that turns slowly when told to keep still
-    is not an improvement, however well it tracks."""
-    if not all(v["seated"] for v in checks.values()):
-        return float("inf")
-    return max(v["rmse"] for v in checks.values())
 
 
 class Trainer:
@@ -370,143 +237,6 @@ def _log_progress(r: dict) -> None:
              "lr %.1e  std %.2f", r["iteration"], r["total_steps"] / 1e6, r["steps_per_s"], r["mean_step_reward"],
              r["mean_episode_length_s"] or 0.0, "-" if r["timeout_fraction"] is None else f"{r['timeout_fraction']:.2f}",
              rmse["vx"], rmse["vy"], rmse["wz"], r["learning_rate"], r["action_std"])
-
-
-# ------------------------------------------------------------------------------------------
-# Report
-# ------------------------------------------------------------------------------------------
-
-
-def read_metrics(run_dir: Path) -> list[dict]:
-    path = Path(run_dir) / METRICS_FILE
-    if not path.is_file():
-        return []
-    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    # A resume re-runs the iterations after the last checkpoint: keep the latest line per iteration.
-    latest = {r["iteration"]: r for r in records}
-    return [latest[k] for k in sorted(latest)]
-
-
-def read_checks(run_dir: Path) -> list[dict]:
-    path = Path(run_dir) / CHECKS_FILE
-    if not path.is_file():
-        return []
-    latest = {}
-    for line in path.read_text().splitlines():
-        if line.strip():
-            c = json.loads(line)
-            latest[c["iteration"]] = c
-    return [latest[k] for k in sorted(latest)]
-
-
-def _smooth(values: list, window: int = 20) -> np.ndarray:
-    x = np.array([np.nan if v is None else v for v in values], dtype=float)
-    if x.size < window:
-        return x
-    out = np.full_like(x, np.nan)
-    for i in range(x.size):
-        chunk = x[max(0, i - window + 1): i + 1]
-        out[i] = np.nanmean(chunk) if np.isfinite(chunk).any() else np.nan
-    return out
-
-
-def write_report(run_dir: Path) -> dict:
-    """learning_curve.png and training_record.json from metrics.jsonl; returns the record."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    run_dir = Path(run_dir)
-    records = read_metrics(run_dir)
-    if not records:
-        raise ValueError(f"no metrics in {run_dir / METRICS_FILE}; nothing to report")
-    steps = np.array([r["total_steps"] for r in records]) / 1e6
-    fig, axes = plt.subplots(2, 4, figsize=(20, 8))
-    ax = axes[0, 0]
-    ax.plot(steps, _smooth([r["mean_step_reward"] for r in records]))
-    ax.set_title("mean reward per step")
-    ax = axes[0, 1]
-    ax.plot(steps, _smooth([r["timeout_fraction"] for r in records]), label="timeout fraction")
-    ax.plot(steps, _smooth([(r["mean_episode_length_s"] or np.nan) / 20.0 for r in records]), label="episode length / 20 s")
-    ax.set_ylim(0, 1.05)
-    ax.legend()
-    ax.set_title("episodes")
-    ax = axes[0, 2]
-    for axis, color in zip(("vx", "vy", "wz"), ("C0", "C1", "C2")):
-        ax.plot(steps, _smooth([r["tracking_rmse"][axis] for r in records]), color=color, label=f"{axis} policy")
-        ax.plot(steps, _smooth([r["still_baseline_rmse"][axis] for r in records]), color=color, ls=":",
-                label=f"{axis} if still")
-    ax.set_title("tracking RMSE, non-zero commands, settled (m/s, rad/s)")
-    ax.legend(fontsize=7)
-    ax = axes[1, 0]
-    for d in records[-1]["direction_rel_error"]:
-        ax.plot(steps, _smooth([r["direction_rel_error"][d] for r in records]), label=d)
-    ax.axhline(1.0, color="k", lw=0.5)
-    ax.set_title("single-axis relative error |v − u|/|u|")
-    ax.legend(fontsize=7)
-    ax = axes[1, 1]
-    ax.semilogy(steps, [r["learning_rate"] for r in records], label="learning rate")
-    ax.semilogy(steps, [r["action_std"] for r in records], label="action std")
-    ax.legend()
-    ax.set_title("optimizer")
-    ax = axes[1, 2]
-    ax.plot(steps, _smooth([r["seat_offset_rms_m"] for r in records]))
-    ax.set_title("pelvis offset on seat, RMS (m)")
-    checks = read_checks(run_dir)
-    ax = axes[0, 3]
-    if checks:
-        check_steps = np.array([c["total_steps"] for c in checks]) / 1e6
-        for name in checks[-1]["checks"]:
-            ax.plot(check_steps, [c["checks"][name]["rmse"] for c in checks], marker=".", label=name)
-        ax.axhline(0.15, color="k", lw=0.8, ls="--", label="target")
-        ax.legend(fontsize=7)
-    ax.set_title("deterministic ±0.3 checks: RMSE, last 8 s")
-    ax = axes[1, 3]
-    if checks:
-        for name in checks[-1]["checks"]:
-            if name != "zero":
-                ax.plot(check_steps, [c["checks"][name]["mean"] for c in checks], marker=".", label=name)
-        ax.axhline(0.3, color="k", lw=0.5)
-        ax.axhline(-0.3, color="k", lw=0.5)
-        ax.legend(fontsize=7)
-    ax.set_title("deterministic checks: mean response on the axis")
-    for a in axes.flat:
-        a.set_xlabel("control steps (M)")
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(run_dir / "learning_curve.png", dpi=90)
-    plt.close(fig)
-
-    tail = records[-20:]
-
-    def mean_of(get):
-        vals = [get(r) for r in tail]
-        vals = [v for v in vals if v is not None]
-        return round(float(np.mean(vals)), 4) if vals else None
-
-    config = json.loads((run_dir / CONFIG_FILE).read_text()) if (run_dir / CONFIG_FILE).is_file() else None
-    last = records[-1]
-    record = {
-        "config": config,
-        "iterations": last["iteration"],
-        "total_steps": last["total_steps"],
-        "wall_time_s": last["wall_time_s"],
-        "mean_steps_per_s": round(last["total_steps"] / max(last["wall_time_s"], 1e-9), 1),
-        "final_metrics_last_20_iterations": {
-            "mean_step_reward": mean_of(lambda r: r["mean_step_reward"]),
-            "timeout_fraction": mean_of(lambda r: r["timeout_fraction"]),
-            "mean_episode_length_s": mean_of(lambda r: r["mean_episode_length_s"]),
-            "tracking_rmse": {a: mean_of(lambda r, a=a: r["tracking_rmse"][a]) for a in ("vx", "vy", "wz")},
-            "still_baseline_rmse": {a: mean_of(lambda r, a=a: r["still_baseline_rmse"][a]) for a in ("vx", "vy", "wz")},
-            "direction_rel_error": {d: mean_of(lambda r, d=d: r["direction_rel_error"][d])
-                                    for d in last["direction_rel_error"]},
-            "seat_offset_rms_m": mean_of(lambda r: r["seat_offset_rms_m"]),
-        },
-        "latest_deterministic_checks": checks[-1] if checks else None,
-    }
-    (run_dir / "training_record.json").write_text(json.dumps(record, indent=2))
-    return record
 
 
 # ------------------------------------------------------------------------------------------
