@@ -120,3 +120,20 @@ def test_actuator_and_explicit_paths_agree_on_a_seated_hold(model, index):
             sim.step(CONTROL_DECIMATION)
         out.append(sim.robot_state().q_rad)
     assert np.abs(out[0] - out[1]).max() < 0.02
+
+
+def test_sims_sharing_a_model_each_run_their_own_gains():
+    """The gains live in the shared MjModel: each sim writes its own before it steps."""
+    model = build_model()
+    soft, stiff = SeatedG1Sim(model), SeatedG1Sim(model)
+    soft.reset(SEATED, command=MotorCommand.hold(SEATED.joint_array() + 0.1, kp=KP_MJLAB * 0.5, kd=KD_MJLAB))
+    stiff.reset(SEATED, command=MotorCommand.hold(SEATED.joint_array() + 0.1))
+    for _ in range(3):
+        for sim in (soft, stiff):
+            sim.step(CONTROL_DECIMATION)
+            s = sim.robot_state()
+            cmd = sim.driver.command
+            kp, kd = sim.driver.applied_gains
+            expected = pd_torque(s.q_rad, s.dq_rad_s, cmd.q_rad, cmd.dq_rad_s, cmd.tau_nm, kp, kd, cmd.mode,
+                                 EFFORT_LIMIT_NM)
+            np.testing.assert_allclose(s.tau_est_nm, expected, atol=1e-9)

@@ -144,3 +144,18 @@ def test_check_score_is_the_worst_check_zero_hold_included_and_a_fall_disqualifi
     assert check_score(checks) == 0.9
     checks["-vx"] = {"rmse": 0.05, "seated": False, "right_direction": True}
     assert check_score(checks) == float("inf")
+
+
+def test_a_run_moved_to_another_checkout_finds_its_contract_here():
+    import dataclasses
+    from pathlib import Path
+
+    from g1runtime.train.config import DEFAULT_SPEC_PATH
+
+    base = train_cli.TrainConfig()
+    moved = dataclasses.replace(base, env=dataclasses.replace(base.env, spec_path=Path("/elsewhere/stay_seated_g1.toml")))
+    assert train_cli.portable(moved).env.spec_path == DEFAULT_SPEC_PATH
+    assert train_cli.portable(base) is base
+    lost = dataclasses.replace(base, env=dataclasses.replace(base.env, spec_path=Path("/elsewhere/other.toml")))
+    with pytest.raises(FileNotFoundError, match="other.toml does not exist"):
+        train_cli.portable(lost)

@@ -39,17 +39,14 @@ class DisturbedSim(SeatedG1Sim):
 
     def reset(self, *args, **kwargs) -> None:
         self.encoder_bias = self._rng.uniform(-self._dr.encoder_bias_rad, self._dr.encoder_bias_rad, 29)
-        self._written = None
         super().reset(*args, **kwargs)
         self._next_push_s = self.time_s + self._rng.uniform(*self._dr.push_interval_s)
         self._perturb_sensors()
 
     def _write_command(self) -> None:
         # The drivers close their loop on the same biased encoders: τ = kp(q* − (q + bias)) + …
-        written = self._written
         super()._write_command()
-        if self._written is not written:
-            self._ctrl -= self.driver.active.kp * self.encoder_bias
+        self._ctrl -= self.driver.active.kp * self.encoder_bias
 
     def step(self, n_substeps: int = 1) -> None:
         if self.time_s >= self._next_push_s:

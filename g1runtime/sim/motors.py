@@ -14,7 +14,7 @@ start-up command is all motors disabled). CRC checks belong to the wire layer, n
 Inside MuJoCo's step. The scene's actuators (model.py) are this law: τ = ctrl − kp·q − kd·dq
 with an affine bias, clamped to ±effort limit by MuJoCo (actuator forcerange), so
 `actuator_parameters` folds a command into ctrl = τ_ff + kp·q_des + kd·dq_des and the bias gains
-(−kp, −kd), which `write_actuators` puts into a model and its data once per command. MuJoCo then
+(−kp, −kd), which `write_actuators` puts into a model and its data before each step call. MuJoCo then
 evaluates the law on every physics step with that step's q, dq, and under `implicitfast` it
 integrates the velocity term implicitly (the actuator's ∂τ/∂dq = −kd enters the step's mass
 matrix), as mjlab's G1 actuators do. A disabled motor has kp = kd = ctrl = 0: no torque. No

@@ -4,9 +4,10 @@ Each `SeatedG1Sim` owns its MjData and MotorDriver and nothing global, so many i
 share one MjModel (read-only) and step in parallel threads (mj_step releases the GIL).
 
 Motors. The drivers' law runs inside MuJoCo's step as the scene's actuators (motors.py): the
-sim writes a command's gains and ctrl into the model and data once per command, and `step(n)`
-is one `mj_step(nstep=n)` call, with no Python per physics step. Sims sharing one MjModel share
-its actuator gains, so they must run the same kp, kd (the trainer's envs all run the contract's);
+sim writes the running command's gains and ctrl into the model and data at each `step(n)` call,
+which is then one `mj_step(nstep=n)` call, with no Python per physics step (sims sharing one
+MjModel take turns, each writing its own gains before it steps; never step two of them at once
+with different gains);
 `explicit=True` instead evaluates the law in Python before each physics step (the old path, kept
 as the trainer benchmark's reference).
 
@@ -145,7 +146,6 @@ class SeatedG1Sim:
             kp_cap, kd_cap = integration_gain_caps(armature, self.index.timestep_s)
             driver = MotorDriver(kp_cap=kp_cap, kd_cap=kd_cap)
         self.driver = driver
-        self._written = None
         self._snapshot_time_s = 0.0
         self._divergence_count = 0
         if not (isinstance(self.index.joint_qpos, slice) and isinstance(self.index.joint_dof, slice)
@@ -205,14 +205,12 @@ class SeatedG1Sim:
         return sum(int(warning[w].number) for w in _DIVERGENCE_WARNINGS)
 
     def _write_command(self) -> None:
-        """Bring the actuators up to the driver's running command (once per command)."""
+        """Bring the actuators up to the driver's running command (every step call: three small copies,
+        so sims sharing a model never run on each other's gains)."""
         if self.explicit:
             self.driver.torque_into(self._joint_q, self._joint_dq, self._ctrl)
             return
-        active = self.driver.active
-        if active is not self._written:
-            write_actuators(active, self._biasprm, self._ctrl)
-            self._written = active
+        write_actuators(self.driver.active, self._biasprm, self._ctrl)
 
     def step(self, n_substeps: int = 1) -> None:
         """Advance `n_substeps` physics steps, the motor law evaluated in each.

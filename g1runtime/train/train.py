@@ -44,7 +44,7 @@ from g1runtime.train.checkpoint import (
 )
 from g1runtime.train.checks import CHECK_COMMANDS, check_score, run_checks
 from g1runtime.train.compat import check_rsl_rl
-from g1runtime.train.config import TrainConfig, from_dict, to_dict
+from g1runtime.train.config import DEFAULT_SPEC_PATH, TrainConfig, from_dict, to_dict
 from g1runtime.train.env import SeatedLocomotionEnv
 from g1runtime.train.ppo import build_algorithm
 from g1runtime.train.run_record import CHECKS_FILE, METRICS_FILE, read_checks, read_metrics, write_report
@@ -270,6 +270,20 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     return dataclasses.replace(base, env=env, ppo=ppo, run_checks=not args.no_checks, **overrides)
 
 
+def portable(cfg: TrainConfig) -> TrainConfig:
+    """A saved run moved to another checkout: its contract path (absolute where it was made) is
+    replaced by this checkout's file of the same name, when the old one is gone."""
+    spec = Path(cfg.env.spec_path)
+    if spec.is_file():
+        return cfg
+    here = DEFAULT_SPEC_PATH.parent / spec.name
+    if not here.is_file():
+        raise FileNotFoundError(f"the run's policy contract {spec} does not exist, nor {here}; "
+                                "copy the contract TOML there or edit env.spec_path in config.json")
+    log.warning("contract %s not found; using %s (same name, this checkout)", spec, here)
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, spec_path=here))
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run-dir", type=Path, required=True, help="where config, metrics and checkpoints live")
@@ -312,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     check_rsl_rl()
     if args.resume:
         saved = json.loads((args.run_dir / CONFIG_FILE).read_text())
-        cfg = from_dict(TrainConfig, saved)
+        cfg = portable(from_dict(TrainConfig, saved))
         if args.iterations is not None:
             cfg = dataclasses.replace(cfg, iterations=args.iterations)
         print(f"resuming {args.run_dir} with its saved config (MDP/PPO flags on the command line are ignored)")
