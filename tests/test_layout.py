@@ -14,18 +14,12 @@ MAX_LINES = 450
 LONG_REASON = "Why this module is long:"
 """A module over MAX_LINES says why in its docstring, after these words."""
 
-KNOWN_CYCLES: set[frozenset[str]] = {
-    # TODO(issue 12, `train` branch): train/export ↔ train/train is being broken (train/checkpoint.py).
-    frozenset({"g1runtime.train.export", "g1runtime.train.train"}),
-}
+KNOWN_CYCLES: set[frozenset[str]] = set()
 """Circles being removed on another branch right now; each goes from here when that branch lands."""
 
 KNOWN_LONG = {
     # TODO(issue 12): being split on other branches; each goes from here when that branch lands.
     "g1runtime/runtime/loop.py",  # `harden` branch (the loop and cli/run.py)
-    "g1runtime/sim/model.py",  # `train` branch (spec building, SceneIndex, poses)
-    "g1runtime/train/env.py",  # `train` branch
-    "g1runtime/train/train.py",  # `train` branch
 }
 
 
