@@ -320,7 +320,7 @@ def test_real_backend_in_real_time_records_and_replays_bit_exact(tmp_path):
     try:
         result = subprocess.run([PY, "-m", "g1runtime.cli.run", "--backend", "real", "--iface", "lo", "--domain",
                                  str(domain), "--yes", "--autostart", "--duration", "3", "--ramp-s", "1",
-                                 "--stale-periods", "15", "--record", str(path), "--summary", str(summary_path)],
+                                 "--stale-periods", "10", "--record", str(path), "--summary", str(summary_path)],
                                 capture_output=True, text=True, timeout=120)
     finally:
         stop_process(sim, timeout_s=10.0)

@@ -244,7 +244,10 @@ class _Replayer:
                 continue  # the loop did not wait for it: the first tick consumed it as it found it
             if used == 0:
                 continue
-            data = self._sample(table, topic, used, 0)
+            # A fresh first tick replaced what the loop started on: start on the newest recorded sample
+            # before it (freshness is judged by the robot's tick, so the tick's own sample would be a repeat).
+            earlier = [seq for seq in table if seq < consumed] if fresh else []
+            data = self._sample(table, topic, max(earlier) if earlier else used, 0)
             self.transport.serve(topic, consumed - 1 if fresh else used, data)
         try:
             self.loop.start()
