@@ -19,7 +19,7 @@ KNOWN_CYCLES: set[frozenset[str]] = set()
 
 KNOWN_LONG = {
     # TODO(issue 12): being split on other branches; each goes from here when that branch lands.
-    "g1runtime/runtime/loop.py",  # `harden` branch (the loop and cli/run.py)
+    "g1runtime/runtime/loop.py",  # `hotpath` branch (runtime/hot_path.py takes the tick's numbers out)
 }
 
 
