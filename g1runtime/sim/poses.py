@@ -9,6 +9,7 @@ import mujoco
 import numpy as np
 
 from firmware_msgs.g1_joints import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS
+from g1runtime.geometry.rotations import yaw_quat
 from g1runtime.sim.scene_index import SceneIndex
 
 
@@ -125,10 +126,6 @@ def lowest_point_z(model: mujoco.MjModel, data: mujoco.MjData, geom_ids: np.ndar
     return lowest
 
 
-def _yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
-
-
 _HIP_PITCH = (JOINT_INDEX["left_hip_pitch_joint"], JOINT_INDEX["right_hip_pitch_joint"])
 _ANKLE_PITCH = (JOINT_INDEX["left_ankle_pitch_joint"], JOINT_INDEX["right_ankle_pitch_joint"])
 
@@ -184,7 +181,7 @@ def set_pose(model: mujoco.MjModel, data: mujoco.MjData, index: SceneIndex, pose
     q = pose.joint_array() if joint_pos_rad is None else np.array(joint_pos_rad, dtype=float)
     chair = data.qpos[index.chair_qpos]
     chair[:3] = (chair_xy_m[0], chair_xy_m[1], 0.0)
-    chair[3:] = _yaw_quat(chair_yaw_rad)
+    chair[3:] = yaw_quat(chair_yaw_rad)
     data.qpos[index.chair_qpos] = chair
     data.qpos[index.seat_hinge_qpos] = 0.0
     for adr in index.caster_qpos:
@@ -197,7 +194,7 @@ def set_pose(model: mujoco.MjModel, data: mujoco.MjData, index: SceneIndex, pose
         yaw = chair_yaw_rad + pose.pelvis_yaw_rad
     else:
         xy, yaw = pose.pelvis_xy_m, pose.pelvis_yaw_rad
-    root = np.concatenate([[xy[0], xy[1], 0.0], _yaw_quat(yaw)])
+    root = np.concatenate([[xy[0], xy[1], 0.0], yaw_quat(yaw)])
     _place_root(model, data, index, root, q)
 
     if pose.on_seat:
