@@ -79,17 +79,34 @@ class Codec:
         buffer[-1] = 1
         return Record(self.layout, buffer)
 
-    def encode(self, record: Record) -> bytes:
-        """Framed XCDR1 bytes (header + body). LowCmd_/LowState_ get their CRC filled first."""
+    def encode(self, record: Record, out: np.ndarray | None = None) -> bytes:
+        """Framed XCDR1 bytes (header + body). LowCmd_/LowState_ get their CRC filled first.
+
+        `out`: a reused (framed_size,) uint8 scratch for the gather (the hot path); the bytes
+        returned are a copy either way, so a transport may keep them.
+        """
         if self.has_crc:
             record.fields["crc"] = crc_of_image(record.image)
-        return np.take(record.buffer, self.layout.framed_from_c).tobytes()
+        if out is None:
+            return np.take(record.buffer, self.layout.framed_from_c).tobytes()
+        # mode="clip": the indices are valid by construction, and numpy's default ("raise")
+        # buffers the whole gather when `out` is given (~3× slower).
+        return record.buffer.take(self.layout.framed_from_c, out=out, mode="clip").tobytes()
 
     def decode(self, data: bytes | bytearray | memoryview) -> Record:
         """Parse framed bytes; raises `WireFormatError` for a wrong size or header.
 
         A CRC mismatch does not raise: it is reported as `record.crc_ok = False`, for the caller
         to drop and count.
+        """
+        buffer = np.empty(self.layout.c_size + 2, dtype=np.uint8)
+        buffer[-2:] = (0, 1)
+        return self.decode_into(data, Record(self.layout, buffer))
+
+    def decode_into(self, data: bytes | bytearray | memoryview, record: Record) -> Record:
+        """`decode`, into an existing record of this type (its views stay valid); returns it.
+
+        The record is only written once the size and header are known good.
         """
         expected = self.layout.framed_size
         padded = (expected + 3) // 4 * 4  # DDS writers pad samples to a multiple of 4
@@ -99,15 +116,14 @@ class Codec:
                 f"(4-byte header + {self.layout.cdr_size}-byte XCDR1 body)"
             )
         raw = np.frombuffer(data, dtype=np.uint8)
-        if bytes(raw[:4]) != CDR_HEADER:
+        if bytes(data[:4]) != CDR_HEADER:
             raise WireFormatError(
                 f"{self._name}: encapsulation header {bytes(raw[:4]).hex(' ')}, expected "
                 f"{CDR_HEADER.hex(' ')} (XCDR1 little endian)"
             )
-        buffer = np.empty(self.layout.c_size + 2, dtype=np.uint8)
-        np.take(raw, self.layout.c_from_cdr, out=buffer[: self.layout.c_size])
-        buffer[-2:] = (0, 1)
-        record = Record(self.layout, buffer)
+        if record.layout is not self.layout:
+            raise TypeError(f"decode_into: a {record.layout.type_name} record is not a {self._name}")
+        raw.take(self.layout.c_from_cdr, out=record.image, mode="clip")
         if self.has_crc:
             record.crc_ok = crc_of_image(record.image) == int(record.fields["crc"])
         return record
@@ -205,3 +221,63 @@ def lowstate_tick(data: bytes | bytearray | memoryview) -> int:
 def decode_lowcmd(data: bytes | bytearray | memoryview) -> Record:
     """Record of a framed LowCmd_ (the robot side: the mirror); check `.crc_ok`."""
     return LOWCMD.decode(data)
+
+
+class LowStateDecoder:
+    """Decodes LowState_ without per-tick objects: two reused C images, stable field views.
+
+    `decode(data)` fills the *staged* image and checks the CRC; `commit()` copies a state the
+    caller has accepted into the *live* image. A state that fails the CRC (or any later check of
+    the caller's) therefore never overwrites the one in use, and views of `live` (`q`, `dq`, …,
+    all (35,) float32 motor slots) stay valid for the whole run.
+    """
+
+    def __init__(self):
+        self.staged = LOWSTATE.new()
+        self.live = LOWSTATE.new()
+        motors, imu = self.live["motor_state"], self.live["imu_state"]
+        self.q, self.dq, self.tau_est = motors["q"], motors["dq"], motors["tau_est"]
+        self.quaternion, self.gyroscope, self.accelerometer = imu["quaternion"], imu["gyroscope"], imu["accelerometer"]
+        self.wireless_remote = self.live["wireless_remote"]
+        """(40,) uint8 view; `firmware_msgs.remote.keys_of` reads the keys in place."""
+
+    def decode(self, data: bytes | bytearray | memoryview) -> bool:
+        """Stage a framed LowState_; True when its CRC matches. Raises `WireFormatError` on bad framing."""
+        return bool(LOWSTATE.decode_into(data, self.staged).crc_ok)
+
+    def commit(self) -> None:
+        """Make the staged state the live one (one 2 KB copy)."""
+        np.copyto(self.live.buffer, self.staged.buffer)
+
+    @property
+    def mode_machine(self) -> int:
+        return int(self.live.fields["mode_machine"])
+
+    @property
+    def tick(self) -> int:
+        return int(self.live.fields["tick"])
+
+
+class LowCmdBuffer:
+    """A LowCmd_ whose C image persists between ticks (the hot path).
+
+    Write motors 0..n-1 through the (n,) float32 views `q`, `dq`, `tau`, `kp`, `kd` (assigning
+    float64 rounds exactly as `LowCmdEncoder` does), then `encode()`; slots n.. stay zero and
+    `mode` is set once. The bytes equal `LowCmdEncoder.encode` of the same arrays.
+    """
+
+    def __init__(self, n_motors: int, *, mode: int = 1):
+        if not 1 <= n_motors <= NUM_MOTOR_SLOTS:
+            raise ValueError(f"n_motors must be in 1..{NUM_MOTOR_SLOTS}, got {n_motors}")
+        self.record = LOWCMD.new()
+        motors = self.record["motor_cmd"]
+        self.q, self.dq, self.tau, self.kp, self.kd = (motors[f][:n_motors] for f in ("q", "dq", "tau", "kp", "kd"))
+        motors["mode"][:n_motors] = mode
+        self._framed = np.empty(LOWCMD.layout.framed_size, dtype=np.uint8)
+
+    def encode(self, *, mode_machine: int, mode_pr: int = 0) -> bytes:
+        """Framed LowCmd_ bytes with the CRC set, gathered through a reused scratch."""
+        fields = self.record.fields
+        fields["mode_machine"] = mode_machine
+        fields["mode_pr"] = mode_pr
+        return LOWCMD.encode(self.record, out=self._framed)

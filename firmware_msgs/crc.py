@@ -26,16 +26,21 @@ _POLY = 0x04C11DB7
 _REV8 = np.array([int(f"{b:08b}"[::-1], 2) for b in range(256)], dtype=np.uint8)
 
 
+_REV8_BYTES = bytes(_REV8)
+
+
 def _bitrev32(x: int) -> int:
-    return int(f"{x:032b}"[::-1], 2)
+    # bytes swapped, then each byte's bits reversed (no string formatting: this runs every tick)
+    return int.from_bytes(x.to_bytes(4, "little").translate(_REV8_BYTES), "big")
 
 
 def crc_of_image(image: np.ndarray) -> int:
     """CRC of a C image given as a (4·n,) uint8 array whose last word is the crc field."""
-    # bitrev32 of each word = its bytes swapped, then each byte bit-reversed.
+    # bitrev32 of each word = its bytes swapped, then each byte bit-reversed; `bytes.translate`
+    # is the fastest byte-table lookup here (~1 µs for LowState_, numpy's take ~3 µs).
     swapped = image[:-4].view("<u4").byteswap()
-    fed = _REV8.take(swapped.view(np.uint8))
-    return (~_bitrev32(zlib.crc32(fed.data))) & 0xFFFFFFFF
+    fed = swapped.tobytes().translate(_REV8_BYTES)
+    return (~_bitrev32(zlib.crc32(fed))) & 0xFFFFFFFF
 
 
 def reference_crc(words: list[int]) -> int:

@@ -206,3 +206,52 @@ def test_the_lowcmd_encoder_refuses_non_finite_values(field, bad):
         enc.encode(**arrays_, mode_machine=5)
     arrays_[field][7] = 0.0
     assert enc.encode(**arrays_, mode_machine=5) == good  # nothing of the refused frame remains
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_in_place_lowstate_decoder_equals_decode_and_keeps_its_views(seed):
+    rng = np.random.default_rng(seed)
+    dec = codec.LowStateDecoder()
+    q_view = dec.q
+    for _ in range(3):
+        data = _random_lowstate(rng).serialize()
+        assert dec.decode(data)
+        dec.commit()
+        ref = codec.decode_lowstate(data)
+        np.testing.assert_array_equal(dec.live.buffer, ref.buffer)
+        assert dec.q is q_view and np.array_equal(dec.q, ref["motor_state"]["q"])
+        assert dec.mode_machine == int(ref["mode_machine"]) and dec.tick == int(ref["tick"])
+
+
+def test_in_place_decoder_never_overwrites_the_live_state_with_a_rejected_one():
+    dec = codec.LowStateDecoder()
+    good = load_vector("lowstate_pattern")
+    assert dec.decode(good)
+    dec.commit()
+    live = dec.live.buffer.copy()
+    bad = bytearray(good)
+    bad[100] ^= 0x10
+    assert dec.decode(bytes(bad)) is False
+    with pytest.raises(WireFormatError, match="got 10 bytes, expected 2092"):
+        dec.decode(b"\0" * 10)
+    np.testing.assert_array_equal(dec.live.buffer, live)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_reused_lowcmd_buffer_encodes_the_same_bytes_as_the_encoder(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 36))
+    buf, enc = codec.LowCmdBuffer(n), LowCmdEncoder()
+    for _ in range(3):  # reuse: nothing of the previous command may leak into the next
+        arrays = {k: rng.normal(size=n) for k in ("q", "dq", "tau", "kp", "kd")}
+        mode_machine = int(rng.integers(0, 256))
+        for k, v in arrays.items():
+            getattr(buf, k)[:] = v
+        assert buf.encode(mode_machine=mode_machine) == enc.encode(**arrays, mode=1, mode_machine=mode_machine)
+
+
+def test_lowcmd_buffer_refuses_a_motor_count_beyond_the_slots():
+    with pytest.raises(ValueError, match=r"n_motors must be in 1..35, got 36"):
+        codec.LowCmdBuffer(36)

@@ -8,6 +8,7 @@ import pytest
 from g1runtime.runtime.observations import (
     ImuSource,
     ObservationBuilder,
+    ObservationWriter,
     Proprioception,
     TermContext,
     TermSpec,
@@ -128,3 +129,48 @@ def test_torso_imu_computed_from_the_pelvis_imu_and_waist_matches_the_simulated_
     quat, gyro = torso_from_pelvis(s[ix.pelvis_imu_quat], s[ix.pelvis_imu_gyro], q, dq)
     np.testing.assert_allclose(gyro, s[ix.torso_imu_gyro], atol=1e-9)
     assert abs(abs(float(np.dot(quat, s[ix.torso_imu_quat]))) - 1.0) < 1e-9  # same rotation (q ≡ −q)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("ang_vel", list(ImuSource))
+def test_in_place_writer_equals_the_builder_bit_for_bit(dtype, ang_vel):
+    """The hot path's writer: same bits as `build` over steps, clips, scales, history and reset."""
+    terms = (
+        TermSpec(name="base_ang_vel", scale=0.25, clip=(-1.0, 1.0)),
+        TermSpec(name="projected_gravity", history_length=2),
+        TermSpec(name="joint_pos", scale=tuple(np.linspace(0.5, 2.0, 29))),
+        TermSpec(name="joint_vel", scale=0.05, clip=(-0.3, 0.3), history_length=3),
+        TermSpec(name="actions"),
+        TermSpec(name="command", clip=(-0.4, 0.4)),
+    )
+    ctx = TermContext(joint_index=np.arange(29)[::-1].copy(), default_q=np.linspace(-0.3, 0.3, 29),
+                      ang_vel_source=ang_vel, gravity_source=ImuSource.PELVIS)
+    rng = np.random.default_rng(7)
+    sources = Proprioception(q=np.zeros(29, dtype), dq=np.zeros(29, dtype), pelvis_quat=np.zeros(4, dtype),
+                             pelvis_gyro=np.zeros(3, dtype), torso_quat=np.zeros(4, dtype), torso_gyro=np.zeros(3, dtype))
+    last_action, command = np.zeros(29, np.float32), np.zeros(3)
+    out = np.full(ObservationBuilder(terms, ctx).width, np.nan, np.float32)
+    writer = ObservationWriter(terms, ctx, sources=sources, last_action=last_action, command=command, out=out)
+    builder = ObservationBuilder(terms, ctx)
+    for step in range(8):
+        if step == 5:
+            writer.reset()
+            builder.reset()
+        for name in ("q", "dq", "pelvis_gyro", "torso_gyro"):
+            a = getattr(sources, name)
+            a[:] = rng.normal(scale=3.0, size=a.shape)
+        for quat in (sources.pelvis_quat, sources.torso_quat):
+            quat[:] = rng.normal(size=4)
+            quat /= np.linalg.norm(quat)
+        last_action[:] = rng.normal(size=29)
+        command[:] = rng.normal(size=3)
+        snapshot = Proprioception(**{f: getattr(sources, f).copy() for f in ("q", "dq", "pelvis_quat", "pelvis_gyro", "torso_quat", "torso_gyro")})
+        expected = builder.build(snapshot, last_action.copy(), command.copy())
+        assert writer.write() is out
+        np.testing.assert_array_equal(out.view(np.uint32), expected.view(np.uint32))
+
+
+def test_in_place_writer_refuses_a_wrong_buffer():
+    with pytest.raises(ValueError, match=r"expected float32 \(96,\)"):
+        ObservationWriter(TERMS, _ctx(), sources=_proprio(), last_action=np.zeros(29, np.float32),
+                          command=np.zeros(3), out=np.zeros(95, np.float32))

@@ -244,3 +244,16 @@ def test_shipped_policies_are_found_in_the_checkout_or_where_the_environment_say
     with pytest.raises(PolicyError, match=rf"'{tmp_path}/seated.onnx' does not exist; shipped policies are read "
                                           rf"from {tmp_path} .*set G1RUNTIME_POLICIES, or pass the policy file"):
         load_policy(tmp_path / "seated.onnx")
+
+
+def test_bound_policy_gives_the_same_actions_as_a_plain_call():
+    actor = load_policy(DEFAULT_POLICY).actor
+    bound = actor.bind()
+    obs_view, action_view = bound.obs, bound.action
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        obs = rng.normal(size=actor.input_width).astype(np.float32)
+        bound.obs[:] = obs
+        assert bound.run() is action_view
+        np.testing.assert_array_equal(bound.action, actor(obs))
+    assert bound.obs is obs_view

@@ -3,6 +3,10 @@
 The observation normaliser of an mjlab export is baked into the graph, so the runtime feeds raw
 observations and never normalises again. One intra-op thread and sequential execution: the actor
 is a small MLP, and a thread pool only adds jitter to a 50 Hz loop.
+
+`bind()` gives the hot path's form: input and output bound once to preallocated arrays
+(ONNX Runtime's IOBinding), so a tick writes the observation in place and reads the action in
+place, with no feed dict, no output list and no new arrays (~3.5 µs instead of ~7 µs per call).
 """
 
 from __future__ import annotations
@@ -68,6 +72,10 @@ class OnnxPolicy:
         self._input[0] = obs
         return self._session.run([self.output_name], {self.input_name: self._input})[0][0]
 
+    def bind(self) -> BoundPolicy:
+        """The same actor with its input and output bound to fixed arrays (see `BoundPolicy`)."""
+        return BoundPolicy(self._session, self.input_name, self.output_name, self.input_width, self.output_width)
+
     def check_runs(self) -> None:
         """One inference on a zero observation: the graph must run and give finite actions."""
         try:
@@ -76,3 +84,27 @@ class OnnxPolicy:
             raise PolicyError(f"'{self.path}' failed to run: {exc}") from exc
         if out.shape != (self.output_width,) or not np.all(np.isfinite(out)):
             raise PolicyError(f"'{self.path}' gave a non-finite or mis-shaped action on a zero observation")
+
+
+class BoundPolicy:
+    """An ONNX actor bound to one input and one output array: write `obs`, `run()`, read `action`.
+
+    `obs` (input_width,) and `action` (output_width,) float32 are views of the bound buffers and
+    keep their identity for the life of the object; `run()` computes the same numbers as
+    `OnnxPolicy.__call__` (tested).
+    """
+
+    def __init__(self, session: ort.InferenceSession, input_name: str, output_name: str, n_in: int, n_out: int):
+        self._input = np.zeros((1, n_in), dtype=np.float32)
+        self._output = np.zeros((1, n_out), dtype=np.float32)
+        self._session = session
+        self._binding = session.io_binding()
+        self._binding.bind_cpu_input(input_name, self._input)
+        self._binding.bind_output(output_name, "cpu", 0, np.float32, self._output.shape, self._output.ctypes.data)
+        self.obs = self._input[0]
+        self.action = self._output[0]
+
+    def run(self) -> np.ndarray:
+        """Run on `obs`; returns `action` (the bound output, overwritten by the next run)."""
+        self._session.run_with_iobinding(self._binding)
+        return self.action

@@ -278,3 +278,78 @@ class ObservationBuilder:
             col += size * frames
         self._refill[...] = False
         return self._out
+
+
+class ObservationWriter:
+    """One robot's observation, written in place from fixed source arrays (the hot path).
+
+    Bound once to the arrays the loop updates in place (the decoded state's views, the last
+    action, the command) and to `out` (the ONNX input buffer), `write()` takes no arguments and
+    creates no arrays on the usual terms. Same numbers as `ObservationBuilder.build`, bit for bit
+    (tested): each term is computed into a scratch of the very dtype the builder's term function
+    returns, then clipped, scaled and stored by the same numpy operations. History frames live
+    in `out` itself (term-major, oldest → newest, refilled from the next frame after `reset()`).
+    """
+
+    def __init__(self, terms: tuple[TermSpec, ...], ctx: TermContext, *, sources: Proprioception,
+                 last_action: np.ndarray, command: np.ndarray, out: np.ndarray):
+        builder = ObservationBuilder(terms, ctx)  # validates names, scales and clips
+        if out.shape != (builder.width,) or out.dtype != np.float32:
+            raise ValueError(f"observation buffer is {out.dtype}{out.shape}; expected float32 ({builder.width},)")
+        self.width, self.out = builder.width, out
+        self._steps = []
+        col = 0
+        for term, definition, size, scale, clipped, scaled in builder._terms:
+            reference = definition.fn(sources, last_action, command, ctx)
+            scratch = np.empty(size, dtype=reference.dtype)
+            fill = _in_place_term(canonical_term(term.name), sources, last_action, command, ctx, scratch)
+            frames = term.frames()
+            window = out[col : col + size * frames].reshape(frames, size)
+            self._steps.append((fill, scratch, term.clip if clipped else None, scale if scaled else None, window))
+            col += size * frames
+        self._refill = True
+
+    def reset(self) -> None:
+        """Forget history: every frame is refilled from the next `write()`."""
+        self._refill = True
+
+    def write(self) -> np.ndarray:
+        """Compute the observation into `out` and return it."""
+        refill = self._refill
+        for fill, scratch, clip, scale, window in self._steps:
+            fill()
+            if clip is not None:
+                np.maximum(scratch, clip[0], out=scratch)
+                np.minimum(scratch, clip[1], out=scratch)
+            if scale is not None:
+                np.multiply(scratch, scale, out=scratch)
+            if len(window) > 1:
+                window[:-1] = window[1:]
+            window[-1] = scratch
+            if refill:
+                window[:-1] = window[-1]
+        self._refill = False
+        return self.out
+
+
+def _in_place_term(name: str, p: Proprioception, last_action: np.ndarray, command: np.ndarray,
+                   ctx: TermContext, out: np.ndarray) -> Callable[[], object]:
+    """A no-argument function that computes term `name` into `out` from the bound arrays."""
+    if name == "joint_pos":
+        gathered = np.empty(len(ctx.joint_index), dtype=p.q.dtype)
+        return lambda: np.subtract(p.q.take(ctx.joint_index, out=gathered, mode="clip"), ctx.default_q, out=out)
+    if name == "joint_vel":
+        return lambda: p.dq.take(ctx.joint_index, out=out, mode="clip")
+    if name == "actions":
+        return lambda: np.copyto(out, last_action)
+    if name == "command":
+        return lambda: np.copyto(out, command)
+    if name == "projected_gravity" and ctx.gravity_source is not ImuSource.TORSO_FROM_PELVIS:
+        quat = p.quat(ctx.gravity_source)
+        return lambda: projected_gravity(quat, out)
+    if name == "base_ang_vel" and ctx.ang_vel_source is not ImuSource.TORSO_FROM_PELVIS:
+        gyro = p.gyro(ctx.ang_vel_source)
+        return lambda: np.copyto(out, gyro)
+    # torso_from_pelvis: computed (allocating) by the builder's own term function.
+    fn = TERMS[name].fn
+    return lambda: np.copyto(out, fn(p, last_action, command, ctx))
