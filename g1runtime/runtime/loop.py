@@ -67,6 +67,10 @@ REMOTE_EVENTS: dict[Key, Event] = {
 """Unitree remote buttons (edge-triggered): start ramps in, A engages, B holds, select damps."""
 
 
+HOT_PATHS = ("reference",)
+"""The implementations of a control tick (`LoopConfig.hot_path`)."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class LoopConfig:
     """How the loop runs."""
@@ -93,6 +97,8 @@ class LoopConfig:
     """Damping sent at an abnormal end (exception, `abort()`), real time only."""
     estop_timeout_s: float = 0.5
     """With a remote e-stop: no keep-alive across this long of control ticks → DAMPING."""
+    hot_path: str = "reference"
+    """Which tick implementation runs (`HOT_PATHS`); all give the same commands, bit for bit."""
     state_machine: StateMachineConfig = field(default_factory=StateMachineConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     plausibility: PlausibilityLimits = field(default_factory=PlausibilityLimits)
@@ -108,6 +114,8 @@ class LoopConfig:
             raise ValueError("rearm_s must be in [0, 60] s and final_damping_s in [0, 5] s")
         if not 0.05 <= self.estop_timeout_s <= 10.0:
             raise ValueError("estop_timeout_s must be in [0.05, 10] s")
+        if self.hot_path not in HOT_PATHS:
+            raise ValueError(f"hot_path {self.hot_path!r}: expected one of {', '.join(HOT_PATHS)}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -674,6 +682,16 @@ class ControlLoop:
             next_send = now + send_period
             schedule.advance(self._clock())
         self.duration_s = self._clock() - self._t0
+
+    def step(self, t: float) -> None:
+        """One control tick at loop time `t` on whatever state is newest (benchmarks, replays)."""
+        t_start = time.perf_counter()
+        fresh = self.intake.take_state()
+        self._guarded_tick(t, fresh, t_start)
+
+    def resend(self) -> None:
+        """Re-send the current command (what the real-time loop does between control ticks)."""
+        self._send()
 
     def _run_lockstep(self) -> None:
         period = self.spec.control_period_s
