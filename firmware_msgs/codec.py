@@ -13,7 +13,7 @@ the SDK-recorded vectors and on random samples).
 from __future__ import annotations
 
 import struct
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -161,11 +161,7 @@ class LowCmdEncoder:
         self._record = LOWCMD.new()
         motors = self._record.fields["motor_cmd"]
         self._views = {name: motors[name] for name in ("mode", "q", "dq", "tau", "kp", "kd")}
-        start = LOWCMD.layout.c_dtype.fields["motor_cmd"][1] + motors.dtype.fields["q"][1]
-        stride = motors.dtype.itemsize // 4
-        words = self._record.buffer[start: start + NUM_MOTOR_SLOTS * motors.dtype.itemsize].view(np.float32)
-        self._floats = words.reshape(NUM_MOTOR_SLOTS, stride)[:, :5]
-        """(35, 5) float32 view of q, dq, tau, kp, kd of every motor: one finiteness check."""
+        self._floats = _motor_floats(self._record)
 
     def encode(
         self,
@@ -196,12 +192,31 @@ class LowCmdEncoder:
         mode_view = self._views["mode"]
         mode_view[:n] = mode
         mode_view[n:] = 0
-        if not np.isfinite(self._floats).all():
-            bad = sorted({name for name in ("q", "dq", "tau", "kp", "kd") if not np.isfinite(self._views[name]).all()})
-            raise NonFiniteCommandError(f"LowCmd_ refused: non-finite value(s) in {', '.join(bad)}; nothing was encoded")
+        _refuse_non_finite(self._floats)
         self._record.fields["mode_machine"] = mode_machine
         self._record.fields["mode_pr"] = mode_pr
         return LOWCMD.encode(self._record)
+
+
+_FLOAT_FIELDS = ("q", "dq", "tau", "kp", "kd")
+
+
+def _motor_floats(record: Record) -> np.ndarray:
+    """(35, 5) float32 view of q, dq, tau, kp, kd of every motor of a LowCmd_: one finiteness check."""
+    motors = record.fields["motor_cmd"]
+    c_fields: Mapping[str, tuple] = LOWCMD.layout.c_dtype.fields or {}
+    motor_fields: Mapping[str, tuple] = motors.dtype.fields or {}
+    start = c_fields["motor_cmd"][1] + motor_fields["q"][1]
+    stride = motors.dtype.itemsize // 4
+    words = record.buffer[start: start + NUM_MOTOR_SLOTS * motors.dtype.itemsize].view(np.float32)
+    return words.reshape(NUM_MOTOR_SLOTS, stride)[:, :5]
+
+
+def _refuse_non_finite(floats: np.ndarray) -> None:
+    """NonFiniteCommandError naming the fields if any of the (35, 5) motor floats is NaN or ±inf."""
+    if not np.isfinite(floats).all():
+        bad = sorted(name for k, name in enumerate(_FLOAT_FIELDS) if not np.isfinite(floats[:, k]).all())
+        raise NonFiniteCommandError(f"LowCmd_ refused: non-finite value(s) in {', '.join(bad)}; nothing was encoded")
 
 
 def decode_lowstate(data: bytes | bytearray | memoryview) -> Record:
@@ -273,10 +288,15 @@ class LowCmdBuffer:
         motors = self.record["motor_cmd"]
         self.q, self.dq, self.tau, self.kp, self.kd = (motors[f][:n_motors] for f in ("q", "dq", "tau", "kp", "kd"))
         motors["mode"][:n_motors] = mode
+        self._floats = _motor_floats(self.record)
         self._framed = np.empty(LOWCMD.layout.framed_size, dtype=np.uint8)
 
     def encode(self, *, mode_machine: int, mode_pr: int = 0) -> bytes:
-        """Framed LowCmd_ bytes with the CRC set, gathered through a reused scratch."""
+        """Framed LowCmd_ bytes with the CRC set, gathered through a reused scratch.
+
+        Raises `NonFiniteCommandError` (as `LowCmdEncoder` does) if any value is NaN or ±inf.
+        """
+        _refuse_non_finite(self._floats)
         fields = self.record.fields
         fields["mode_machine"] = mode_machine
         fields["mode_pr"] = mode_pr

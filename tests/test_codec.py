@@ -255,3 +255,12 @@ def test_reused_lowcmd_buffer_encodes_the_same_bytes_as_the_encoder(seed):
 def test_lowcmd_buffer_refuses_a_motor_count_beyond_the_slots():
     with pytest.raises(ValueError, match=r"n_motors must be in 1..35, got 36"):
         codec.LowCmdBuffer(36)
+
+
+@pytest.mark.parametrize("field", ["q", "kp", "kd"])
+def test_lowcmd_buffer_refuses_non_finite_values_like_the_encoder(field):
+    buf = codec.LowCmdBuffer(29)
+    buf.kd[:] = 1.0
+    getattr(buf, field)[3] = np.nan
+    with pytest.raises(codec.NonFiniteCommandError, match=f"non-finite value\\(s\\) in {field}; nothing was encoded"):
+        buf.encode(mode_machine=5)

@@ -90,7 +90,7 @@ class Replay:
                                 config=_loop_config(len(frames) * PERIOD_S, lockstep=True, **loop_kw))
         self._k = 0
         self._feed()
-        self.loop._wait_first_state()
+        self.loop.start()
 
     def _feed(self) -> None:
         state, imu = self.frames[self._k % len(self.frames)]

@@ -72,11 +72,14 @@ def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
     ), axis=-2)
 
 
-def projected_gravity(quat_wxyz: np.ndarray) -> np.ndarray:
-    """World gravity direction (0, 0, −1) expressed in the body frame of `quat` (..., 4) → (..., 3)."""
+def projected_gravity(quat_wxyz: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """World gravity direction (0, 0, −1) expressed in the body frame of `quat` (..., 4) → (..., 3).
+
+    `out`: an existing (..., 3) array to write into (the in-place observation), else a new one.
+    """
     w, x, y, z = (quat_wxyz[..., i] for i in range(4))
     # R^T @ (0, 0, -1) is minus the third row of the rotation matrix R(q).
-    out = np.empty(np.shape(quat_wxyz)[:-1] + (3,))
+    out = np.empty(np.shape(quat_wxyz)[:-1] + (3,)) if out is None else out
     out[..., 0] = -2.0 * (x * z - w * y)
     out[..., 1] = -2.0 * (y * z + w * x)
     out[..., 2] = 2.0 * (x * x + y * y) - 1.0

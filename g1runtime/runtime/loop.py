@@ -41,18 +41,17 @@ from typing import Callable
 
 import numpy as np
 
-from firmware_msgs import g1_joints as gj
-from firmware_msgs.codec import LowCmdEncoder, lowstate_tick
+from firmware_msgs.codec import lowstate_tick
 from firmware_msgs.remote import Key, KeyEdges
 from g1runtime.runtime.commands import CommandSource
 from g1runtime.runtime.cycle import DeadlineSchedule, Stats
 from g1runtime.runtime.estop import EstopSource
+from g1runtime.runtime.hot_path import HOT_PATHS, make_hot_path
 from g1runtime.runtime.intake import StateIntake
 from g1runtime.geometry.rotations import projected_gravity, tilt_of_gravity, tilt_scalar
-from g1runtime.runtime.observations import ObservationBuilder, Proprioception, TermContext
 from g1runtime.runtime.plausibility import PlausibilityLimits, StateBounds
 from g1runtime.policy import LoadedPolicy
-from g1runtime.runtime.safety import SafetyConfig, TargetBounds, all_finite, bound_gains, clamp_targets
+from g1runtime.runtime.safety import SafetyConfig, all_finite
 from g1runtime.runtime.state_machine import Event, State, StateMachine, StateMachineConfig
 from g1runtime.transport.base import Topic, Transport
 
@@ -65,10 +64,6 @@ REMOTE_EVENTS: dict[Key, Event] = {
     Key.SELECT: Event.ESTOP,
 }
 """Unitree remote buttons (edge-triggered): start ramps in, A engages, B holds, select damps."""
-
-
-HOT_PATHS = ("reference",)
-"""The implementations of a control tick (`LoopConfig.hot_path`)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -97,8 +92,9 @@ class LoopConfig:
     """Damping sent at an abnormal end (exception, `abort()`), real time only."""
     estop_timeout_s: float = 0.5
     """With a remote e-stop: no keep-alive across this long of control ticks → DAMPING."""
-    hot_path: str = "reference"
-    """Which tick implementation runs (`HOT_PATHS`); all give the same commands, bit for bit."""
+    hot_path: str = "lean"
+    """Which implementation computes a tick's numbers (`hot_path.HOT_PATHS`): "lean" (buffers
+    allocated once) or "reference" (the earlier code, for comparison); the commands are the same."""
     state_machine: StateMachineConfig = field(default_factory=StateMachineConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     plausibility: PlausibilityLimits = field(default_factory=PlausibilityLimits)
@@ -221,38 +217,15 @@ class ControlLoop:
         self.events: queue.SimpleQueue[tuple[Event, str]] = queue.SimpleQueue()
         """Thread-safe: keyboard threads and signal handlers put (event, reason) here."""
         spec = self.spec
-        self._obs = ObservationBuilder(
-            spec.terms,
-            TermContext(
-                joint_index=spec.joint_index,
-                default_q=spec.default_q,
-                ang_vel_source=spec.ang_vel_source,
-                gravity_source=spec.gravity_source,
-            ),
-        )
-        self.intake = StateIntake(transport, StateBounds.of(config.plausibility))
-        self._encoder = LowCmdEncoder()
-        self._bounds = TargetBounds.of(config.safety, spec.control_period_s)
+        self.intake = StateIntake(transport, StateBounds.of(config.plausibility), in_place=config.hot_path == "lean")
+        self._path = make_hot_path(config.hot_path, policy, config.safety, self.intake)
         self._needs_torso_imu = spec.needs_torso_imu
         self._edges = KeyEdges()
-        n = gj.NUM_JOINTS
-        self._zeros = np.zeros(n)
-        self._zeros.setflags(write=False)
-        self._passive_kd = np.full(n, config.safety.passive_kd)
-        self._damping_kd = np.full(n, config.safety.damping_kd)
-        for arr in (self._passive_kd, self._damping_kd):
-            arr.setflags(write=False)
-        self._q_target: np.ndarray = self._zeros
-        self._kp: np.ndarray = self._zeros
-        self._kd: np.ndarray = self._passive_kd
         self._tick_inputs: dict = {}
         """What the current tick consumed and decided beyond the loop's state (for `TickRecord`)."""
         self._frame: bytes | None = None
         """The encoded command of the latest control tick, re-sent between ticks."""
-        self._last_action = np.zeros(spec.n_actions, dtype=np.float32)
-        self._command = np.zeros(3)
         self._command_clamped = False
-        self._blend_from = np.zeros(n)
         self._stale_ticks = 0
         self._stale_imu_ticks = 0
         self._healthy_ticks = 0
@@ -405,27 +378,21 @@ class ControlLoop:
     def _on_enter(self, state: State) -> None:
         """Capture what a newly entered state blends from."""
         if state is State.RAMP:
-            self._blend_from = self.intake.measured.q.astype(np.float64)
-            self._q_target = self._blend_from.copy()
+            self._path.enter_ramp(self.intake.measured.q)
         elif state is State.HOLD:
-            self._blend_from = self._q_target.copy()
+            self._path.enter_hold()
         elif state is State.POLICY:
-            self._obs.reset()
-            self._last_action[:] = 0.0
+            self._path.enter_policy()
 
-    def _policy_targets(self, t: float, blend: float) -> np.ndarray | None:
-        m, spec = self.intake.measured, self.spec
-        torso_quat, torso_gyro = self.intake.torso if self.intake.torso is not None else (None, None)
-        proprio = Proprioception(
-            q=m.q, dq=m.dq, pelvis_quat=m.pelvis_quat, pelvis_gyro=m.pelvis_gyro,
-            torso_quat=torso_quat, torso_gyro=torso_gyro,
-        )
-        obs = self._obs.build(proprio, self._last_action, self._command)
+    def _policy_action(self, t: float) -> np.ndarray | None:
+        """Observation → ONNX → raw action (n,), or None after a fault (non-finite, beyond bound)."""
+        path, spec = self._path, self.spec
+        obs = path.observe()
         if not all_finite(obs):
             self._fault(t, "nan_action", "non-finite observation")
             return None
         t_inf = time.perf_counter()
-        action = self.policy.actor(obs)
+        action = path.infer(obs)
         self.inference.add(time.perf_counter() - t_inf)
         peak = float(np.max(np.abs(action)))  # NaN propagates
         if not math.isfinite(peak):
@@ -435,74 +402,65 @@ class ControlLoop:
         if peak > spec.max_abs_action:
             self._fault(t, "action_bound", f"|action| {peak:.3g} > {spec.max_abs_action:g} (the policy ran away)")
             return None
-        self._last_action[:] = action
-        self._tick_inputs["obs"], self._tick_inputs["action"] = obs.copy(), action.copy()
-        target = spec.default_q_motor.copy()
-        target[spec.joint_index] += blend * spec.action_scale * action
-        return target
+        if self.hooks:
+            self._tick_inputs["obs"], self._tick_inputs["action"] = obs.copy(), action.copy()
+        return action
 
     def _take_command(self, t: float) -> None:
         wanted = self.commands.command(t, self.intake.measured.remote)
-        self._tick_inputs["wanted"] = np.array(wanted, dtype=np.float64)
+        if self.hooks:
+            self._tick_inputs["wanted"] = np.array(wanted, dtype=np.float64)
         if not all_finite(wanted):
-            self._command = np.zeros(3)
+            self._path.set_command(np.zeros(3))
             return
-        self._command = self.spec.commands.clamp(wanted)
-        clamped = bool((self._command != wanted).any())
+        command = self.spec.commands.clamp(wanted)
+        self._path.set_command(command)
+        clamped = bool((command != wanted).any())
         if clamped:
             self.commands_clamped += 1
             if not self._command_clamped:
                 log.warning("command %s clamped to the policy's ranges: %s", np.round(wanted, 3).tolist(),
-                            np.round(self._command, 3).tolist())
+                            np.round(command, 3).tolist())
         self._command_clamped = clamped
 
     def _control_tick(self, t: float, fresh: bool) -> None:
-        """One 50 Hz step: inputs, faults, state machine, targets, safety. Sets the command."""
+        """One 50 Hz step, in order: inputs → faults → state machine → command → targets → clamps.
+
+        The hot path (`self._path`, `hot_path.py`) computes the numbers; this decides which.
+        """
         self._tick_inputs = {"events": (), "faults_before": len(self.faults), "clamps": (0, 0, 0)}
         fresh_imu = self._tick_inputs["imu_fresh"] = self.intake.take_torso_imu()
         entered_with = len(self.sm.transitions)
         self._safety_checks(t, fresh, fresh_imu)
         self._events(t, fresh)
         self.sm.update(t)
-        m, spec, cfg = self.intake.measured, self.spec, self.config.safety
         self._take_command(t)
         if len(self.sm.transitions) != entered_with and self.sm.state in (State.RAMP, State.HOLD, State.POLICY):
             self._on_enter(self.sm.state)
-        state, progress = self.sm.state, self.sm.progress(t)
-        kp_spec, kd_spec = spec.kp_motor, spec.kd_motor
+        path, state, progress = self._path, self.sm.state, self.sm.progress(t)
         if state is State.POLICY:
-            target = self._policy_targets(t, progress)
+            action = self._policy_action(t)
             state = self.sm.state  # a fault above went to DAMPING
-            kp, kd = kp_spec, kd_spec
+            if action is not None:
+                path.policy_targets(action, progress)
         if state is State.RAMP:
-            target = self._blend_from + progress * (spec.default_q_motor - self._blend_from)
-            kp = progress * kp_spec
-            kd = cfg.passive_kd + progress * (kd_spec - cfg.passive_kd)
+            path.ramp_targets(progress)
         elif state is State.HOLD:
-            target = self._blend_from + progress * (spec.default_q_motor - self._blend_from)
-            kp, kd = kp_spec, kd_spec
+            path.hold_targets(progress)
         elif state is not State.POLICY:  # PASSIVE, DAMPING, EXIT: a constant frame, no stiffness
-            target, kp = self._zeros, self._zeros
-            kd = self._passive_kd if state is State.PASSIVE else self._damping_kd
-        if state in (State.RAMP, State.HOLD, State.POLICY):
-            kp, kd = bound_gains(kp, kd, kp_spec, np.maximum(kd_spec, cfg.passive_kd))
-            target, report = clamp_targets(
-                target, q_measured=m.q, q_previous_target=self._q_target, kp=kp, bounds=self._bounds
-            )
-            self.clamp_counts["joint_limit"] += report.joint_limit
-            self.clamp_counts["effort"] += report.effort
-            self.clamp_counts["step"] += report.step
-            self._tick_inputs["clamps"] = (report.joint_limit, report.effort, report.step)
-        self._q_target, self._kp, self._kd = target, kp, kd
+            path.constant_frame(path.passive_kd if state is State.PASSIVE else path.damping_kd)
+            return
+        report = path.clamp(self.intake.measured.q)
+        self.clamp_counts["joint_limit"] += report.joint_limit
+        self.clamp_counts["effort"] += report.effort
+        self.clamp_counts["step"] += report.step
+        self._tick_inputs["clamps"] = (report.joint_limit, report.effort, report.step)
 
     def _encode(self) -> bytes:
         """The current command as LowCmd_ bytes: all 29 motors enabled, live mode_machine, CRC.
 
         Raises NonFiniteCommandError rather than encode a NaN (the caller then damps)."""
-        return self._encoder.encode(
-            q=self._q_target, dq=self._zeros, tau=self._zeros, kp=self._kp, kd=self._kd,
-            mode=1, mode_machine=self.intake.mode_machine,
-        )
+        return self._path.encode(self.intake.mode_machine)
 
     def _send(self) -> None:
         if self._frame is None:
@@ -580,8 +538,8 @@ class ControlLoop:
             q=m.q.astype(np.float64),
             dq=m.dq.copy(),
             tau_est=m.tau.copy(),
-            q_target=np.array(self._q_target, dtype=np.float64),
-            command=self._command.copy(),
+            q_target=np.array(self._path.q_target, dtype=np.float64),
+            command=np.array(self._path.command, dtype=np.float64),
             gravity=gravity,
             tilt_rad=float(tilt_of_gravity(gravity)),
             period_err_us=self.period_err.last * 1e6,
@@ -598,8 +556,8 @@ class ControlLoop:
             events=inputs.get("events", ()),
             obs=inputs.get("obs"),
             action=inputs.get("action"),
-            kp=np.array(self._kp, dtype=np.float64),
-            kd=np.array(self._kd, dtype=np.float64),
+            kp=np.array(self._path.kp, dtype=np.float64),
+            kd=np.array(self._path.kd, dtype=np.float64),
             clamps=inputs.get("clamps", (0, 0, 0)),
             new_faults=tuple(self.faults[inputs.get("faults_before", len(self.faults)):]),
         )
@@ -638,7 +596,7 @@ class ControlLoop:
         """The constant damping frame (kp 0, kd, q = dq = τ = 0) with the live mode_machine."""
         if self.intake.mode_machine is None:
             return None
-        self._q_target, self._kp, self._kd = self._zeros, self._zeros, self._damping_kd
+        self._path.constant_frame(self._path.damping_kd)
         return self._encode()
 
     def _run_realtime(self) -> None:
@@ -682,12 +640,6 @@ class ControlLoop:
             next_send = now + send_period
             schedule.advance(self._clock())
         self.duration_s = self._clock() - self._t0
-
-    def step(self, t: float) -> None:
-        """One control tick at loop time `t` on whatever state is newest (benchmarks, replays)."""
-        t_start = time.perf_counter()
-        fresh = self.intake.take_state()
-        self._guarded_tick(t, fresh, t_start)
 
     def resend(self) -> None:
         """Re-send the current command (what the real-time loop does between control ticks)."""
@@ -759,8 +711,9 @@ class ControlLoop:
         The same path as `run`'s ticks (state, safety, state machine, policy, clamps, encode,
         publish, hooks); an exception is recorded and damped as there, and kept in `error`.
         """
+        t_start = time.perf_counter()  # as in `run`: the tick compute includes taking the state
         fresh = self.intake.take_state()
-        self._guarded_tick(t, fresh, time.perf_counter())
+        self._guarded_tick(t, fresh, t_start)
 
     @property
     def error(self) -> BaseException | None:

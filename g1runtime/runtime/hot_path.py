@@ -1,0 +1,263 @@
+"""The numbers of a control tick: observation → action → targets and gains → safety clamps → LowCmd_.
+
+The loop decides *what* a tick does (state machine, faults, which targets); a hot path computes
+it. Two implementations give the same commands bit for bit (tests/test_hot_path.py replays a
+recorded state sequence through both and compares the LowCmd_ bytes):
+
+- `ReferencePath`: the straightforward numpy of the earlier loop — a new array per operation,
+  the observation built from a `Proprioception`, the ONNX session called with a feed dict, the
+  command encoded from arrays. Kept as the baseline `g1bench` measures against.
+- `LeanPath`: every buffer allocated once, the observation written in place into the ONNX
+  input (`ObservationWriter` over the intake's live views), ONNX Runtime with bound input and
+  output, targets and clamps computed with `out=`, constant gains and their effort reach
+  precomputed, the command kept as a C image (`LowCmdBuffer`). It exists because a tick that
+  runs right after the core woke from an 18 ms sleep pays for every Python call and every
+  touched cache line several times over (`g1bench hotpath`); fewer of both is what helps.
+
+Both write each result with the operation the reference uses (same operands, same dtype, same
+order), which is why they agree to the bit and not merely to a tolerance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from firmware_msgs import g1_joints as gj
+from firmware_msgs.codec import LowCmdBuffer, LowCmdEncoder
+from g1runtime.policy import LoadedPolicy
+from g1runtime.runtime.intake import StateIntake
+from g1runtime.runtime.observations import ObservationBuilder, ObservationWriter, Proprioception, TermContext
+from g1runtime.runtime.safety import ClampReport, SafetyConfig, TargetBounds, bound_gains, clamp_targets
+
+HOT_PATHS = ("lean", "reference")
+"""The implementations of a control tick's numbers (`LoopConfig.hot_path`)."""
+
+
+def _term_context(policy: LoadedPolicy) -> TermContext:
+    spec = policy.spec
+    return TermContext(joint_index=spec.joint_index, default_q=spec.default_q,
+                       ang_vel_source=spec.ang_vel_source, gravity_source=spec.gravity_source)
+
+
+def _constant(values: np.ndarray) -> np.ndarray:
+    values.setflags(write=False)
+    return values
+
+
+class _Common:
+    """What both paths hold: the spec's constants and the current command frame."""
+
+    def __init__(self, policy: LoadedPolicy, safety: SafetyConfig, intake: StateIntake):
+        spec = self.spec = policy.spec
+        self.policy, self.safety, self.intake = policy, safety, intake
+        self.bounds = TargetBounds.of(safety, spec.control_period_s)
+        n = gj.NUM_JOINTS
+        self.zeros = _constant(np.zeros(n))
+        self.passive_kd = _constant(np.full(n, safety.passive_kd))
+        self.damping_kd = _constant(np.full(n, safety.damping_kd))
+        self.q_target: np.ndarray = self.zeros
+        """(29,) float64 rad, motor order: the safe target of the latest tick."""
+        self.kp: np.ndarray = self.zeros
+        self.kd: np.ndarray = self.passive_kd
+
+    def constant_frame(self, kd: np.ndarray) -> None:
+        """PASSIVE, DAMPING, EXIT: q = kp = 0 and a constant kd (nothing measured reaches the wire)."""
+        self.q_target, self.kp, self.kd = self.zeros, self.zeros, kd
+
+
+class ReferencePath(_Common):
+    """The earlier loop's numbers, one new array per operation (the baseline)."""
+
+    name = "reference"
+
+    def __init__(self, policy: LoadedPolicy, safety: SafetyConfig, intake: StateIntake):
+        super().__init__(policy, safety, intake)
+        self._obs = ObservationBuilder(self.spec.terms, _term_context(policy))
+        self._encoder = LowCmdEncoder()
+        self.last_action = np.zeros(self.spec.n_actions, dtype=np.float32)
+        self.command = np.zeros(3)
+        self._blend_from = np.zeros(gj.NUM_JOINTS)
+        self._pending = self.zeros
+        self._gains = (self.zeros, self.zeros)
+
+    def set_command(self, command: np.ndarray) -> None:
+        self.command = command
+
+    def enter_ramp(self, q_measured: np.ndarray) -> None:
+        self._blend_from = q_measured.astype(np.float64)
+        self.q_target = self._blend_from.copy()
+
+    def enter_hold(self) -> None:
+        self._blend_from = self.q_target.copy()
+
+    def enter_policy(self) -> None:
+        self._obs.reset()
+        self.last_action[:] = 0.0
+
+    def observe(self) -> np.ndarray:
+        m, torso = self.intake.measured, self.intake.torso
+        if m is None:
+            raise ValueError("observe: no state has been taken yet")
+        torso_quat, torso_gyro = torso if torso is not None else (None, None)
+        proprio = Proprioception(q=m.q, dq=m.dq, pelvis_quat=m.pelvis_quat, pelvis_gyro=m.pelvis_gyro,
+                                 torso_quat=torso_quat, torso_gyro=torso_gyro)
+        return self._obs.build(proprio, self.last_action, self.command)
+
+    def infer(self, obs: np.ndarray) -> np.ndarray:
+        return self.policy.actor(obs)
+
+    def policy_targets(self, action: np.ndarray, blend: float) -> None:
+        spec = self.spec
+        self.last_action[:] = action
+        self._pending, self._gains = spec.motor_targets(action, blend), (spec.kp_motor, spec.kd_motor)
+
+    def ramp_targets(self, progress: float) -> None:
+        spec, passive = self.spec, self.safety.passive_kd
+        self._pending = self._blend_from + progress * (spec.default_q_motor - self._blend_from)
+        self._gains = (progress * spec.kp_motor, passive + progress * (spec.kd_motor - passive))
+
+    def hold_targets(self, progress: float) -> None:
+        spec = self.spec
+        self._pending = self._blend_from + progress * (spec.default_q_motor - self._blend_from)
+        self._gains = (spec.kp_motor, spec.kd_motor)
+
+    def clamp(self, q_measured: np.ndarray) -> ClampReport:
+        spec = self.spec
+        kp, kd = bound_gains(*self._gains, spec.kp_motor, np.maximum(spec.kd_motor, self.safety.passive_kd))
+        target, report = clamp_targets(self._pending, q_measured=q_measured, q_previous_target=self.q_target,
+                                       kp=kp, bounds=self.bounds)
+        self.q_target, self.kp, self.kd = target, kp, kd
+        return report
+
+    def encode(self, mode_machine: int) -> bytes:
+        return self._encoder.encode(q=self.q_target, dq=self.zeros, tau=self.zeros, kp=self.kp, kd=self.kd,
+                                    mode=1, mode_machine=mode_machine)
+
+
+class LeanPath(_Common):
+    """The same numbers with every buffer allocated once (see the module docstring).
+
+    Needs an in-place intake: the observation is bound to its live arrays.
+    """
+
+    name = "lean"
+
+    def __init__(self, policy: LoadedPolicy, safety: SafetyConfig, intake: StateIntake):
+        super().__init__(policy, safety, intake)
+        spec, n = self.spec, gj.NUM_JOINTS
+        self._bound = policy.actor.bind()
+        self.last_action = np.zeros(spec.n_actions, dtype=np.float32)
+        self.command = np.zeros(3)
+        self._writer = ObservationWriter(spec.terms, _term_context(policy), sources=intake.in_place_sources(),
+                                         last_action=self.last_action, command=self.command, out=self._bound.obs)
+        self._cmd = LowCmdBuffer(n)
+        # Constants of the spec, computed once with the reference's own operations.
+        self._kd_max = _constant(np.maximum(spec.kd_motor, safety.passive_kd))
+        self._kd_span = _constant(spec.kd_motor - safety.passive_kd)
+        kp_hold, kd_hold = bound_gains(spec.kp_motor, spec.kd_motor, spec.kp_motor, self._kd_max)
+        self._kp_hold, self._kd_hold = _constant(kp_hold), _constant(kd_hold)
+        self._reach_hold = _constant(gj.EFFORT_LIMIT_NM / np.maximum(kp_hold, 1e-6))
+        self._default_policy = _constant(spec.default_q_motor[spec.joint_index])
+        # Scratch, (29,) float64 unless noted.
+        self._blend_from, self._span, self._pending = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._kp_ramp, self._kd_ramp, self._reach_ramp = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._lo, self._hi, self._effort, self._stepped = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+        self._changed = np.zeros(n, dtype=bool)
+        self._targets = (np.zeros(n), np.zeros(n))
+        """Ping-pong: a tick's clamps read the previous target from one and write the other."""
+        self._delta = np.zeros(spec.n_actions)
+        self._gains = (self._kp_hold, self._kd_hold, self._reach_hold)
+
+    def set_command(self, command: np.ndarray) -> None:
+        np.copyto(self.command, command)
+
+    def _next_target(self) -> np.ndarray:
+        return self._targets[1] if self.q_target is self._targets[0] else self._targets[0]
+
+    def enter_ramp(self, q_measured: np.ndarray) -> None:
+        np.copyto(self._blend_from, q_measured)
+        target = self._next_target()
+        np.copyto(target, self._blend_from)
+        self.q_target = target
+        np.subtract(self.spec.default_q_motor, self._blend_from, out=self._span)
+
+    def enter_hold(self) -> None:
+        np.copyto(self._blend_from, self.q_target)
+        np.subtract(self.spec.default_q_motor, self._blend_from, out=self._span)
+
+    def enter_policy(self) -> None:
+        self._writer.reset()
+        self.last_action[:] = 0.0
+
+    def observe(self) -> np.ndarray:
+        return self._writer.write()
+
+    def infer(self, obs: np.ndarray) -> np.ndarray:
+        return self._bound.run()  # `obs` is the bound input itself
+
+    def policy_targets(self, action: np.ndarray, blend: float) -> None:
+        """`PolicySpec.motor_targets` in place (default + blend × scale × action at the joints)."""
+        spec, delta = self.spec, self._delta
+        np.copyto(self.last_action, action)
+        np.multiply(spec.action_scale, blend, out=delta)
+        np.multiply(delta, action, out=delta)
+        np.add(self._default_policy, delta, out=delta)
+        np.copyto(self._pending, spec.default_q_motor)
+        self._pending.put(spec.joint_index, delta)
+        self._gains = (self._kp_hold, self._kd_hold, self._reach_hold)
+
+    def _blend(self, progress: float) -> None:
+        np.multiply(self._span, progress, out=self._pending)
+        np.add(self._blend_from, self._pending, out=self._pending)
+
+    def ramp_targets(self, progress: float) -> None:
+        self._blend(progress)
+        spec, kp, kd, reach = self.spec, self._kp_ramp, self._kd_ramp, self._reach_ramp
+        np.multiply(spec.kp_motor, progress, out=kp)
+        np.maximum(kp, 0.0, out=kp)
+        np.minimum(kp, spec.kp_motor, out=kp)
+        np.multiply(self._kd_span, progress, out=kd)
+        np.add(kd, self.safety.passive_kd, out=kd)
+        np.maximum(kd, 0.0, out=kd)
+        np.minimum(kd, self._kd_max, out=kd)
+        np.maximum(kp, 1e-6, out=reach)
+        np.divide(gj.EFFORT_LIMIT_NM, reach, out=reach)
+        self._gains = (kp, kd, reach)
+
+    def hold_targets(self, progress: float) -> None:
+        self._blend(progress)
+        self._gains = (self._kp_hold, self._kd_hold, self._reach_hold)
+
+    def clamp(self, q_measured: np.ndarray) -> ClampReport:
+        """`safety.clamp_targets` in place: effort reach, then step, then joint limits."""
+        kp, kd, reach = self._gains
+        lo, hi, effort, stepped, changed, b = self._lo, self._hi, self._effort, self._stepped, self._changed, self.bounds
+        target, previous = self._next_target(), self.q_target
+        np.subtract(q_measured, reach, out=lo)
+        np.add(q_measured, reach, out=hi)
+        np.minimum(np.maximum(self._pending, lo, out=effort), hi, out=effort)
+        n_effort = np.count_nonzero(np.not_equal(effort, self._pending, out=changed))
+        np.subtract(previous, b.max_step_rad, out=lo)
+        np.add(previous, b.max_step_rad, out=hi)
+        np.minimum(np.maximum(effort, lo, out=stepped), hi, out=stepped)
+        n_step = np.count_nonzero(np.not_equal(stepped, effort, out=changed))
+        np.minimum(np.maximum(stepped, b.lower_rad, out=target), b.upper_rad, out=target)
+        n_limit = np.count_nonzero(np.not_equal(target, stepped, out=changed))
+        self.q_target, self.kp, self.kd = target, kp, kd
+        return ClampReport(int(n_limit), int(n_effort), int(n_step))
+
+    def encode(self, mode_machine: int) -> bytes:
+        cmd = self._cmd
+        np.copyto(cmd.q, self.q_target)
+        np.copyto(cmd.kp, self.kp)
+        np.copyto(cmd.kd, self.kd)
+        return cmd.encode(mode_machine=mode_machine)
+
+
+def make_hot_path(name: str, policy: LoadedPolicy, safety: SafetyConfig, intake: StateIntake) -> ReferencePath | LeanPath:
+    """The hot path called `name` (one of `HOT_PATHS`); the lean one needs an in-place intake."""
+    if name == "lean":
+        return LeanPath(policy, safety, intake)
+    if name == "reference":
+        return ReferencePath(policy, safety, intake)
+    raise ValueError(f"hot_path {name!r}: expected one of {', '.join(HOT_PATHS)}")

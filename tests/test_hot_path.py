@@ -1,0 +1,149 @@
+"""The lean hot path sends the very bytes of the reference path, for a recorded state sequence.
+
+A lockstep run of the real mirror (MuJoCo) records the LowState_ and torso IMU bytes the loop
+saw; the sequence is extended with states that must fault (NaN, implausible) and then replayed,
+frame by frame, through a fresh loop on each hot path. Every LowCmd_ published must be equal to
+the byte, and so must the summaries (clamp counts, faults, transitions).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from firmware_msgs.codec import LOWSTATE, decode_lowstate
+from g1runtime.policy import DEFAULT_POLICY, load_policy
+from g1runtime.runtime.commands import FixedCommand
+from g1runtime.runtime.hot_path import HOT_PATHS
+from g1runtime.runtime.loop import ControlLoop, LoopConfig
+from g1runtime.runtime.safety import SafetyConfig
+from g1runtime.runtime.state_machine import StateMachineConfig
+from g1runtime.sim.mirror import Mirror, MirrorConfig
+from g1runtime.sim.physics import SeatedG1Sim
+from g1runtime.transport import InprocBus, Role, Topic
+
+PERIOD = 0.02
+MACHINE = StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.0, damping_exit_s=0.0)
+
+
+TIGHT = SafetyConfig(velocity_limit_factor=0.05, joint_margin_rad=0.19)
+"""Limits tight enough that every clamp acts during the replay."""
+
+
+def _config(seconds: float, **kw) -> LoopConfig:
+    return LoopConfig(lockstep=True, autostart=True, autostart_hold_s=0.3, duration_s=seconds,
+                      state_machine=MACHINE, **kw)
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return load_policy(DEFAULT_POLICY)
+
+
+@pytest.fixture(scope="module")
+def recorded(policy) -> list[tuple[bytes, bytes]]:
+    """(LowState_, IMUState_) of 2 s of a closed lockstep run (ramp, hold, policy)."""
+    bus = InprocBus()
+    monitor = bus.endpoint(Role.MONITOR)
+    frames: list[tuple[bytes, bytes]] = []
+    imu = [b""]
+    monitor.add_listener(Topic.SECONDARY_IMU, lambda s: imu.__setitem__(0, s.data))
+    monitor.add_listener(Topic.LOWSTATE, lambda s: frames.append((s.data, imu[0])))
+    mirror = Mirror(SeatedG1Sim.from_config(), bus.endpoint(Role.ROBOT), MirrorConfig(lockstep=True))
+    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=policy,
+                       commands=FixedCommand((0.4, 0.0, 0.3)), config=_config(2.0, hot_path="reference"))
+    mirror.start()
+    loop.run()
+    mirror.close()
+    frames = [f for f in frames if f[1]]
+    assert [tr["to"] for tr in loop.summary()["transitions"]][:3] == ["RAMP", "HOLD", "POLICY"]
+    return frames
+
+
+def _edited(frame: bytes, edit) -> bytes:
+    rec = decode_lowstate(frame)
+    edit(rec)
+    return LOWSTATE.encode(rec)  # a valid CRC over the edited state
+
+
+def _with_faults(frames: list[tuple[bytes, bytes]]) -> list[tuple[bytes, bytes]]:
+    """The recording — its first states with a wrist just inside its hard stop (the ramp starts
+    beyond the margin: the joint-limit clamp acts) — then sudden jumps (effort and step clamps),
+    an implausible wrist, a corrupted CRC and a NaN (faults)."""
+
+    def near_stop(rec):
+        rec["motor_state"]["q"][20] = 1.55
+
+    out = [(_edited(state, near_stop), imu) for state, imu in frames[:4]] + list(frames[4:])
+    last_state, last_imu = frames[-1]
+    tick = int(decode_lowstate(last_state)["tick"])
+
+    def later(k):
+        def edit(rec):
+            rec["tick"] = tick + 20 * k
+        return edit
+
+    def implausible(rec):
+        later(3)(rec)
+        rec["motor_state"]["q"][20] = 2.5
+
+    def nan(rec):
+        later(5)(rec)
+        rec["motor_state"]["dq"][4] = np.nan
+
+    def jump(k, joint, offset):  # a plausible but sudden measurement: the effort clamp acts
+        def edit(rec):
+            later(k)(rec)
+            rec["motor_state"]["q"][joint] += offset
+        return edit
+
+    out += [(_edited(last_state, jump(1, 20, 0.5)), last_imu), (_edited(last_state, jump(2, 15, -1.2)), last_imu)]
+    corrupted = bytearray(_edited(last_state, later(4)))
+    corrupted[200] ^= 0x01
+    out += [(_edited(last_state, implausible), last_imu), (bytes(corrupted), last_imu),
+            (_edited(last_state, nan), last_imu)]
+    out += [(_edited(last_state, later(5 + k)), last_imu) for k in range(1, 4)]
+    return out
+
+
+def _replay(policy, frames, hot_path: str) -> tuple[list[bytes], dict]:
+    bus = InprocBus()
+    robot = bus.endpoint(Role.ROBOT)
+    sent: list[bytes] = []
+    robot.add_listener(Topic.LOWCMD, lambda s: sent.append(s.data))
+    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=policy,
+                       commands=FixedCommand((0.4, 0.0, 0.3)),
+                       config=_config(10.0, hot_path=hot_path, safety=TIGHT))
+    state, imu = frames[0]
+    robot.publish(Topic.SECONDARY_IMU, imu)
+    robot.publish(Topic.LOWSTATE, state)
+    loop.start()
+    for k, (state, imu) in enumerate(frames[1:], start=1):
+        robot.publish(Topic.SECONDARY_IMU, imu)
+        robot.publish(Topic.LOWSTATE, state)
+        loop.step(k * PERIOD)
+        loop.resend()
+    return sent, loop.summary()
+
+
+def test_lean_and_reference_paths_send_identical_bytes_for_a_recorded_sequence(policy, recorded):
+    frames = _with_faults(recorded)
+    results = {path: _replay(policy, frames, path) for path in HOT_PATHS}
+    (ref_sent, ref_summary), (lean_sent, lean_summary) = results["reference"], results["lean"]
+    assert len(ref_sent) == 2 * (len(frames) - 1)
+    for k, (a, b) in enumerate(zip(ref_sent, lean_sent)):
+        assert a == b, f"LowCmd_ {k} differs between the hot paths"
+    assert len(lean_sent) == len(ref_sent)
+    for key in ("transitions", "faults", "clamped_joint_ticks", "max_abs_action", "implausible_states", "crc_rejected"):
+        assert lean_summary[key] == ref_summary[key], key
+    # The sequence really exercised what it should: every state, clamps, and the faults.
+    assert [tr["to"] for tr in ref_summary["transitions"]][:4] == ["RAMP", "HOLD", "POLICY", "DAMPING"]
+    assert all(count > 0 for count in ref_summary["clamped_joint_ticks"].values()), ref_summary["clamped_joint_ticks"]
+    assert [f["kind"] for f in ref_summary["faults"]][:1] == ["implausible_state"]
+    assert ref_summary["crc_rejected"] == 1
+    assert len(set(ref_sent)) > len(ref_sent) // 4  # each command twice (tick + re-send); not a constant stream
+
+
+def test_unknown_hot_path_is_refused():
+    with pytest.raises(ValueError, match=r"hot_path 'fast': expected one of lean, reference"):
+        LoopConfig(hot_path="fast")
