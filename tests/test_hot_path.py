@@ -2,7 +2,8 @@
 
 A lockstep run of the real mirror (MuJoCo) records the LowState_ and torso IMU bytes the loop
 saw; the sequence is extended with states that must fault (NaN, implausible) and then replayed,
-frame by frame, through a fresh loop on each hot path. Every LowCmd_ published must be equal to
+frame by frame, through a fresh loop on each hot path, with the real-time loop's rehearsal
+(a warm-up that must change nothing) between the ticks. Every LowCmd_ published must be equal to
 the byte, and so must the summaries (clamp counts, faults, transitions).
 """
 
@@ -119,8 +120,10 @@ def _replay(policy, frames, hot_path: str) -> tuple[list[bytes], dict]:
     robot.publish(Topic.LOWSTATE, state)
     loop.start()
     for k, (state, imu) in enumerate(frames[1:], start=1):
+        loop.rehearse()  # the real-time loop's warm-up must change nothing
         robot.publish(Topic.SECONDARY_IMU, imu)
         robot.publish(Topic.LOWSTATE, state)
+        loop.rehearse()  # nor when the next state is already in (not yet taken)
         loop.step(k * PERIOD)
         loop.resend()
     return sent, loop.summary()

@@ -166,6 +166,9 @@ def test_in_place_writer_equals_the_builder_bit_for_bit(dtype, ang_vel):
         command[:] = rng.normal(size=3)
         snapshot = Proprioception(**{f: getattr(sources, f).copy() for f in ("q", "dq", "pelvis_quat", "pelvis_gyro", "torso_quat", "torso_gyro")})
         expected = builder.build(snapshot, last_action.copy(), command.copy())
+        before = out.copy()
+        writer.write(store=False)  # a rehearsal: computes, changes nothing (history, refill)
+        np.testing.assert_array_equal(out.view(np.uint32), before.view(np.uint32))
         assert writer.write() is out
         np.testing.assert_array_equal(out.view(np.uint32), expected.view(np.uint32))
 

@@ -37,7 +37,7 @@ import numpy as np
 from g1runtime.system.rt import StallMonitor, sleep_until
 
 PERIOD_S = 0.02
-CONDITIONS = ("hot", "cache_cold", "sleep_20ms", "resend_2ms", "spin_0.5ms", "dds_receiver", "gc_frozen")
+CONDITIONS = ("hot", "cache_cold", "sleep_20ms", "resend_2ms", "spin_0.5ms", "rehearse", "dds_receiver", "gc_frozen")
 
 
 def record(ticks: int) -> list[tuple[bytes, bytes]]:
@@ -109,6 +109,9 @@ class Replay:
     def resend(self) -> None:
         self.loop.resend()
 
+    def rehearse(self) -> None:
+        self.loop.rehearse()
+
 
 def _sweep(buffer: np.ndarray) -> None:
     buffer[::16] += 1  # one write per 64-byte line
@@ -130,6 +133,10 @@ def run_condition(name: str, frames, ticks: int, loop_kw: dict) -> np.ndarray:
                 replay.resend()
             sleep_until(deadline, spin_s=0.0)
         elif name == "spin_0.5ms":
+            sleep_until(deadline, spin_s=0.0005)
+        elif name == "rehearse":
+            sleep_until(deadline - 0.0005, spin_s=0.0)
+            replay.rehearse()
             sleep_until(deadline, spin_s=0.0005)
         elif name != "hot":
             sleep_until(deadline, spin_s=0.0)

@@ -129,6 +129,9 @@ class ReferencePath(_Common):
         self.q_target, self.kp, self.kd = target, kp, kd
         return report
 
+    def rehearse(self, q_measured: np.ndarray) -> None:
+        """The earlier loop had no rehearsal (see `LeanPath.rehearse`)."""
+
     def encode(self, mode_machine: int) -> bytes:
         return self._encoder.encode(q=self.q_target, dq=self.zeros, tau=self.zeros, kp=self.kp, kd=self.kd,
                                     mode=1, mode_machine=mode_machine)
@@ -228,11 +231,31 @@ class LeanPath(_Common):
         self._blend(progress)
         self._gains = (self._kp_hold, self._kd_hold, self._reach_hold)
 
+    def rehearse(self, q_measured: np.ndarray) -> None:
+        """The tick's numbers once more on the data in hand, with every result discarded.
+
+        Run shortly before a real-time tick so that its code and data are in cache when the state
+        arrives (`g1bench hotpath`: a tick after an 18 ms sleep costs several times a warm one).
+        Changes nothing: the observation is computed but not stored, the action lands in the
+        bound output (read only right after a real run), the clamps write the spare target
+        buffer without adopting it, and the command re-encodes the current values.
+        """
+        self._writer.write(store=False)
+        self._bound.run()
+        self._clamp_into(self._next_target(), q_measured)
+        self.encode(self.intake.mode_machine or 0)
+
     def clamp(self, q_measured: np.ndarray) -> ClampReport:
         """`safety.clamp_targets` in place: effort reach, then step, then joint limits."""
-        kp, kd, reach = self._gains
+        target = self._next_target()
+        report = self._clamp_into(target, q_measured)
+        self.q_target, self.kp, self.kd = target, self._gains[0], self._gains[1]
+        return report
+
+    def _clamp_into(self, target: np.ndarray, q_measured: np.ndarray) -> ClampReport:
+        reach = self._gains[2]
         lo, hi, effort, stepped, changed, b = self._lo, self._hi, self._effort, self._stepped, self._changed, self.bounds
-        target, previous = self._next_target(), self.q_target
+        previous = self.q_target
         np.subtract(q_measured, reach, out=lo)
         np.add(q_measured, reach, out=hi)
         np.minimum(np.maximum(self._pending, lo, out=effort), hi, out=effort)
@@ -243,7 +266,6 @@ class LeanPath(_Common):
         n_step = np.count_nonzero(np.not_equal(stepped, effort, out=changed))
         np.minimum(np.maximum(stepped, b.lower_rad, out=target), b.upper_rad, out=target)
         n_limit = np.count_nonzero(np.not_equal(target, stepped, out=changed))
-        self.q_target, self.kp, self.kd = target, kp, kd
         return ClampReport(int(n_limit), int(n_effort), int(n_step))
 
     def encode(self, mode_machine: int) -> bytes:

@@ -53,6 +53,7 @@ from g1runtime.runtime.plausibility import PlausibilityLimits, StateBounds
 from g1runtime.policy import LoadedPolicy
 from g1runtime.runtime.safety import SafetyConfig, all_finite
 from g1runtime.runtime.state_machine import Event, State, StateMachine, StateMachineConfig
+from g1runtime.system import rt
 from g1runtime.transport.base import Topic, Transport
 
 log = logging.getLogger(__name__)
@@ -92,6 +93,8 @@ class LoopConfig:
     """Damping sent at an abnormal end (exception, `abort()`), real time only."""
     estop_timeout_s: float = 0.5
     """With a remote e-stop: no keep-alive across this long of control ticks → DAMPING."""
+    realtime: rt.RealtimeConfig = field(default_factory=rt.RealtimeConfig)
+    """Scheduling aids of the real-time loop (spin, rehearsal, affinity, SCHED_FIFO); off by default."""
     hot_path: str = "lean"
     """Which implementation computes a tick's numbers (`hot_path.HOT_PATHS`): "lean" (buffers
     allocated once) or "reference" (the earlier code, for comparison); the commands are the same."""
@@ -571,6 +574,7 @@ class ControlLoop:
             if self.config.lockstep:
                 self._run_lockstep()
             else:
+                rt.apply(self.config.realtime)
                 self._run_realtime()
         finally:
             self._finish()
@@ -585,12 +589,25 @@ class ControlLoop:
         try:
             self._tick(t, fresh, t_start)
         except Exception as exc:  # never swallowed: recorded, damped, re-raised after the loop
-            if self._error is None:
-                self._error = exc
-            log.error("exception in control tick:\n%s", traceback.format_exc())
-            self.faults.append(Fault(t, "exception", f"{type(exc).__name__}: {exc}"))
-            self.sm.handle(Event.FAULT, t, f"exception: {type(exc).__name__}")
-            self.abort(f"exception: {type(exc).__name__}")
+            self._tick_failed(t, exc)
+
+    def _tick_failed(self, t: float, exc: Exception) -> None:
+        if self._error is None:
+            self._error = exc
+        log.error("exception in control tick:\n%s", traceback.format_exc())
+        self.faults.append(Fault(t, "exception", f"{type(exc).__name__}: {exc}"))
+        self.sm.handle(Event.FAULT, t, f"exception: {type(exc).__name__}")
+        self.abort(f"exception: {type(exc).__name__}")
+
+    def _rehearse(self, t: float) -> None:
+        """Warm-up shortly before a real-time tick: the tick's heavy steps on the data in hand,
+        every result discarded (`LeanPath.rehearse`), so the tick itself runs with warm caches."""
+        try:
+            self.intake.rehearse()
+            if self.intake.measured is not None:
+                self._path.rehearse(self.intake.measured.q)
+        except Exception as exc:  # as in a tick: recorded, damped, re-raised after the loop
+            self._tick_failed(t, exc)
 
     def _damping_frame(self) -> bytes | None:
         """The constant damping frame (kp 0, kd, q = dq = τ = 0) with the live mode_machine."""
@@ -607,29 +624,33 @@ class ControlLoop:
         schedule = DeadlineSchedule(period, self._t0)
         self._schedule = schedule
         next_send = self._t0
+        spin_s, rehearse_s = self.config.realtime.spin_s, self.config.realtime.rehearse_s
         while self._running:
             deadline = schedule.deadline
-            # Re-send the latest command until the state window of the next control tick opens.
+            opens = deadline - window
+            rehearse_at = opens - rehearse_s if rehearse_s > 0 else math.inf
+            # Re-send the latest command until the state window of the next control tick opens;
+            # rehearse the tick `rehearse_s` before it; spin the last `spin_s` instead of sleeping.
             while self._abort_reason is None:
                 now = self._clock()
-                opens = deadline - window
                 if now >= opens:
                     break
+                if now >= rehearse_at:
+                    self._rehearse(now - self._t0)
+                    rehearse_at = math.inf
+                    continue
                 if now >= next_send:
                     self._send()
                     next_send += send_period
                     if next_send < now:
                         next_send = now + send_period
                     continue
-                self._sleep(max(min(next_send, opens) - now, 0.0))
+                wake = min(next_send, opens, rehearse_at)
+                rt.sleep_until(wake, spin_s=spin_s if wake == opens else 0.0, clock=self._clock, sleep=self._sleep)
             if self._abort_reason is not None:
                 break
             # Fire on the first fresh state inside the window, or at its end.
-            seq_at_open = self.transport.latest(Topic.LOWSTATE)
-            seq_at_open = seq_at_open.seq if seq_at_open is not None else 0
-            remaining = deadline + window - self._clock()
-            if remaining > 0:
-                self.transport.wait_newer(Topic.LOWSTATE, seq_at_open, remaining)
+            self._await_state(deadline + window, spin=spin_s > 0)
             t_start = time.perf_counter()
             now = self._clock()
             if self._last_tick_start is not None:
@@ -640,6 +661,28 @@ class ControlLoop:
             next_send = now + send_period
             schedule.advance(self._clock())
         self.duration_s = self._clock() - self._t0
+
+    def _await_state(self, until: float, *, spin: bool) -> None:
+        """Until a LowState_ newer than the one in hand arrives, or `until` (loop clock).
+
+        `spin`: poll, yielding the GIL each turn (the receive thread runs), instead of blocking:
+        the tick starts within µs of the arrival, not after the kernel's wake-up latency."""
+        latest = self.transport.latest(Topic.LOWSTATE)
+        seq = latest.seq if latest is not None else 0
+        if not spin:
+            remaining = until - self._clock()
+            if remaining > 0:
+                self.transport.wait_newer(Topic.LOWSTATE, seq, remaining)
+            return
+        while self._clock() < until:
+            latest = self.transport.latest(Topic.LOWSTATE)
+            if latest is not None and latest.seq > seq:
+                return
+            self._sleep(0.0)
+
+    def rehearse(self) -> None:
+        """The real-time loop's warm-up before a tick (benchmarks; see `_rehearse`)."""
+        self._rehearse(0.0)
 
     def resend(self) -> None:
         """Re-send the current command (what the real-time loop does between control ticks)."""

@@ -313,8 +313,12 @@ class ObservationWriter:
         """Forget history: every frame is refilled from the next `write()`."""
         self._refill = True
 
-    def write(self) -> np.ndarray:
-        """Compute the observation into `out` and return it."""
+    def write(self, *, store: bool = True) -> np.ndarray:
+        """Compute the observation into `out` and return it.
+
+        `store=False` computes every term but leaves `out` and the history untouched: a rehearsal
+        that brings the code and data into cache without changing anything.
+        """
         refill = self._refill
         for fill, scratch, clip, scale, window in self._steps:
             fill()
@@ -323,12 +327,14 @@ class ObservationWriter:
                 np.minimum(scratch, clip[1], out=scratch)
             if scale is not None:
                 np.multiply(scratch, scale, out=scratch)
+            if not store:
+                continue
             if len(window) > 1:
                 window[:-1] = window[1:]
             window[-1] = scratch
             if refill:
                 window[:-1] = window[-1]
-        self._refill = False
+        self._refill = self._refill and not store
         return self.out
 
 

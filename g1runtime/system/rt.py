@@ -38,6 +38,9 @@ class RealtimeConfig:
 
     spin_s: float = 0.0
     """Spin (yielding the GIL) this long before each deadline instead of sleeping through it; 0: sleep."""
+    rehearse_s: float = 0.0
+    """Run the tick's heavy steps once, results discarded, this long before each state window opens,
+    so the tick itself finds its code and data in cache; 0: no rehearsal."""
     cpus: tuple[int, ...] | None = None
     """Pin the control thread to these CPU indices; None leaves the affinity as it is."""
     fifo_priority: int | None = None
@@ -48,6 +51,8 @@ class RealtimeConfig:
     def __post_init__(self):
         if not 0.0 <= self.spin_s <= 0.005:
             raise ValueError(f"spin_s {self.spin_s} must be in [0, 5 ms]: longer spins only burn a core")
+        if not 0.0 <= self.rehearse_s <= 0.010:
+            raise ValueError(f"rehearse_s {self.rehearse_s} must be in [0, 10 ms] (a warm-up just before the tick)")
         if self.cpus is not None:
             if not self.cpus or any(not isinstance(c, int) or c < 0 for c in self.cpus):
                 raise ValueError(f"cpus {self.cpus!r} must be a non-empty tuple of CPU indices (e.g. (1,))")
