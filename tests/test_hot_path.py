@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from fake_robot import FakeRobot
 
 from firmware_msgs.codec import LOWSTATE, decode_lowstate
 from g1runtime.policy import DEFAULT_POLICY, load_policy
@@ -21,6 +22,7 @@ from g1runtime.runtime.safety import SafetyConfig
 from g1runtime.runtime.state_machine import StateMachineConfig
 from g1runtime.sim.mirror import Mirror, MirrorConfig
 from g1runtime.sim.physics import SeatedG1Sim
+from g1runtime.system.rt import RealtimeConfig
 from g1runtime.transport import InprocBus, Role, Topic
 
 PERIOD = 0.02
@@ -150,3 +152,19 @@ def test_lean_and_reference_paths_send_identical_bytes_for_a_recorded_sequence(p
 def test_unknown_hot_path_is_refused():
     with pytest.raises(ValueError, match=r"hot_path 'fast': expected one of lean, reference"):
         LoopConfig(hot_path="fast")
+
+
+def test_real_time_loop_with_rehearsal_and_spin_reaches_the_policy_without_faults(policy):
+    """The real-time path end to end (real clock): rehearsals before the ticks, polling in the window."""
+    bus = InprocBus()
+    robot = FakeRobot(bus)
+    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=policy, commands=FixedCommand(),
+                       config=LoopConfig(autostart=True, autostart_hold_s=0.2, duration_s=1.5, state_machine=MACHINE,
+                                         realtime=RealtimeConfig(spin_s=0.0005, rehearse_s=0.001)))
+    robot.publish()
+    loop.run()
+    summary = loop.summary()
+    assert summary["faults"] == []
+    assert "POLICY" in [tr["to"] for tr in summary["transitions"]]
+    assert summary["loop"]["hot_path"] == "lean"
+    assert 0 < summary["loop"]["rehearsals"] <= summary["ticks"]  # at most one per tick; none when late

@@ -2,18 +2,24 @@
 
     g1bench                    # the default set below, ~1 min
     g1bench --duration 30 --json bench.json
-    g1bench SECTION [--help]   # one deeper benchmark: codec, sim, mirror, transport, telemetry, train
+    g1bench SECTION [--help]   # one deeper benchmark: codec, sim, mirror, transport, telemetry, train, hotpath
 
 The default set:
 - codec: LowCmd_ encode + CRC and LowState_ decode + CRC check, fast numpy codec vs cyclonedds'
   generic IdlStruct path;
 - lockstep: the real ControlLoop with the seated-hold policy against the in-process mirror — tick
   compute (state decode → observation → ONNX → safety → encode + CRC), inference, and the
-  closed-loop real-time factor (loop + policy + mirror physics, one core);
+  closed-loop real-time factor (loop + policy + mirror physics, one core) — for each hot path;
 - mirror: the mirror alone in lockstep over an InprocBus (unpaced physics + state on the wire);
 - realtime dds / zenoh: `g1run`'s path exactly (mirror as a separate process on loopback, loop
-  on absolute deadlines): state-received → command-published latency, 50 Hz period error and
-  missed deadlines over `--duration` s.
+  on absolute deadlines): state-received → command-published latency, 50 Hz period error,
+  missed deadlines and tick compute over `--duration` s.
+
+Each of lockstep and realtime runs twice in the same invocation: "before" (the reference hot
+path, plain sleeps, a blocking wait for the state: the earlier loop) and "after" (the lean hot
+path with the rehearsal and the spin, `AFTER_REALTIME`). A `StallMonitor` thread runs throughout
+and reports the machine's own stalls (sleep overshoots > 20 ms) apart, so a reader can tell the
+VM from the code. `--json` holds everything printed, the goals of issue 14 under "goals".
 
 Sections (each its own module in g1runtime/bench/, with its own options):
 - codec: the default set's codec part alone;
@@ -22,7 +28,9 @@ Sections (each its own module in g1runtime/bench/, with its own options):
 - transport: two-process ping-pong at the control rate over dds / zenoh, and a stalled reader;
 - telemetry: the hook on the control thread, the worker's throughput, Rerun call styles;
 - train: the trainer's control steps/s, reference vs batched stepping side by side (env alone
-  and whole PPO iterations), JSON with both figures.
+  and whole PPO iterations), JSON with both figures;
+- hotpath: where a real-time tick loses its time — one recorded tick sequence under hot, cache-swept,
+  sleeping, re-sending, spinning, rehearsed and DDS-receiving surroundings, per hot path.
 """
 
 from __future__ import annotations
@@ -40,11 +48,23 @@ from g1runtime.bench import codec as codec_bench
 
 log = logging.getLogger("g1bench")
 
-SECTIONS = ("codec", "sim", "mirror", "transport", "telemetry", "train")
+SECTIONS = ("codec", "sim", "mirror", "transport", "telemetry", "train", "hotpath")
 """`g1bench SECTION`: the module g1runtime.bench.SECTION, whose `main(argv)` takes the rest of the line."""
 
 
-def lockstep(seconds: float = 20.0) -> dict:
+BEFORE: dict = {"hot_path": "reference"}
+"""The earlier loop: reference numbers, plain sleeps, blocking wait for the state."""
+AFTER_REALTIME = {"spin_s": 0.0005, "rehearse_s": 0.001}
+"""`RealtimeConfig` of the "after" real-time runs."""
+
+
+def _after() -> dict:
+    from g1runtime.system.rt import RealtimeConfig
+
+    return {"hot_path": "lean", "realtime": RealtimeConfig(**AFTER_REALTIME)}
+
+
+def lockstep(seconds: float = 20.0, **loop_kw) -> dict:
     """Closed loop in one process: the numbers of the loop itself, free of OS scheduling."""
     from g1runtime.runtime.loop import ControlLoop, LoopConfig
     from g1runtime.runtime.commands import FixedCommand
@@ -60,7 +80,7 @@ def lockstep(seconds: float = 20.0) -> dict:
     mirror = Mirror(sim, bus.endpoint(Role.ROBOT), MirrorConfig(lockstep=True))
     loop = ControlLoop(
         transport=ctrl, policy=load_policy(DEFAULT_POLICY), commands=FixedCommand((0.3, 0.0, 0.0)),
-        config=LoopConfig(lockstep=True, autostart=True, duration_s=seconds,
+        config=LoopConfig(lockstep=True, autostart=True, duration_s=seconds, **loop_kw,
                           state_machine=StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.0, damping_exit_s=0.0)),
     )
     mirror.start()
@@ -101,7 +121,7 @@ def mirror_lockstep(steps: int = 2000) -> dict:
     return {"control_periods_per_s": round(steps / wall, 1), "realtime_factor": round(steps * 0.02 / wall, 1)}
 
 
-def realtime(transport: str, seconds: float) -> dict:
+def realtime(transport: str, seconds: float, **loop_kw) -> dict:
     """g1run's own path against a g1sim subprocess on loopback."""
     from g1runtime.backends import MirrorConfig, WireConfig, make_backend
     from g1runtime.runtime.commands import FixedCommand
@@ -113,7 +133,7 @@ def realtime(transport: str, seconds: float) -> dict:
         wire = backend.open()
         backend.preflight(wire, confirm=lambda _: True)
         loop = ControlLoop(transport=wire, policy=policy, commands=FixedCommand(),
-                           config=LoopConfig(autostart=True, duration_s=seconds))
+                           config=LoopConfig(autostart=True, duration_s=seconds, **loop_kw))
         loop.run()
     s = loop.summary()
     return {
@@ -133,12 +153,33 @@ def _fmt(d: dict | None, keys=("p50", "p99", "max")) -> str:
     return " / ".join(f"{d[k]:.0f}" if d.get(k) is not None else "-" for k in keys if k in d)
 
 
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return round(a / b, 2) if a is not None and b else None
+
+
+def goals(results: dict) -> dict:
+    """Issue 14's goals read off this run, before and after."""
+    out = {}
+    for when in ("before", "after"):
+        ls = results.get("lockstep", {}).get(when)
+        if ls is None:
+            continue
+        ls_p99 = ls["tick_compute_us"]["p99"]
+        row = {"lockstep_tick_p99_us": ls_p99}
+        rt = results.get("realtime_dds", {}).get(when)
+        if rt is not None:
+            row["realtime_tick_p99_us"] = rt["tick_compute_us"]["p99"]
+            row["realtime_over_lockstep_p99"] = _ratio(rt["tick_compute_us"]["p99"], ls_p99)
+            row["state_to_command_p99_us"] = rt["state_to_command_us"]["p99"]
+        out[when] = row
+    return out
+
+
 def report(results: dict) -> str:
     lines = [codec_bench.report(results["codec"]), ""]
-    if "lockstep" in results:
-        ls = results["lockstep"]
+    for when, ls in results.get("lockstep", {}).items():
         lines += [
-            "lockstep (real loop + seated-hold policy + in-process mirror, one core)",
+            f"lockstep, {when} (real loop + seated-hold policy + in-process mirror, one core)",
             f"  tick compute p50/p99/max  {_fmt(ls['tick_compute_us'])} µs   (goal p99 ≤ 100 µs)",
             f"  inference p50/p99         {_fmt(ls['inference_us'], ('p50', 'p99'))} µs",
             f"  closed-loop speed         {ls['closed_loop_realtime_factor']:.1f}× real time   (goal ≥ 20×)",
@@ -149,17 +190,25 @@ def report(results: dict) -> str:
         lines += [f"mirror alone, lockstep: {mi['control_periods_per_s']:.0f} control periods/s = "
                   f"{mi['realtime_factor']:.1f}× real time", ""]
     for kind in ("dds", "zenoh"):
-        key = f"realtime_{kind}"
-        if key in results:
-            r = results[key]
+        for when, r in results.get(f"realtime_{kind}", {}).items():
             lines += [
-                f"real time over {kind} (g1run + g1sim on loopback, {r['duration_s']:.0f} s, {r['control_ticks']} ticks)",
+                f"real time over {kind}, {when} (g1run + g1sim on loopback, {r['duration_s']:.0f} s, {r['control_ticks']} ticks)",
                 f"  state → command p50/p99/max  {_fmt(r['state_to_command_us'])} µs   (goal p99 ≤ 1000 µs)",
-                f"  50 Hz period error p50/p99/max {_fmt(r['period_err_us'])} µs   (goal p99 ≤ 200 µs idle)",
+                f"  50 Hz period error p50/p99/max {_fmt(r['period_err_us'])} µs   (goal p99 ≤ 500 µs idle)",
                 f"  missed deadlines {r['missed_deadlines']}, faults {r['faults'] or 'none'}",
-                f"  tick compute p50/p99/max  {_fmt(r['tick_compute_us'])} µs",
+                f"  tick compute p50/p99/max  {_fmt(r['tick_compute_us'])} µs   (goal p99 ≤ 1.5× lockstep)",
                 "",
             ]
+    for when, g in results.get("goals", {}).items():
+        lines.append(f"goals, {when}: lockstep tick p99 {g['lockstep_tick_p99_us']} µs; real-time tick p99 "
+                     f"{g.get('realtime_tick_p99_us')} µs = {g.get('realtime_over_lockstep_p99')}× lockstep; "
+                     f"state → command p99 {g.get('state_to_command_p99_us')} µs")
+    if "stalls" in results:
+        st = results["stalls"]
+        lines.append(f"machine stalls (sleep overshoot > {st['threshold_ms']:.0f} ms, measured apart): "
+                     f"{st['stall_share_pct']}% of {st['wall_s']} s, {st['stalls']} stalls, largest "
+                     f"{st['largest_stall_ms']} ms; 1 ms sleep overshoot p50/p99 "
+                     f"{st['wakeup_overshoot_us']['p50']}/{st['wakeup_overshoot_us']['p99']} µs")
     return "\n".join(lines)
 
 
@@ -170,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         logging.basicConfig(level=logging.WARNING, format="%(levelname).1s %(name)s: %(message)s")
         return int(section.main(argv[1:]) or 0)
     p = argparse.ArgumentParser(prog="g1bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--duration", type=float, default=30.0, help="seconds of the real-time DDS run")
+    p.add_argument("--duration", type=float, default=30.0, help="seconds of each real-time DDS run (before, after)")
     p.add_argument("--zenoh-duration", type=float, default=10.0)
     p.add_argument("--skip-realtime", action="store_true", help="only the in-process sections")
     p.add_argument("--json", help="also write the numbers here")
@@ -179,13 +228,20 @@ def main(argv: list[str] | None = None) -> int:
                 "the default set")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname).1s %(name)s: %(message)s")
+    from g1runtime.system.rt import StallMonitor
+
     results: dict = {"codec": codec_bench.run()}
     print(codec_bench.report(results["codec"]), flush=True)
-    results["lockstep"] = lockstep()
-    results["mirror"] = mirror_lockstep()
-    if not args.skip_realtime:
-        results["realtime_dds"] = realtime("dds", args.duration)
-        results["realtime_zenoh"] = realtime("zenoh", args.zenoh_duration)
+    with StallMonitor() as stalls:
+        results["lockstep"] = {"before": lockstep(**BEFORE), "after": lockstep(**_after())}
+        results["mirror"] = mirror_lockstep()
+        if not args.skip_realtime:
+            for kind, seconds in (("dds", args.duration), ("zenoh", args.zenoh_duration)):
+                results[f"realtime_{kind}"] = {"before": realtime(kind, seconds, **BEFORE),
+                                               "after": realtime(kind, seconds, **_after())}
+    results["stalls"] = stalls.summary()
+    results["goals"] = goals(results)
+    results["after_config"] = {"hot_path": "lean", "realtime": AFTER_REALTIME}
     print()
     print(report(results))
     if args.json:

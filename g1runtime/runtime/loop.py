@@ -246,6 +246,7 @@ class ControlLoop:
         # Counters and statistics for the summary.
         self.ticks = 0
         self.sends = 0
+        self.rehearsals = 0
         self.faults: list[Fault] = []
         self.clamp_counts = {"joint_limit": 0, "effort": 0, "step": 0}
         self.commands_clamped = 0
@@ -602,6 +603,7 @@ class ControlLoop:
     def _rehearse(self, t: float) -> None:
         """Warm-up shortly before a real-time tick: the tick's heavy steps on the data in hand,
         every result discarded (`LeanPath.rehearse`), so the tick itself runs with warm caches."""
+        self.rehearsals += 1
         try:
             self.intake.rehearse()
             if self.intake.measured is not None:
@@ -786,6 +788,8 @@ class ControlLoop:
                 "period_err_max_us": period["max"],
                 "missed_deadlines": self.missed_deadlines,
                 "lockstep": self.config.lockstep,
+                "hot_path": self.config.hot_path,
+                "rehearsals": self.rehearsals,
             },
             "tick_compute_us": self.compute.summary_us(),
             "inference_us": self.inference.summary_us(("p50", "p99")),

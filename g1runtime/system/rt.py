@@ -111,8 +111,10 @@ class StallMonitor:
     It costs ~1 wake-up per `tick_s` (≈1% of a core at 1 ms).
     """
 
-    def __init__(self, *, tick_s: float = 0.001, stall_s: float = 0.020):
+    def __init__(self, *, tick_s: float = 0.001, stall_s: float = 0.020,
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
         self.tick_s, self.stall_s = tick_s, stall_s
+        self._clock, self._sleep = clock, sleep
         self._stalls: list[float] = []
         self._overshoots = np.zeros(1 << 16)
         self._n = 0
@@ -121,21 +123,21 @@ class StallMonitor:
         self._t0 = self._t1 = 0.0
 
     def __enter__(self) -> StallMonitor:
-        self._t0 = time.monotonic()
+        self._t0 = self._clock()
         self._thread.start()
         return self
 
     def __exit__(self, *exc) -> None:
         self._stop.set()
         self._thread.join()
-        self._t1 = time.monotonic()
+        self._t1 = self._clock()
 
     def _run(self) -> None:
         ring = self._overshoots
         while not self._stop.is_set():
-            t = time.monotonic()
-            time.sleep(self.tick_s)
-            over = time.monotonic() - t - self.tick_s
+            t = self._clock()
+            self._sleep(self.tick_s)
+            over = self._clock() - t - self.tick_s
             ring[self._n % len(ring)] = over
             self._n += 1
             if over > self.stall_s:
@@ -143,7 +145,7 @@ class StallMonitor:
 
     def summary(self) -> dict:
         """Stall share (%), count, largest (ms), and the p50/p99 wake-up overshoot (µs) of the monitor."""
-        wall = (self._t1 or time.monotonic()) - self._t0
+        wall = (self._t1 or self._clock()) - self._t0
         over = self._overshoots[: min(self._n, len(self._overshoots))] * 1e6
         return {
             "wall_s": round(wall, 2),
