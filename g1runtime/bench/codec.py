@@ -9,7 +9,7 @@ import numpy as np
 
 from firmware_msgs import crc
 from firmware_msgs import unitree_hg as hg
-from firmware_msgs.codec import LOWSTATE, LowCmdEncoder, decode_lowstate
+from firmware_msgs.codec import LOWSTATE, LowCmdBuffer, LowCmdEncoder, LowStateDecoder, decode_lowstate
 from g1runtime.bench.timing import per_call_us
 
 
@@ -55,7 +55,25 @@ def run() -> dict[str, dict[str, float]]:
             raise RuntimeError("bad crc")
         return sample
 
+    buffer = LowCmdBuffer(29)
+    decoder = LowStateDecoder()
+
+    def in_place_encode():
+        for k in ("q", "dq", "tau", "kp", "kd"):
+            np.copyto(getattr(buffer, k), arrays[k])
+        return buffer.encode(mode_machine=5)
+
+    def in_place_decode():
+        if not decoder.decode(state_bytes):
+            raise RuntimeError("bad crc")
+        decoder.commit()
+
+    if in_place_encode() != fast_encode():
+        raise RuntimeError("in-place and fast LowCmd_ bytes differ")
+
     return {
+        "lowcmd_encode_crc_in_place": per_call_us(in_place_encode),
+        "lowstate_decode_crc_in_place": per_call_us(in_place_decode),
         "lowcmd_encode_crc_fast": per_call_us(fast_encode),
         "lowcmd_encode_crc_idlstruct": per_call_us(generic_encode, calls=100, batches=7),
         "lowstate_decode_crc_fast": per_call_us(fast_decode),
@@ -75,6 +93,11 @@ def report(results: dict[str, dict[str, float]]) -> str:
         f"{dec_g['median']:>10.1f} [{dec_g['best']:5.1f}]{dec_g['median'] / dec_f['median']:>9.1f}x",
         "goal: fast ≤ 30 µs each and ≥ 10x the IdlStruct path",
     ]
+    if "lowcmd_encode_crc_in_place" in results:
+        enc_i, dec_i = results["lowcmd_encode_crc_in_place"], results["lowstate_decode_crc_in_place"]
+        lines.append(f"in place (the lean hot path: reused images, no per-call arrays): LowCmd_ encode + CRC "
+                     f"{enc_i['median']:.1f} [{enc_i['best']:.1f}], LowState_ decode + CRC + commit "
+                     f"{dec_i['median']:.1f} [{dec_i['best']:.1f}]")
     return "\n".join(lines)
 
 
