@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from fake_robot import FakeRobot
 
 from firmware_msgs.codec import LOWSTATE, decode_lowstate
 from g1runtime.policy import DEFAULT_POLICY, load_policy
@@ -24,6 +23,7 @@ from g1runtime.sim.mirror import Mirror, MirrorConfig
 from g1runtime.sim.physics import SeatedG1Sim
 from g1runtime.system.rt import RealtimeConfig
 from g1runtime.transport import InprocBus, Role, Topic
+from tests.support.fake_robot import FakeRobot
 
 PERIOD = 0.02
 MACHINE = StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.0, damping_exit_s=0.0)
