@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import random
 import subprocess
 import sys
@@ -34,6 +33,7 @@ from typing import Callable
 
 import numpy as np
 
+from g1runtime.bench.timing import print_and_save
 from g1runtime.system.rt import StallMonitor, sleep_until
 
 PERIOD_S = 0.02
@@ -237,11 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         publish_states(int(args.publish[0]), float(args.publish[1]))
         return 0
     results = run(args.ticks, conditions=tuple(args.conditions), progress=lambda s: print(s, flush=True))
-    print(report(results))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
-    return 0
+    return print_and_save(report(results), results, args.json)
 
 
 if __name__ == "__main__":

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import logging
 import sys
 import time
@@ -45,6 +44,7 @@ import time
 import numpy as np
 
 from g1runtime.bench import codec as codec_bench
+from g1runtime.bench.timing import print_and_save
 
 log = logging.getLogger("g1bench")
 
@@ -243,11 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     results["goals"] = goals(results)
     results["after_config"] = {"hot_path": "lean", "realtime": AFTER_REALTIME}
     print()
-    print(report(results))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
-    return 0
+    return print_and_save(report(results), results, args.json)
 
 
 if __name__ == "__main__":

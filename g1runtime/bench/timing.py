@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from typing import Callable
 
@@ -52,3 +53,12 @@ def percentiles_us(samples_ns: np.ndarray | list[int]) -> dict[str, float]:
         "max": float(arr.max()),
         "n": int(arr.size),
     }
+
+
+def print_and_save(text: str, results: dict, json_path: str | None) -> int:
+    """Print a benchmark's report and, if asked, write its numbers as JSON; returns exit status 0."""
+    print(text)
+    if json_path:
+        with open(json_path, "w") as f:
+            json.dump(results, f, indent=2)
+    return 0
