@@ -79,3 +79,28 @@ def test_stall_monitor_counts_only_overshoots_beyond_the_threshold():
     assert summary["stalls"] == 2
     assert summary["largest_stall_ms"] == pytest.approx(50.0)
     assert summary["stall_share_pct"] == pytest.approx(100 * 0.080 / ft.t, rel=1e-3)
+
+
+def test_g1run_runs_the_lean_path_with_rehearsal_and_spin_by_default_and_takes_the_options():
+    from g1runtime.cli.run import parse_args
+
+    loop = parse_args(["--backend", "mujoco"]).loop
+    assert loop.hot_path == "lean"
+    assert loop.realtime == rt.RealtimeConfig(spin_s=0.0005, rehearse_s=0.001)
+    loop = parse_args(["--hot-path", "reference", "--spin-us", "0", "--rehearse-us", "0", "--cpus", "0"]).loop
+    assert loop.hot_path == "reference"
+    assert loop.realtime == rt.RealtimeConfig(cpus=(0,))
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--cpus", "x"], "--cpus: 'x': expected CPU indices such as 3 or 2,3"),
+    (["--cpus", "4096"], "--cpus: cpus (4096,) are not all available to this process"),
+    (["--spin-us", "9000"], "--spin-us"),
+])
+def test_g1run_refuses_bad_real_time_options_in_one_line(argv, message, capsys):
+    from g1runtime.cli.run import parse_args
+
+    with pytest.raises(SystemExit) as exit_info:
+        parse_args(argv)
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
