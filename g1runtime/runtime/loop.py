@@ -398,7 +398,7 @@ class ControlLoop:
         t_inf = time.perf_counter()
         action = path.infer(obs)
         self.inference.add(time.perf_counter() - t_inf)
-        peak = float(np.max(np.abs(action)))  # NaN propagates
+        peak = float(np.abs(action).max())  # NaN propagates; the method skips np.max's dispatch
         if not math.isfinite(peak):
             self._fault(t, "nan_action", "non-finite action")
             return None
