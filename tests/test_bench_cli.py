@@ -22,5 +22,6 @@ def test_an_unknown_section_is_named_with_the_known_ones(capsys):
     with pytest.raises(SystemExit) as done:
         main(["nonsense"])
     assert done.value.code == 2
-    assert ("unknown section 'nonsense'; expected one of codec, sim, mirror, transport, telemetry, train, or options "
+    assert ("unknown section 'nonsense'; expected one of codec, sim, mirror, transport, telemetry, train, hotpath, "
+            "or options "
             "only for the default set") in capsys.readouterr().err

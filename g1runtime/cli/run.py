@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from g1runtime.backends import BackendConfig, MirrorConfig, PreflightError, RealConfig, WireConfig, make_backend
+from g1runtime.cli import realtime_args
 from g1runtime.cli.keyboard import KeyReader
 from g1runtime.runtime.commands import (
     DEFAULT_COMMAND_ENDPOINT,
@@ -39,13 +40,11 @@ from g1runtime.runtime.commands import (
     ZenohCommand,
 )
 from g1runtime.runtime.estop import DEFAULT_ESTOP_ENDPOINT, ZenohEstop
-from g1runtime.runtime.hot_path import HOT_PATHS
 from g1runtime.runtime.loop import ControlLoop, LoopConfig, LoopError
 from g1runtime.runtime.observations import ImuSource
 from g1runtime.policy import DEFAULT_POLICY, PolicyError, load_policy
 from g1runtime.runtime.safety import SafetyConfig
 from g1runtime.runtime.state_machine import Event, StateMachineConfig
-from g1runtime.system.rt import RealtimeConfig
 from g1runtime.telemetry import TelemetryError, open_telemetry, parse_spec
 from g1runtime.transport import TransportError
 
@@ -182,17 +181,7 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
                         "and the waist (for robots/simulators without rt/secondary_imu); default: the policy's contract")
     p.add_argument("--rt-priority", type=_ranged(lo=1, hi=99, unit="", integer=True), metavar="N",
                    help="run the loop under SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE)")
-    p.add_argument("--hot-path", choices=HOT_PATHS, default="lean",
-                   help="how a tick computes its numbers: lean (buffers allocated once, default) or reference "
-                        "(the earlier code; the same commands, bit for bit)")
-    p.add_argument("--spin-us", type=_ranged(lo=0, hi=5000, unit="µs", integer=True), default=500,
-                   help="spin (GIL released each turn) this long before each state window and poll inside it, "
-                        "instead of sleeping and blocking (0..5000 µs, default 500; 0: sleep)")
-    p.add_argument("--rehearse-us", type=_ranged(lo=0, hi=10000, unit="µs", integer=True), default=1000,
-                   help="run the tick's heavy steps once, results discarded, this long before each state window, "
-                        "so the tick finds them in cache (0..10000 µs, default 1000; 0: off)")
-    p.add_argument("--cpus", type=_cpu_list, metavar="N[,N...]",
-                   help="pin the control loop to these CPUs (e.g. 3 on the robot's computer, away from the DDS threads)")
+    realtime_args.add_arguments(p, _ranged)
     p.add_argument("--rerun", default="off", metavar="live|save:PATH.rrd|off",
                    help="telemetry in Rerun: a viewer on loopback (live, live:web, live:native), a file, or off")
     p.add_argument("--summary", type=Path, help="write a JSON summary of the run here")
@@ -250,8 +239,7 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
         estop_timeout_s=args.estop_timeout_s,
         state_machine=StateMachineConfig(ramp_s=args.ramp_s),
         safety=SafetyConfig(max_tilt_rad=float(np.deg2rad(args.max_tilt_deg)), stale_control_periods=stale_periods),
-        hot_path=args.hot_path,
-        realtime=_realtime(p, args),
+        **realtime_args.loop_fields(p, args),
     )
     return RunConfig(
         policy=args.policy,
@@ -269,22 +257,6 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
         estop_zenoh_key=args.estop_zenoh,
         estop_zenoh_listen=tuple(args.estop_zenoh_listen) or (DEFAULT_ESTOP_ENDPOINT,),
     )
-
-
-def _cpu_list(text: str) -> tuple[int, ...]:
-    try:
-        cpus = tuple(int(c) for c in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected CPU indices such as 3 or 2,3") from None
-    return cpus
-
-
-def _realtime(p: argparse.ArgumentParser, args) -> RealtimeConfig:
-    try:
-        return RealtimeConfig(spin_s=args.spin_us * 1e-6, rehearse_s=args.rehearse_us * 1e-6, cpus=args.cpus)
-    except ValueError as exc:
-        p.error(f"--cpus: {exc}")
-        raise
 
 
 def _set_rt_priority(priority: int) -> None:
