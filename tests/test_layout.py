@@ -19,7 +19,8 @@ KNOWN_CYCLES: set[frozenset[str]] = set()
 
 KNOWN_LONG = {
     # TODO(issue 12): being split on other branches; each goes from here when that branch lands.
-    "g1runtime/runtime/loop.py",  # `hotpath` branch (runtime/hot_path.py takes the tick's numbers out)
+    "g1runtime/runtime/loop.py",  # still ~810 lines after `hotpath` (the tick's numbers moved to hot_path.py);
+    # the real-time scheduling (re-send, rehearsal, window wait) is the next piece to split out
 }
 
 

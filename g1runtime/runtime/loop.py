@@ -47,7 +47,7 @@ from g1runtime.runtime.commands import CommandSource
 from g1runtime.runtime.cycle import DeadlineSchedule, Stats
 from g1runtime.runtime.estop import EstopSource
 from g1runtime.runtime.hot_path import HOT_PATHS, make_hot_path
-from g1runtime.runtime.intake import StateIntake
+from g1runtime.runtime.intake import Measured, StateIntake
 from g1runtime.geometry.rotations import projected_gravity, tilt_of_gravity, tilt_scalar
 from g1runtime.runtime.plausibility import PlausibilityLimits, StateBounds
 from g1runtime.policy import LoadedPolicy
@@ -260,6 +260,14 @@ class ControlLoop:
         self.duration_s = 0.0
 
     @property
+    def _measured(self) -> Measured:
+        """The latest accepted state: ticks run only once `_wait_first_state` has taken one."""
+        m = self.intake.measured
+        if m is None:
+            raise LoopError("no state has been taken yet (start() or run() takes the first)")
+        return m
+
+    @property
     def crc_rejected(self) -> int:
         return self.intake.crc_rejected
 
@@ -298,7 +306,7 @@ class ControlLoop:
                 healthy = False
         if self.estop is not None and not self._estop_ok(t):
             healthy = False
-        m = self.intake.measured
+        m = self._measured
         tilt = tilt_scalar(m.pelvis_quat)  # scalar maths: ~1 µs every tick, the array path ~10
         self.max_tilt_rad = max(self.max_tilt_rad, tilt)
         if tilt > cfg.max_tilt_rad:
@@ -309,6 +317,8 @@ class ControlLoop:
     def _estop_ok(self, t: float) -> bool:
         """Remote e-stop: a stop request or a lapsed keep-alive is a fault; False until armed."""
         estop = self.estop
+        if estop is None:
+            return True
         beats = estop.beats
         if beats != self._estop_beats:
             self._estop_beats, self._estop_quiet_ticks = beats, 0
@@ -354,7 +364,7 @@ class ControlLoop:
             self.sm.rearm(t, f"re-armed by the operator ({reason})")
 
     def _events(self, t: float, fresh: bool) -> None:
-        m = self.intake.measured
+        m = self._measured
         if fresh:
             for key in Key(self._edges.update(m.remote.keys)):
                 if key in REMOTE_EVENTS:
@@ -382,7 +392,7 @@ class ControlLoop:
     def _on_enter(self, state: State) -> None:
         """Capture what a newly entered state blends from."""
         if state is State.RAMP:
-            self._path.enter_ramp(self.intake.measured.q)
+            self._path.enter_ramp(self._measured.q)
         elif state is State.HOLD:
             self._path.enter_hold()
         elif state is State.POLICY:
@@ -411,7 +421,7 @@ class ControlLoop:
         return action
 
     def _take_command(self, t: float) -> None:
-        wanted = self.commands.command(t, self.intake.measured.remote)
+        wanted = self.commands.command(t, self._measured.remote)
         if self.hooks:
             self._tick_inputs["wanted"] = np.array(wanted, dtype=np.float64)
         if not all_finite(wanted):
@@ -454,7 +464,7 @@ class ControlLoop:
         elif state is not State.POLICY:  # PASSIVE, DAMPING, EXIT: a constant frame, no stiffness
             path.constant_frame(path.passive_kd if state is State.PASSIVE else path.damping_kd)
             return
-        report = path.clamp(self.intake.measured.q)
+        report = path.clamp(self._measured.q)
         self.clamp_counts["joint_limit"] += report.joint_limit
         self.clamp_counts["effort"] += report.effort
         self.clamp_counts["step"] += report.step
@@ -464,7 +474,10 @@ class ControlLoop:
         """The current command as LowCmd_ bytes: all 29 motors enabled, live mode_machine, CRC.
 
         Raises NonFiniteCommandError rather than encode a NaN (the caller then damps)."""
-        return self._path.encode(self.intake.mode_machine)
+        mode_machine = self.intake.mode_machine
+        if mode_machine is None:
+            raise LoopError("no CRC-valid LowState_ yet: no mode_machine to send; nothing was encoded")
+        return self._path.encode(mode_machine)
 
     def _send(self) -> None:
         if self._frame is None:
@@ -498,7 +511,7 @@ class ControlLoop:
         )
 
     def _check_start_tilt(self) -> None:
-        tilt, limit = tilt_scalar(self.intake.measured.pelvis_quat), self.config.safety.max_tilt_rad
+        tilt, limit = tilt_scalar(self._measured.pelvis_quat), self.config.safety.max_tilt_rad
         if tilt > limit:
             raise LoopError(f"the robot is tilted {np.degrees(tilt):.1f}° at start (limit {np.degrees(limit):.1f}°, "
                             "--max-tilt-deg); sit it upright on the chair; nothing was sent")
@@ -527,14 +540,14 @@ class ControlLoop:
         self.compute.add(t_end - t_start)
         self._send()
         if fresh:
-            self.latency.add((time.monotonic_ns() - self.intake.measured.t_recv_ns) / 1e9)
+            self.latency.add((time.monotonic_ns() - self._measured.t_recv_ns) / 1e9)
         self.ticks += 1
         self._emit(t, t_start, t_end, fresh)
 
     def _emit(self, t: float, t_start: float, t_end: float, fresh: bool = False) -> None:
         if not self.hooks:
             return
-        m, inputs, intake = self.intake.measured, self._tick_inputs, self.intake
+        m, inputs, intake = self._measured, self._tick_inputs, self.intake
         gravity = projected_gravity(m.pelvis_quat)
         record = TickRecord(
             t=t,
@@ -696,7 +709,8 @@ class ControlLoop:
         while self._running:
             t_start = time.perf_counter()
             fresh = self.intake.take_state()
-            tick_used = lowstate_tick(self.transport.latest(Topic.LOWSTATE).data)
+            latest = self.transport.latest(Topic.LOWSTATE)
+            tick_used = lowstate_tick(latest.data) if latest is not None else -1
             self._guarded_tick(k * period, fresh, t_start)
             k += 1
             if not self._running:
