@@ -36,7 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from firmware_msgs.codec import TRUTH
-from g1runtime.system.process import stop_process
+from g1runtime.cli.stop_signals import terminate_as_interrupt
+from g1runtime.system.process import spawn, stop_process
 from g1runtime.policy import POLICIES_DIR
 from g1runtime.transport import Role, Topic, open_transport
 
@@ -91,7 +92,7 @@ def run_posture(p: Posture, *, out: Path, duration_s: float, settle_s: float) ->
     print(f"[{p.label}] g1run + g1sim (pose {p.pose}, policy {p.policy.name}) on dds lo domain {domain}", flush=True)
     with open_transport("dds", Role.MONITOR, iface="lo", domain=domain) as monitor:
         monitor.add_listener(Topic.SIM_TRUTH, watch.on_sample)
-        run = subprocess.Popen(g1run_cmd, stdout=(out / f"{p.label}_g1run.log").open("w"), stderr=subprocess.STDOUT)
+        run = spawn(g1run_cmd, stdout=(out / f"{p.label}_g1run.log").open("w"), stderr=subprocess.STDOUT)
         try:
             deadline = time.monotonic() + 120.0
             while watch.time_s < settle_s:
@@ -103,12 +104,16 @@ def run_posture(p: Posture, *, out: Path, duration_s: float, settle_s: float) ->
                        "--label", p.label, "-o", str(out / f"{p.label}.csv"), "--iface", "lo", "--domain", str(domain),
                        "--first-sample-timeout", "30"]
             t_start = watch.time_s
-            logged = subprocess.run(log_cmd, stdin=subprocess.DEVNULL)
+            logger = spawn(log_cmd, stdin=subprocess.DEVNULL)
+            try:
+                logged = logger.wait()
+            finally:
+                stop_process(logger, timeout_s=5.0)
             t_end = watch.time_s
         finally:
             stop_process(run, timeout_s=30.0)
-    if logged.returncode != 0:
-        raise RuntimeError(f"[{p.label}] g1power log failed with status {logged.returncode}")
+    if logged != 0:
+        raise RuntimeError(f"[{p.label}] g1power log failed with status {logged}")
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     during = [f for f in summary.get("faults", []) if f["t"] <= t_end]
     z_lo, z_hi = watch.z_between(t_start, t_end)
@@ -152,19 +157,28 @@ def main() -> int:
               f"faults while logging: {len(c['faults_during_logging'])} "
               f"(after: {c['faults_after_logging']}, the stop sequence damps the motors)")
     print()
-    compare = subprocess.run([
+    compare = spawn([
         sys.executable, "-m", "g1runtime.cli.power", "compare", str(args.out / "standing.csv"),
         str(args.out / "seated.csv"), "--battery-wh", str(args.battery_wh),
         "--plot", str(args.out / "power.png"), "--json", str(args.out / "power.json"),
     ])
+    try:
+        compare_status = compare.wait()
+    finally:
+        stop_process(compare, timeout_s=5.0)
     (args.out / "checks.json").write_text(json.dumps(checks, indent=2) + "\n")
     print("\nSIMULATED result (battery model driven by MuJoCo torques) — not the paper's measurement, "
           "not a robot measurement.")
     bad = [c["label"] for c in checks if c["faults_during_logging"]]
     if bad:
         print(f"warning: faults while logging in {bad}: the hold did not stay up; the numbers are not a hold")
-    return compare.returncode or (1 if bad else 0)
+    return compare_status or (1 if bad else 0)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        with terminate_as_interrupt():  # SIGTERM unwinds like Ctrl-C: g1run (and its mirror) stopped
+            sys.exit(main())
+    except KeyboardInterrupt as exc:
+        print(f"power_dry_run: interrupted ({exc or 'SIGINT'})", file=sys.stderr)
+        sys.exit(130)

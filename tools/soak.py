@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 from g1runtime.backends import MirrorConfig, WireConfig, make_backend
+from g1runtime.cli.stop_signals import loop_stop_signals, terminate_as_interrupt
 from g1runtime.runtime.commands import FixedCommand
 from g1runtime.runtime.loop import ControlLoop, LoopConfig
 from g1runtime.policy import DEFAULT_POLICY, load_policy
@@ -46,7 +47,7 @@ def main() -> int:
 
     policy = load_policy(args.policy)
     samples: list[dict] = []
-    with make_backend(MirrorConfig(wire=WireConfig(transport=args.transport), headless=True)) as backend:
+    with terminate_as_interrupt(), make_backend(MirrorConfig(wire=WireConfig(transport=args.transport), headless=True)) as backend:
         wire = backend.open()
         backend.preflight(wire, confirm=lambda _: True)
         mirror_pid = backend.mirror_process.pid
@@ -71,7 +72,8 @@ def main() -> int:
 
         loop.hooks = (hook,)
         t0 = time.monotonic()
-        loop.run()
+        with loop_stop_signals(loop.events):  # SIGINT/SIGTERM: damping, then an orderly end
+            loop.run()
         wall = time.monotonic() - t0
         final_mirror_rss = rss_mb(mirror_pid)
     s = loop.summary()

@@ -10,6 +10,7 @@ from __future__ import annotations
 from g1runtime.backends.base import Backend, PreflightError, SessionExtras, WireConfig, wait_for_state
 from g1runtime.backends.mirror import MirrorBackend, MirrorConfig
 from g1runtime.backends.real import RealBackend, RealConfig
+from g1runtime.backends.supervisor import SupervisorConfig
 
 BackendConfig = RealConfig | MirrorConfig
 BACKENDS = {"real": RealConfig, "mujoco": MirrorConfig}
@@ -25,4 +26,4 @@ def make_backend(config: BackendConfig) -> Backend:
 
 
 __all__ = ["BACKENDS", "Backend", "BackendConfig", "MirrorBackend", "MirrorConfig", "PreflightError", "RealBackend",
-           "RealConfig", "SessionExtras", "WireConfig", "make_backend", "wait_for_state"]
+           "RealConfig", "SessionExtras", "SupervisorConfig", "WireConfig", "make_backend", "wait_for_state"]

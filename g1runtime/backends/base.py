@@ -18,6 +18,8 @@ from firmware_msgs.codec import Record, decode_lowstate
 from firmware_msgs.g1_joints import NUM_JOINTS
 from g1runtime.geometry.rotations import tilt_scalar
 from g1runtime.runtime.plausibility import PlausibilityLimits, StateBounds, check_imu, check_joints, describe
+from g1runtime.backends.single_writer import ForeignWriterGuard, WriterSession, refuse_if_another_writer
+from g1runtime.backends.supervisor import Supervisor, SupervisorConfig
 from g1runtime.transport import Role, Topic, Transport, open_transport
 
 
@@ -54,6 +56,10 @@ class SessionExtras:
     """Whether the telemetry can draw the simulated scene (ground truth exists)."""
     summary: Callable[[], dict] | None = None
     """Extra facts for the run summary (the mirror's seat statistics), read at the end."""
+    guards: tuple = ()
+    """Loop guards of the session (`ControlLoop(guards=...)`): the single-writer check."""
+    hooks: tuple = ()
+    """Loop hooks of the session (`ControlLoop(hooks=...)`): the supervisor's heartbeat."""
 
 
 class Backend(Protocol):
@@ -86,31 +92,71 @@ class Backend(Protocol):
 
 
 class WireBackend:
-    """Shared plumbing: the transport opened with this backend's wire settings, closed at the end."""
+    """Shared plumbing: the transport opened with this backend's wire settings and tagged with the
+    session (`single_writer`), the single-writer check, the supervisor, everything closed at the end."""
 
     name = ""
+    writer_settle_s = 0.5
+    """Discovery time allowed after our endpoint opened before "nobody else writes" is believed."""
 
-    def __init__(self, wire: WireConfig):
+    def __init__(self, wire: WireConfig, supervisor: SupervisorConfig):
         self.wire = wire
+        self.session = WriterSession.new()
+        self.supervisor_config = supervisor
         self._wire_kwargs: dict = {}
         self._transport: Transport | None = None
+        self._opened_at = 0.0
         self._monitors: list[Transport] = []
+        self._supervisor: Supervisor | None = None
 
     def _open(self) -> Transport:
-        self._transport = open_transport(self.wire.transport, Role.CONTROLLER, **self._wire_kwargs)
+        self._transport = open_transport(self.wire.transport, Role.CONTROLLER, tag=self.session.tag("loop"),
+                                         **self._wire_kwargs)
+        self._opened_at = time.monotonic()
         return self._transport
 
-    def monitor(self) -> Transport:
+    def _other_endpoint_kwargs(self) -> dict:
         kwargs = dict(self._wire_kwargs)
         kwargs.pop("listen", None)  # only one endpoint may listen on a given port
-        monitor = open_transport(self.wire.transport, Role.MONITOR, **kwargs)
+        return kwargs
+
+    def monitor(self) -> Transport:
+        monitor = open_transport(self.wire.transport, Role.MONITOR, tag=self.session.tag("monitor"),
+                                 **self._other_endpoint_kwargs())
         self._monitors.append(monitor)
         return monitor
 
+    def check_single_writer(self, transport: Transport) -> None:
+        """PreflightError naming the other writer of rt/lowcmd, if there is one."""
+        try:
+            refuse_if_another_writer(transport, self.session, opened_at=self._opened_at, settle_s=self.writer_settle_s)
+        except RuntimeError as exc:
+            raise PreflightError(str(exc)) from None
+
+    def session_parts(self, transport: Transport) -> dict:
+        """The guards and hooks every session gets (SessionExtras fields); starts the supervisor."""
+        hooks: tuple = ()
+        if self.supervisor_config.enabled and self._supervisor is None:
+            try:
+                self._supervisor = Supervisor.start(transport=self.wire.transport, wire=self._other_endpoint_kwargs(),
+                                                    tag=self.session.tag("supervisor"), config=self.supervisor_config)
+            except RuntimeError as exc:
+                raise PreflightError(str(exc)) from exc
+        if self._supervisor is not None:
+            hooks = (self._supervisor.beat,)
+        return {"guards": (ForeignWriterGuard(transport, self.session),), "hooks": hooks}
+
+    @property
+    def supervisor_process(self):
+        return self._supervisor.process if self._supervisor is not None else None
+
     def extras(self, transport: Transport) -> SessionExtras:
-        return SessionExtras(telemetry_source=transport)
+        return SessionExtras(telemetry_source=transport, **self.session_parts(transport))
 
     def close(self) -> None:
+        if self._supervisor is not None:
+            self._supervisor.close()
+            self._supervisor = None
         for monitor in self._monitors:
             monitor.close()
         self._monitors.clear()

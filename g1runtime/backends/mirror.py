@@ -14,12 +14,13 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 
+from g1runtime.backends.supervisor import SupervisorConfig
 from g1runtime.backends.base import PreflightError, SessionExtras, WireBackend, WireConfig, check_start_state, check_torso_imu, wait_for_state
-from g1runtime.system.process import stop_process
+from g1runtime.system.process import spawn, stop_process
 from g1runtime.transport import Topic, Transport
 
 log = logging.getLogger(__name__)
@@ -43,13 +44,8 @@ class MirrorConfig:
     """Advance one control period per command (faster than real time)."""
     state_timeout_s: float = 20.0
     """The mirror builds its model first: a first state takes longer than on the robot."""
-
-
-def _prefer_the_mirror() -> None:
-    try:
-        os.nice(MIRROR_NICE)
-    except (PermissionError, OSError):
-        pass  # an ordinary user keeps the default priority
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    """The controller-death supervisor (in lockstep it watches for the loop's death only)."""
 
 
 def _free_tcp_port() -> int:
@@ -67,7 +63,10 @@ class MirrorBackend(WireBackend):
     name = "mujoco"
 
     def __init__(self, config: MirrorConfig):
-        super().__init__(config.wire)
+        supervisor = config.supervisor
+        if config.lockstep and supervisor.lapse_s is not None:
+            supervisor = replace(supervisor, lapse_s=None)  # lockstep waits on the mirror: no heartbeat rate
+        super().__init__(config.wire, supervisor)
         self.config = config
         self._sim: subprocess.Popen | None = None
 
@@ -93,7 +92,7 @@ class MirrorBackend(WireBackend):
             cmd.append("--lockstep")
         cmd += list(cfg.sim_args)
         log.info("starting the MuJoCo mirror: %s", " ".join(cmd[1:]))
-        self._sim = subprocess.Popen(cmd, start_new_session=True, preexec_fn=_prefer_the_mirror)
+        self._sim = spawn(cmd, nice=MIRROR_NICE)
 
     def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False,
                   max_tilt_rad: float | None = None) -> dict:
@@ -101,6 +100,7 @@ class MirrorBackend(WireBackend):
             raise PreflightError(f"the MuJoCo mirror exited at start (status {self._sim.returncode})")
         timeout = self.config.state_timeout_s
         state = wait_for_state(transport, timeout)
+        self.check_single_writer(transport)
         tilt = check_start_state(state, max_tilt_rad=max_tilt_rad)
         if needs_torso_imu:
             check_torso_imu(transport, timeout)
@@ -112,7 +112,8 @@ class MirrorBackend(WireBackend):
         seat_stats = SeatStats()
         monitor = self.monitor()
         monitor.add_listener(Topic.SIM_TRUTH, seat_stats.on_sample)
-        return SessionExtras(telemetry_source=monitor, sim_scene=True, summary=seat_stats.summary)
+        return SessionExtras(telemetry_source=monitor, sim_scene=True, summary=seat_stats.summary,
+                             **self.session_parts(transport))
 
     @property
     def mirror_process(self) -> subprocess.Popen | None:

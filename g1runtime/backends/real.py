@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 
+from g1runtime.backends.supervisor import SupervisorConfig
 from g1runtime.backends.base import PreflightError, WireBackend, WireConfig, check_start_state, check_torso_imu, wait_for_state
 from g1runtime.transport import Transport
 
@@ -24,6 +25,8 @@ class RealConfig:
     assume_yes: bool = False
     """Skip the typed confirmation."""
     state_timeout_s: float = 5.0
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    """The controller-death supervisor."""
 
     def __post_init__(self):
         if self.wire.transport == "dds" and not self.wire.iface:
@@ -41,7 +44,7 @@ class RealBackend(WireBackend):
     name = "real"
 
     def __init__(self, config: RealConfig):
-        super().__init__(config.wire)
+        super().__init__(config.wire, config.supervisor)
         self.config = config
 
     def open(self) -> Transport:
@@ -60,6 +63,7 @@ class RealBackend(WireBackend):
                   max_tilt_rad: float | None = None) -> dict:
         cfg = self.config
         state = wait_for_state(transport, cfg.state_timeout_s)
+        self.check_single_writer(transport)
         tilt = check_start_state(state, max_tilt_rad=max_tilt_rad)
         facts: dict[str, object] = {"mode_machine": int(state["mode_machine"]), "pelvis_tilt_deg": round(tilt, 1)}
         if needs_torso_imu:

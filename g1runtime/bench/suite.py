@@ -45,6 +45,7 @@ import numpy as np
 
 from g1runtime.bench import codec as codec_bench
 from g1runtime.bench.timing import print_and_save
+from g1runtime.cli.stop_signals import terminate_as_interrupt
 
 log = logging.getLogger("g1bench")
 
@@ -228,6 +229,15 @@ def main(argv: list[str] | None = None) -> int:
                 "the default set")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname).1s %(name)s: %(message)s")
+    try:
+        with terminate_as_interrupt():  # SIGTERM unwinds like Ctrl-C: the mirror is stopped on the way out
+            return _run(args)
+    except KeyboardInterrupt as exc:
+        print(f"g1bench: interrupted ({exc or 'SIGINT'})", file=sys.stderr)
+        return 130
+
+
+def _run(args) -> int:
     from g1runtime.system.rt import StallMonitor
 
     results: dict = {"codec": codec_bench.run()}

@@ -42,6 +42,7 @@ import numpy as np
 
 from firmware_msgs import unitree_hg as hg
 from firmware_msgs.codec import LOWSTATE, LowCmdEncoder
+from g1runtime.system.process import spawn
 from g1runtime.transport.base import Role, Topic, TransportError
 
 CASES = ("dds", "dds-listener", "dds-typed", "zenoh", "dds-stalled-reader")
@@ -247,8 +248,8 @@ def run_stalled_reader(args) -> None:
             print(f"  {label:34s} {_stats_us(cost)}  (> 10 ms: {slow})", flush=True)
 
         phase("no reader")
-        peer = subprocess.Popen(_peer_command("dds-stalled-reader", args), stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, text=True)
+        peer = spawn(_peer_command("dds-stalled-reader", args), stdin=subprocess.PIPE,
+                      stdout=subprocess.PIPE, text=True)
         try:
             if peer.stdout.readline().strip() != "ready":
                 print("  reliable-reader peer did not start", flush=True)
@@ -275,7 +276,7 @@ def run_case(case: str, args) -> None:
     if case == "dds-stalled-reader":
         run_stalled_reader(args)
         return
-    peer = subprocess.Popen(_peer_command(case, args), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    peer = spawn(_peer_command(case, args), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         if peer.stdout.readline().strip() != "ready":
             print(f"{case}: peer did not start", flush=True)

@@ -26,6 +26,8 @@ from g1runtime.eval import protocols, report
 from g1runtime.eval.conditions import CONDITIONS
 from g1runtime.eval.rollout import RolloutResult, RolloutSpec, run_rollout
 from g1runtime.policy import DEFAULT_POLICY, PolicyError, load_policy
+from g1runtime.cli.stop_signals import terminate_as_interrupt
+from g1runtime.system.process import die_with_parent
 
 log = logging.getLogger("g1eval")
 
@@ -53,7 +55,8 @@ def run_all(specs: list[RolloutSpec], *, workers: int, label: str) -> list[Rollo
             _progress(len(results), len(specs), t0, label)
         return results
     ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(workers) as pool:
+    # Workers are forked by this (main) thread: PDEATHSIG ends them when g1eval dies, whatever kills it.
+    with ctx.Pool(workers, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
         for result in pool.imap_unordered(run_rollout, specs):
             results.append(result)
             _progress(len(results), len(specs), t0, label)
@@ -73,6 +76,15 @@ def _positive_int(text: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        with terminate_as_interrupt():  # SIGTERM unwinds like Ctrl-C: the pool's workers are stopped
+            return _main(argv)
+    except KeyboardInterrupt as exc:
+        print(f"g1eval: interrupted ({exc or 'SIGINT'})", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     p = argparse.ArgumentParser(prog="g1eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", type=Path, default=DEFAULT_POLICY)
     p.add_argument("--spec", type=Path)

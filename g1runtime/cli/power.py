@@ -27,6 +27,7 @@ from typing import TextIO
 
 from g1runtime import power
 from g1runtime.transport import Role, Topic, TransportError, open_transport
+from g1runtime.system.process import watch_lifeline
 
 log = logging.getLogger("g1power")
 
@@ -245,6 +246,7 @@ def parse_args(argv: list[str] | None = None) -> LogConfig | CompareConfig:
 
 
 def main(argv: list[str] | None = None) -> int:
+    watch_lifeline()  # started by a tool (power_dry_run): end with it
     config = parse_args(argv)
     if isinstance(config, LogConfig):
         return run_log(config)

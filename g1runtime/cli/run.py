@@ -27,7 +27,7 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from g1runtime.backends import BackendConfig, MirrorConfig, PreflightError, RealConfig, WireConfig, make_backend
+from g1runtime.backends import BackendConfig, MirrorConfig, PreflightError, RealConfig, SupervisorConfig, WireConfig, make_backend
 from g1runtime.cli import realtime_args
 from g1runtime.cli.keyboard import KeyReader
 from g1runtime.runtime.commands import (
@@ -45,6 +45,7 @@ from g1runtime.runtime.observations import ImuSource
 from g1runtime.policy import DEFAULT_POLICY, PolicyError, load_policy
 from g1runtime.runtime.safety import SafetyConfig
 from g1runtime.runtime.state_machine import Event, StateMachineConfig
+from g1runtime.system.process import watch_lifeline
 from g1runtime.telemetry import TelemetryError, open_telemetry, parse_spec
 from g1runtime.transport import TransportError
 
@@ -187,6 +188,9 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     p.add_argument("--summary", type=Path, help="write a JSON summary of the run here")
     p.add_argument("--record", type=Path, metavar="PATH.mcap",
                    help="record every LowState_/IMU/BMS/LowCmd_ sample and every control tick (g1replay re-runs it)")
+    p.add_argument("--supervisor-damping-s", type=float, default=2.0, metavar="S",
+                   help="after g1run dies or hangs, its supervisor damps for S seconds (default 2)")
+    p.add_argument("--no-supervisor", action="store_true", help="start no controller-death supervisor (tests only)")
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
     stale_default, stale_max = STALE_PERIODS[args.backend]
@@ -218,10 +222,12 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
         p.error("--lockstep is only for the MuJoCo mirror")
     backend: BackendConfig
     try:
+        supervisor = SupervisorConfig(enabled=not args.no_supervisor, damping_s=args.supervisor_damping_s)
         if args.backend == "real":
-            backend = RealConfig(wire=wire, release=args.release, assume_yes=args.yes)
+            backend = RealConfig(wire=wire, release=args.release, assume_yes=args.yes, supervisor=supervisor)
         else:
-            backend = MirrorConfig(wire=wire, headless=args.headless, sim_args=tuple(args.sim_arg), lockstep=args.lockstep)
+            backend = MirrorConfig(wire=wire, headless=args.headless, sim_args=tuple(args.sim_arg), lockstep=args.lockstep,
+                                   supervisor=supervisor)
     except ValueError as exc:
         p.error(str(exc))
     stale_periods = args.stale_periods if args.stale_periods is not None else stale_default
@@ -386,7 +392,7 @@ def main_with(config: RunConfig) -> int:
         )
         if telemetry.viewer_url:
             log.info("Rerun viewer: %s", telemetry.viewer_url)
-        hooks = (telemetry.submit,)
+        hooks = (telemetry.submit, *extras.hooks)
         if config.record is not None:
             from g1runtime.record import Recorder, RecordError, SessionInfo
 
@@ -398,7 +404,7 @@ def main_with(config: RunConfig) -> int:
                 return refuse(str(exc))
             transport, hooks = recorder.wrap(transport), (*hooks, recorder.on_tick)
         loop = ControlLoop(transport=transport, policy=policy, commands=commands, config=config.loop, hooks=hooks,
-                           estop=estop)
+                           estop=estop, guards=extras.guards)
         loop_ref["loop"] = loop
 
         def on_key(ch: str) -> None:
@@ -443,6 +449,7 @@ def main_with(config: RunConfig) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    watch_lifeline()  # started by a tool (power_dry_run): end with it, however it ends
     return main_with(parse_args(argv))
 
 

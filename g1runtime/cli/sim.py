@@ -21,6 +21,7 @@ from pathlib import Path
 
 from g1runtime.sim.mirror import Mirror, MirrorConfig
 from g1runtime.sim.model import POSES, SceneConfig
+from g1runtime.system.process import watch_lifeline
 from g1runtime.transport.base import Role, TransportError
 
 log = logging.getLogger("g1sim")
@@ -108,6 +109,7 @@ def main(config: SimConfig | None = None) -> int:
         config = parse_args()
     logging.basicConfig(level=logging.DEBUG if config.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    watch_lifeline()  # started by g1run / a tool: end with it, however it ends
     from g1runtime.sim.physics import SeatedG1Sim
 
     try:
@@ -129,9 +131,10 @@ def main(config: SimConfig | None = None) -> int:
             finally:
                 for s, handler in previous.items():
                     signal.signal(s, handler)
-            log.info("stopped after %.1f s simulated: %d states, %d commands applied, %d ignored or rejected",
-                     stats.sim_time_s, stats.states_published, stats.commands_applied,
-                     stats.commands_received - stats.commands_applied)
+            log.info("stopped after %.1f s simulated: %d states, %d commands applied, %d ignored or rejected; "
+                     "at most %d controller(s) wrote rt/lowcmd at once", stats.sim_time_s, stats.states_published,
+                     stats.commands_applied, stats.commands_received - stats.commands_applied,
+                     stats.lowcmd_controllers_max)
     except (ValueError, TransportError) as exc:
         log.error("%s", exc)
         status = 2

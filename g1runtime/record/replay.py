@@ -34,7 +34,7 @@ from g1runtime.record.reader import Recording, RecordingError, targets_of
 from g1runtime.runtime.loop import ControlLoop, LoopConfig, LoopError, TickRecord
 from g1runtime.runtime.observations import ImuSource
 from g1runtime.runtime.state_machine import Event
-from g1runtime.transport.base import Role, Sample, Topic
+from g1runtime.transport.base import Role, Sample, Topic, WriterInfo
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +66,9 @@ class ReplayTransport:
 
     def add_listener(self, topic: Topic, callback) -> None:
         raise TypeError("ReplayTransport has no listeners: the replay feeds the loop directly")
+
+    def writers(self, topic: Topic) -> tuple[WriterInfo, ...]:
+        return ()  # a replay has no wire: nobody else writes
 
     def close(self) -> None:
         pass

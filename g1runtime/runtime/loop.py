@@ -49,6 +49,7 @@ from g1runtime.runtime.estop import EstopSource
 from g1runtime.runtime.hot_path import HOT_PATHS, make_hot_path
 from g1runtime.runtime.intake import Measured, StateIntake
 from g1runtime.geometry.rotations import projected_gravity, tilt_of_gravity, tilt_scalar
+from g1runtime.runtime.guards import Guard
 from g1runtime.runtime.plausibility import PlausibilityLimits, StateBounds
 from g1runtime.policy import LoadedPolicy
 from g1runtime.runtime.safety import SafetyConfig, all_finite
@@ -144,6 +145,8 @@ class TickRecord:
     compute_us: float
     inference_us: float
     faults: int
+    mode_machine: int = 0
+    """LowState_.mode_machine of the state this tick used (the command echoes it)."""
     # What the tick consumed and decided, for the recorder (`g1runtime.record`) and offline replay.
     fresh: bool = False
     """Whether this tick took a new valid LowState_."""
@@ -205,6 +208,7 @@ class ControlLoop:
         config: LoopConfig = LoopConfig(),
         hooks: tuple[Callable[[TickRecord], None], ...] = (),
         estop: EstopSource | None = None,
+        guards: tuple[Guard, ...] = (),
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ):
@@ -215,6 +219,8 @@ class ControlLoop:
         self.config = config
         self.hooks = hooks
         self.estop = estop
+        self.guards = guards
+        """Checked every control tick (`g1runtime.runtime.guards`): a complaint → fault → DAMPING."""
         self._clock, self._sleep = clock, sleep
         self.sm = StateMachine(config.state_machine)
         self.events: queue.SimpleQueue[tuple[Event, str]] = queue.SimpleQueue()
@@ -299,6 +305,10 @@ class ControlLoop:
         self._stale_ticks = 0 if fresh else self._stale_ticks + 1
         if self._stale_ticks >= cfg.stale_control_periods:
             self._fault(t, "stale_state", f"no fresh LowState_ for {self._stale_ticks} control ticks")
+        for guard in self.guards:
+            complaint = guard.check()
+            if complaint is not None:
+                self._fault(t, guard.kind, complaint)
         if self._needs_torso_imu:
             self._stale_imu_ticks = 0 if fresh_imu else self._stale_imu_ticks + 1
             if self._stale_imu_ticks >= cfg.stale_control_periods:
@@ -563,6 +573,7 @@ class ControlLoop:
             compute_us=(t_end - t_start) * 1e6,
             inference_us=self.inference.last * 1e6,
             faults=len(self.faults),
+            mode_machine=m.mode_machine,
             fresh=fresh,
             state_seq=intake.seen_state_seq,
             measured_seq=m.seq,

@@ -61,6 +61,7 @@ from g1runtime.sim.thermal import MotorThermal
 from g1runtime.sim.viewer import MirrorViewer
 from g1runtime.sim.virtual_remote import GamepadRemote, VirtualRemote, parse_remote_script
 from g1runtime.sim.wire import StateWriter
+from g1runtime.sim.writer_report import WriterReport
 from g1runtime.transport.base import Role, Sample, Topic, Transport
 from g1runtime.transport.motion_switcher import MotionSwitcherServer
 
@@ -123,6 +124,7 @@ class Mirror:
         self._switcher = MotionSwitcherServer(cfg.builtin_mode)
         self._filter = CommandFilter(sim.driver, self._counts, mode_machine=cfg.mode_machine,
                                      builtin_mode=lambda: self._switcher.mode_name)
+        self._writers = WriterReport(transport)
         self._started = False
         self._closed = False
         self._got_command = False
@@ -250,6 +252,7 @@ class Mirror:
             states_published=c.states, imu_published=c.imu, bms_published=c.bms,
             truth_published=c.truth, missed_state_deadlines=c.missed, stalls=c.stalls,
             catchup_steps=c.catchup, divergences=c.divergences,
+            lowcmd_writers=self._writers.writers, lowcmd_controllers_max=self._writers.max_controllers,
         )
 
     @property
@@ -410,6 +413,7 @@ class Mirror:
             if now >= next_log:
                 next_log += cfg.log_every_s * max(1, math.ceil((now - next_log) / cfg.log_every_s))
                 self._log_status()
+            self._writers.poll()
             delay = min(next_state, t0 + steps_run * dt) - clock()
             if delay > 0:
                 self._sleep(delay)
@@ -437,7 +441,10 @@ class Mirror:
             if now >= next_log:
                 next_log = now + cfg.log_every_s
                 self._log_status()
+            self._writers.poll()
 
     def _log_status(self, final: bool = False) -> None:
         if self._started:
-            self._status.log(self._clock(), self.sim.time_s, final=final)
+            self._writers.poll()
+            self._status.log(self._clock(), self.sim.time_s, final=final,
+                             extra=f", rt/lowcmd writers {self._writers.writers} ({self._writers.controllers} controller(s))")

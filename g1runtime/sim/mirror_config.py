@@ -134,6 +134,10 @@ class MirrorStats:
     """Real-time: physics steps run beyond the one due (while catching up)."""
     divergences: int
     """MuJoCo blow-ups (the sim was reset to the start pose)."""
+    lowcmd_writers: int = 0
+    """rt/lowcmd writers heard now (a g1run session has two: its loop and its silent supervisor)."""
+    lowcmd_controllers_max: int = 0
+    """Most distinct controllers heard writing rt/lowcmd at once (more than 1: commands interleaved)."""
 
 
 class MirrorCounts:
@@ -165,7 +169,8 @@ class StatusLog:
         c = self._counts
         self._mark = (wall_s, sim_time_s, self.busy_s, c.states, c.missed)
 
-    def log(self, now: float, sim_time_s: float, *, final: bool = False) -> None:
+    def log(self, now: float, sim_time_s: float, *, final: bool = False, extra: str = "") -> None:
+        """One status line; `extra` is appended (e.g. the rt/lowcmd writers heard)."""
         c = self._counts
         w0, s0, b0, st0, m0 = self._mark
         busy = self.busy_s
@@ -175,17 +180,17 @@ class StatusLog:
         if self._lockstep:
             logger.info("%smirror (lockstep): sim %.2f s, %.0f control steps/s (%.1f× real time), "
                         "commands %d applied / %d received, ignored: crc %d, mode_machine %d, mode_pr %d, "
-                        "built-in %d, rejected %d", "final: " if final else "", sim_time_s,
+                        "built-in %d, rejected %d%s", "final: " if final else "", sim_time_s,
                         sim_dt / wall / self._control_period_s, sim_dt / wall,
                         c.applied, c.received, c.bad_crc, c.wrong_mode_machine, c.ab_mode, c.builtin_mode,
-                        c.rejected)
+                        c.rejected, extra)
         else:
             load = (busy - b0) / wall
             capacity = sim_dt / (busy - b0) if busy > b0 else math.inf
             logger.info("%smirror: sim %.1f s, real-time factor %.3f (load %.0f %%, ~%.0f× capacity), "
                         "%.0f states/s, missed deadlines %d (+%d), stalls %d, commands %d applied / %d "
-                        "received, ignored: crc %d, mode_machine %d, mode_pr %d, built-in %d, rejected %d",
+                        "received, ignored: crc %d, mode_machine %d, mode_pr %d, built-in %d, rejected %d%s",
                         "final: " if final else "", sim_time_s, sim_dt / wall, 100 * load, capacity,
                         states / wall, c.missed, c.missed - m0, c.stalls, c.applied, c.received, c.bad_crc,
-                        c.wrong_mode_machine, c.ab_mode, c.builtin_mode, c.rejected)
+                        c.wrong_mode_machine, c.ab_mode, c.builtin_mode, c.rejected, extra)
         self.mark(now, sim_time_s)

@@ -7,7 +7,8 @@ module starts the viewer CLI itself with `--bind 127.0.0.1` and free loopback po
 it accepts connections, and the SDK connects outward to it (`connect_grpc`):
 
 - a display (DISPLAY / WAYLAND_DISPLAY, or macOS/Windows): the native viewer, `rerun --bind
-  127.0.0.1 --port P`, detached (it stays open after g1run ends, as `rr.spawn` does);
+  127.0.0.1 --port P` (it closes when g1run ends, like every child of ours: see
+  `g1runtime.system.process`; keep a run with `--rerun save:PATH.rrd`);
 - none (SSH, headless box): `rerun --serve-web --bind 127.0.0.1 --port P --web-viewer-port W`, a
   web viewer at http://127.0.0.1:W (reach it with `ssh -L W:127.0.0.1:W`); stopped on close.
 
@@ -33,6 +34,8 @@ import tempfile
 import time
 import urllib.parse
 from pathlib import Path
+
+from g1runtime.system.process import spawn, stop_process
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +102,7 @@ def viewer_env(config_home: Path, base: dict[str, str] | None = None) -> dict[st
 
 
 class ViewerProcess:
-    """A viewer we started. `close()` stops a web viewer; a native window is left to the user."""
+    """A viewer we started; `close()` stops it."""
 
     def __init__(self, *, process: subprocess.Popen, web: bool, grpc_port: int, web_port: int | None,
                  workdir: Path):
@@ -119,13 +122,8 @@ class ViewerProcess:
         return self.grpc_url
 
     def close(self) -> None:
-        if self.web and self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(timeout=3.0)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+        """Stop the viewer (web or native: no viewer outlives g1run) and remove its files."""
+        stop_process(self.process, timeout_s=3.0, sig=signal.SIGTERM)
         shutil.rmtree(self.workdir, ignore_errors=True)
 
 
@@ -165,8 +163,8 @@ def start_viewer(*, web: bool | None = None, startup_timeout_s: float = 20.0,
         cmd += ["--expect-data-soon", "--memory-limit", memory_limit]
     log_path = workdir / "viewer.log"
     with log_path.open("wb") as out:
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                env=viewer_env(workdir / "config"), start_new_session=True)
+        proc = spawn(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                     env=viewer_env(workdir / "config"))
     try:
         _wait_listening(proc, [grpc_port] + ([web_port] if web_port else []), startup_timeout_s, log_path)
     except ViewerError:

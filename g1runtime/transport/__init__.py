@@ -22,6 +22,7 @@ from g1runtime.transport.base import (
     Topic,
     Transport,
     TransportError,
+    WriterInfo,
 )
 from g1runtime.transport.inproc import InprocBus, InprocEndpoint
 
@@ -32,7 +33,8 @@ def open_transport(kind: str, role: Role, **opts) -> Transport:
     """Open a `Transport` of `kind` for `role`.
 
     "dds": `open_dds(role, iface=..., domain=..., ...)`; "zenoh": `open_zenoh(role, mode=...,
-    connect=..., listen=..., key_prefix=...)`; "inproc": needs `bus=InprocBus()`.
+    connect=..., listen=..., key_prefix=...)`; "inproc": needs `bus=InprocBus()`. Every kind takes
+    `tag=` (what this endpoint's writers say they are, see `Transport.writers`).
     """
     if kind == "dds":
         from g1runtime.transport.dds import open_dds
@@ -44,10 +46,11 @@ def open_transport(kind: str, role: Role, **opts) -> Transport:
         return open_zenoh(role, **opts)
     if kind == "inproc":
         bus = opts.pop("bus", None)
+        tag = opts.pop("tag", "")
         if not isinstance(bus, InprocBus) or opts:
-            raise TypeError("open_transport('inproc', role, bus=InprocBus()) takes exactly one "
-                            f"option, bus; got {sorted(['bus', *opts]) if bus else sorted(opts)}")
-        return bus.endpoint(role)
+            raise TypeError("open_transport('inproc', role, bus=InprocBus()) takes the options bus "
+                            f"and tag; got {sorted(['bus', *opts]) if bus else sorted(opts)}")
+        return bus.endpoint(role, tag=tag)
     raise ValueError(f"unknown transport kind {kind!r}; expected one of {', '.join(KINDS)}")
 
 
@@ -66,5 +69,6 @@ __all__ = [
     "Topic",
     "Transport",
     "TransportError",
+    "WriterInfo",
     "open_transport",
 ]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import re
 import threading
 import time
 from dataclasses import dataclass
@@ -59,17 +60,22 @@ class Role(enum.Enum):
     """The G1 or its mirror: publishes state, IMU and BMS; reads rt/lowcmd."""
     MONITOR = "monitor"
     """Read-only observer (power logger, telemetry): reads state, IMU and BMS, publishes nothing."""
+    SUPERVISOR = "supervisor"
+    """g1run's controller-death supervisor: a rt/lowcmd writer that stays silent until it takes
+    over; reads nothing (the loop's heartbeat carries the live mode_machine)."""
 
 
 PUBLISHES: dict[Role, tuple[Topic, ...]] = {
     Role.CONTROLLER: (Topic.LOWCMD,),
     Role.ROBOT: (Topic.LOWSTATE, Topic.SECONDARY_IMU, Topic.BMS, Topic.SIM_TRUTH),
     Role.MONITOR: (),
+    Role.SUPERVISOR: (Topic.LOWCMD,),
 }
 SUBSCRIBES: dict[Role, tuple[Topic, ...]] = {
     Role.CONTROLLER: (Topic.LOWSTATE, Topic.SECONDARY_IMU, Topic.BMS),
     Role.ROBOT: (Topic.LOWCMD,),
     Role.MONITOR: (Topic.LOWSTATE, Topic.SECONDARY_IMU, Topic.BMS, Topic.SIM_TRUTH),
+    Role.SUPERVISOR: (),
 }
 
 
@@ -87,6 +93,44 @@ class Sample:
 
 class TransportError(RuntimeError):
     """A transport could not be created or used (bad interface, domain, endpoint, closed…)."""
+
+
+TAG_RE = re.compile(r"^[A-Za-z0-9_.:-]{0,64}$")
+"""What an endpoint's tag may hold (it travels in DDS user data and in zenoh key chunks)."""
+
+
+def check_tag(tag: str) -> str:
+    """`tag` if usable as an endpoint tag; ValueError naming it otherwise."""
+    if not isinstance(tag, str) or not TAG_RE.match(tag):
+        raise ValueError(f"endpoint tag {tag!r}: expected up to 64 of A-Z a-z 0-9 _ . : - "
+                         f"(e.g. 'g1run-1234-ab12cd:loop')")
+    return tag
+
+
+@dataclass(frozen=True, slots=True)
+class WriterInfo:
+    """Another endpoint's writer on a topic, as discovery reports it (for the single-writer rule)."""
+
+    writer_id: str
+    """DDS: the writer's GUID; zenoh: the writing session's id; inproc: the endpoint's name."""
+    participant: str
+    """DDS: the participant's GUID; zenoh: the session id; inproc: the endpoint's name."""
+    tag: str = ""
+    """What the writer says it is: the `tag` a g1runtime endpoint was opened with; "" for others."""
+    host: str = ""
+    """Host name, when the other side tells it (CycloneDDS and g1runtime endpoints do)."""
+    pid: int | None = None
+    """Process id, when the other side tells it."""
+    process: str = ""
+    """Process name, when the other side tells it."""
+
+    def describe(self) -> str:
+        """One line for a log or an error: who writes."""
+        who = f"'{self.tag}'" if self.tag else "an unknown writer"
+        where = ", ".join(x for x in (f"pid {self.pid}" if self.pid is not None else "",
+                                      f"process {self.process}" if self.process else "",
+                                      f"host {self.host}" if self.host else "") if x)
+        return f"{who} ({where + ', ' if where else ''}participant {self.participant})"
 
 
 @runtime_checkable
@@ -113,6 +157,14 @@ class Transport(Protocol):
         """Call `callback(sample)` on every sample of `topic` (from the transport's thread).
 
         For loggers. The callback must be quick and must not raise; control code uses `latest`.
+        """
+        ...
+
+    def writers(self, topic: Topic) -> tuple[WriterInfo, ...]:
+        """The other endpoints that write `topic`, as discovery knows them now (this one excluded).
+
+        Cheap (a cached tuple, replaced when discovery changes), so a loop may call it every
+        tick. A writer that just appeared shows up after discovery (milliseconds on a LAN).
         """
         ...
 
@@ -227,11 +279,13 @@ class EndpointBase:
     supports_rpc = False
     """Unitree RPC needs a DDS participant; only the DDS transport has one."""
 
-    def __init__(self, role: Role, *, name: str):
+    def __init__(self, role: Role, *, name: str, tag: str = ""):
         if not isinstance(role, Role):
             raise TypeError(f"role must be a Role ({', '.join(r.name for r in Role)}), got {role!r}")
         self.role = role
         self.name = name
+        self.tag = check_tag(tag)
+        """What this endpoint's writers say they are (see `WriterInfo.tag`)."""
         self._publishes = frozenset(PUBLISHES[role])
         self._slots: dict[Topic, LatestSlot] = {t: LatestSlot(t) for t in SUBSCRIBES[role]}
         self._closed = False
@@ -264,6 +318,9 @@ class EndpointBase:
     def add_listener(self, topic: Topic, callback: Callable[[Sample], None]) -> None:
         self._slot(topic).add_listener(callback)
 
+    def writers(self, topic: Topic) -> tuple[WriterInfo, ...]:
+        return self._writers(as_topic(topic))
+
     def close(self) -> None:
         with self._close_lock:
             if self._closed:
@@ -294,6 +351,9 @@ class EndpointBase:
         raise NotImplementedError
 
     def _shutdown(self) -> None:
+        raise NotImplementedError
+
+    def _writers(self, topic: Topic) -> tuple[WriterInfo, ...]:
         raise NotImplementedError
 
     def _slot(self, topic: Topic) -> LatestSlot:

@@ -28,6 +28,10 @@ Why it looks the way it does:
   one in-process and one remote writer on rt/lowstate). The waitset keeps all Python off
   CycloneDDS's threads.
 
+- **Who writes.** `writers(topic)` lists the other participants' writers from the built-in
+  DCPSPublication topic (`dds_discovery`), with host and pid from DCPSParticipant and the
+  endpoint tag our writers carry in their USER_DATA; the reader thread keeps it up to date.
+
 CycloneDDS domains are process-global: two transports of one process on the same domain share the
 domain (same config required) and each gets its own participant.
 """
@@ -71,7 +75,10 @@ from g1runtime.transport.base import (
     Role,
     Topic,
     TransportError,
+    WriterInfo,
+    check_tag,
 )
+from g1runtime.transport.dds_discovery import PublicationWatch, user_data
 
 _log = logging.getLogger(__name__)
 
@@ -267,8 +274,8 @@ class DdsTransport(EndpointBase):
     supports_rpc = True
     """RPC (`g1runtime.transport.rpc`, the motion switcher) runs on `participant`."""
 
-    def __init__(self, role: Role, config: DdsConfig):
-        super().__init__(role, name=f"dds[{config.iface}/{config.domain}]")
+    def __init__(self, role: Role, config: DdsConfig, *, tag: str = ""):
+        super().__init__(role, name=f"dds[{config.iface}/{config.domain}]", tag=tag)
         self.config = config
         check_interface(config.iface)
         self.xml = config_xml(config)
@@ -282,6 +289,7 @@ class DdsTransport(EndpointBase):
         self._listeners: list[Listener] = []  # must outlive the readers they serve
         self._thread: threading.Thread | None = None
         self._guard: GuardCondition | None = None
+        self._discovery: PublicationWatch | None = None
         try:
             self._build()
         except BaseException:
@@ -300,10 +308,12 @@ class DdsTransport(EndpointBase):
         cfg = self.config
         try:
             participant = self._participant = DomainParticipant(cfg.domain)
+            self._discovery = PublicationWatch(participant)
+            self._children += self._discovery.entities
             topics: dict[Topic, DdsTopic] = {t: DdsTopic(self._participant, t.value, TOPIC_TYPES[t])
                       for t in (*PUBLISHES[self.role], *SUBSCRIBES[self.role])}
             self._children += topics.values()
-            wqos = writer_qos(cfg.writer_max_blocking_s)
+            wqos = Qos(*writer_qos(cfg.writer_max_blocking_s), user_data(self.tag))
             for t in PUBLISHES[self.role]:
                 writer = DataWriter(self._participant, topics[t], wqos)
                 self._children.append(writer)
@@ -349,6 +359,8 @@ class DdsTransport(EndpointBase):
             condition = ReadCondition(reader, mask)
             waitset.attach(condition)
             self._children.append(condition)
+        for condition in self._discovery.conditions if self._discovery is not None else ():
+            waitset.attach(condition)
         self._children += (waitset, self._guard)
         self._thread = threading.Thread(target=self._reader_loop, args=(waitset,),
                                         name=f"{self.name} reader", daemon=True)
@@ -357,6 +369,7 @@ class DdsTransport(EndpointBase):
     # -- receive --------------------------------------------------------------------------------
     def _reader_loop(self, waitset: WaitSet) -> None:
         refs = tuple(self._reader_refs.items())
+        discovery = self._discovery
         try:
             while not self._closed:
                 if waitset.wait(_WAIT_SLICE_NS) == 0:
@@ -364,6 +377,8 @@ class DdsTransport(EndpointBase):
                 t_ns = time.monotonic_ns()
                 for topic, ref in refs:
                     self._drain(topic, ref, t_ns)
+                if discovery is not None and discovery.pending():
+                    discovery.refresh()
         except DDSException as exc:
             if not self._closed:
                 _log.error("%s: reader thread stopped: %s", self.name, exc)
@@ -377,6 +392,14 @@ class DdsTransport(EndpointBase):
         for data, info in got:
             if info.valid_data:  # skip "writer gone" notifications
                 slot.put(data[:size] if len(data) > size else data, t_ns)
+
+    def _writers(self, topic: Topic) -> tuple[WriterInfo, ...]:
+        discovery = self._discovery
+        if discovery is None or self._closed:
+            return ()
+        if self._thread is None and discovery.pending():  # no reader thread (receive="listener")
+            discovery.refresh()
+        return discovery.writers(topic.value)
 
     # -- send -----------------------------------------------------------------------------------
     def _send(self, topic: Topic, data: bytes) -> None:
@@ -428,11 +451,17 @@ def open_dds(
     peers: tuple[str, ...] | None = None,
     receive: str = "waitset",
     writer_max_blocking_s: float = 0.1,
+    tag: str = "",
 ) -> DdsTransport:
-    """Open a DDS endpoint for `role` on `iface` / `domain` (see `DdsConfig`)."""
+    """Open a DDS endpoint for `role` on `iface` / `domain` (see `DdsConfig`); `tag` is what its
+    writers say they are to other participants (`Transport.writers`)."""
     try:
         config = DdsConfig(iface=iface, domain=domain, peers=peers, receive=receive,
                            writer_max_blocking_s=writer_max_blocking_s)
     except ValueError as exc:
         raise TransportError(str(exc)) from exc
-    return DdsTransport(role, config)
+    try:
+        tag = check_tag(tag)
+    except ValueError as exc:
+        raise TransportError(str(exc)) from exc
+    return DdsTransport(role, config, tag=tag)

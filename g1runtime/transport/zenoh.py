@@ -10,6 +10,13 @@ endpoints given here, and by default nothing listens beyond loopback — the rob
 `tcp/127.0.0.1:7447` and the controller and monitor connect to it. Publishers use congestion
 control DROP (a slow or stalled peer makes zenoh drop the sample instead of blocking `publish`),
 priority REAL_TIME and express (no batching delay).
+
+Who writes (`Transport.writers`): zenoh announces no publishers, so each publisher declares a
+liveliness token `g1rt_writer/<session id>/<host>/<pid>/<tag>/<topic>` and every session follows
+those tokens (history included). Tokens travel like any declaration: a session sees those of the
+sessions it is linked to and, through a router (zenoh-bridge-dds on the robot is one), everyone's.
+Peers do not forward for other peers, so in the dry run's star (every controller connected to the
+mirror only) the mirror sees all writers and a controller sees none of the others.
 """
 
 from __future__ import annotations
@@ -17,7 +24,10 @@ from __future__ import annotations
 import ipaddress
 import json
 import logging
+import os
 import re
+import socket
+import threading
 import time
 from dataclasses import dataclass
 
@@ -31,6 +41,8 @@ from g1runtime.transport.base import (
     Role,
     Topic,
     TransportError,
+    WriterInfo,
+    check_tag,
 )
 
 _log = logging.getLogger(__name__)
@@ -164,11 +176,21 @@ def session_config(config: ZenohConfig, role: Role) -> zenoh.Config:
     return zconfig
 
 
-class ZenohTransport(EndpointBase):
-    """A `Transport` over one zenoh session: a publisher or a subscriber per topic."""
+WRITER_TOKENS = "g1rt_writer"
+"""Key chunk under which every publisher declares a liveliness token (zenoh has no publisher
+discovery of its own): `g1rt_writer/<session id>/<host>/<pid>/<tag or ->/<topic>`."""
 
-    def __init__(self, role: Role, config: ZenohConfig):
-        super().__init__(role, name=f"zenoh[{config.mode}]")
+
+def _chunk(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.:-]", "_", text) or "-"
+
+
+class ZenohTransport(EndpointBase):
+    """A `Transport` over one zenoh session: a publisher or a subscriber per topic, a liveliness
+    token per publisher, and a liveliness subscriber that tracks everyone else's tokens."""
+
+    def __init__(self, role: Role, config: ZenohConfig, *, tag: str = ""):
+        super().__init__(role, name=f"zenoh[{config.mode}]", tag=tag)
         self.config = config
         zconfig = session_config(config, role)
         try:
@@ -179,7 +201,18 @@ class ZenohTransport(EndpointBase):
                                  f"listen={list(listen)}): {exc}") from exc
         self._publishers: dict[Topic, zenoh.Publisher] = {}
         self._subscribers: list = []
+        self._tokens: list = []
+        self._zid = str(self._session.zid())
+        self._writer_lock = threading.Lock()
+        self._writer_keys: dict[str, tuple[str, WriterInfo]] = {}  # token key -> (topic, info)
+        self._writers_by_topic: dict[str, tuple[WriterInfo, ...]] = {}
         try:
+            tokens = config.key(Topic.LOWCMD).removesuffix(Topic.LOWCMD.value) + WRITER_TOKENS
+            self._subscribers.append(self._session.liveliness().declare_subscriber(
+                tokens + "/**", zenoh.handlers.Callback(self._on_token, indirect=False), history=True))
+            me = f"{tokens}/{self._zid}/{_chunk(socket.gethostname())}/{os.getpid()}/{tag or '-'}"
+            for t in PUBLISHES[role]:
+                self._tokens.append(self._session.liveliness().declare_token(f"{me}/{t.value}"))
             for t in PUBLISHES[role]:
                 self._publishers[t] = self._session.declare_publisher(
                     config.key(t),
@@ -199,6 +232,30 @@ class ZenohTransport(EndpointBase):
                 from exc
         _log.info("%s open as %s (connect=%s, listen=%s)", self.name, role.value,
                   *config.endpoints(role))
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        parts = key.split("/")
+        at = parts.index(WRITER_TOKENS) if WRITER_TOKENS in parts else -1
+        if at < 0 or len(parts) < at + 6 or parts[at + 1] == self._zid:
+            return
+        zid, host, pid, tag = parts[at + 1:at + 5]
+        topic = "/".join(parts[at + 5:])
+        with self._writer_lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._writer_keys[key] = (topic, WriterInfo(
+                    writer_id=zid, participant=zid, tag="" if tag == "-" else tag, host=host,
+                    pid=int(pid) if pid.isdigit() else None))
+            else:
+                self._writer_keys.pop(key, None)
+            by_topic: dict[str, list[WriterInfo]] = {}
+            for name, info in self._writer_keys.values():
+                by_topic.setdefault(name, []).append(info)
+            self._writers_by_topic = {name: tuple(sorted(ws, key=lambda w: w.writer_id))
+                                      for name, ws in by_topic.items()}
+
+    def _writers(self, topic: Topic) -> tuple[WriterInfo, ...]:
+        return self._writers_by_topic.get(topic.value, ())
 
     def _on_sample_callback(self, topic: Topic):
         slot = self._slots[topic]
@@ -220,6 +277,11 @@ class ZenohTransport(EndpointBase):
                 from exc
 
     def _shutdown(self) -> None:
+        for token in self._tokens:
+            try:
+                token.undeclare()
+            except zenoh.ZError:
+                pass
         for sub in self._subscribers:
             try:
                 sub.undeclare()
@@ -240,8 +302,10 @@ def open_zenoh(
     listen: list[str] | tuple[str, ...] | None = None,
     key_prefix: str = "",
     multicast_scouting: bool = False,
+    tag: str = "",
 ) -> ZenohTransport:
-    """Open a zenoh endpoint for `role` (see `ZenohConfig`; None endpoints take role defaults)."""
+    """Open a zenoh endpoint for `role` (see `ZenohConfig`; None endpoints take role defaults);
+    `tag` is what its writers say they are (`Transport.writers`)."""
     try:
         config = ZenohConfig(
             mode=mode,
@@ -250,6 +314,7 @@ def open_zenoh(
             key_prefix=key_prefix,
             multicast_scouting=multicast_scouting,
         )
+        tag = check_tag(tag)
     except ValueError as exc:
         raise TransportError(str(exc)) from exc
-    return ZenohTransport(role, config)
+    return ZenohTransport(role, config, tag=tag)
