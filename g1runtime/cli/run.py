@@ -188,9 +188,7 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     p.add_argument("--summary", type=Path, help="write a JSON summary of the run here")
     p.add_argument("--record", type=Path, metavar="PATH.mcap",
                    help="record every LowState_/IMU/BMS/LowCmd_ sample and every control tick (g1replay re-runs it)")
-    p.add_argument("--supervisor-damping-s", type=float, default=2.0, metavar="S",
-                   help="after g1run dies or hangs, its supervisor damps for S seconds (default 2)")
-    p.add_argument("--no-supervisor", action="store_true", help="start no controller-death supervisor (tests only)")
+    p.add_argument("--supervisor-damping-s", type=float, default=2.0, metavar="S", help="damping after g1run dies (s)")
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
     stale_default, stale_max = STALE_PERIODS[args.backend]
@@ -222,12 +220,10 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
         p.error("--lockstep is only for the MuJoCo mirror")
     backend: BackendConfig
     try:
-        supervisor = SupervisorConfig(enabled=not args.no_supervisor, damping_s=args.supervisor_damping_s)
-        if args.backend == "real":
-            backend = RealConfig(wire=wire, release=args.release, assume_yes=args.yes, supervisor=supervisor)
-        else:
-            backend = MirrorConfig(wire=wire, headless=args.headless, sim_args=tuple(args.sim_arg), lockstep=args.lockstep,
-                                   supervisor=supervisor)
+        sup = SupervisorConfig(damping_s=args.supervisor_damping_s)
+        backend = (RealConfig(wire=wire, release=args.release, assume_yes=args.yes, supervisor=sup) if args.backend == "real"
+                   else MirrorConfig(wire=wire, headless=args.headless, sim_args=tuple(args.sim_arg), lockstep=args.lockstep,
+                                     supervisor=sup))
     except ValueError as exc:
         p.error(str(exc))
     stale_periods = args.stale_periods if args.stale_periods is not None else stale_default
@@ -449,7 +445,7 @@ def main_with(config: RunConfig) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    watch_lifeline()  # started by a tool (power_dry_run): end with it, however it ends
+    watch_lifeline()  # started by a tool: end with it
     return main_with(parse_args(argv))
 
 

@@ -32,6 +32,9 @@ Why it looks the way it does:
   DCPSPublication topic (`dds_discovery`), with host and pid from DCPSParticipant and the
   endpoint tag our writers carry in their USER_DATA; the reader thread keeps it up to date.
 
+Why this module is long: one endpoint's construction, receive thread, discovery hook-up and teardown
+share its entities and locks and read best together (discovery itself is `dds_discovery`).
+
 CycloneDDS domains are process-global: two transports of one process on the same domain share the
 domain (same config required) and each gets its own participant.
 """
