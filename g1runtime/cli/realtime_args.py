@@ -22,7 +22,8 @@ def _cpu_list(text: str) -> tuple[int, ...]:
 
 
 def add_arguments(p: argparse.ArgumentParser, ranged: Callable[..., Callable[[str], float]]) -> None:
-    """--hot-path, --spin-us, --rehearse-us, --cpus (`ranged`: g1run's checked-number type)."""
+    """--hot-path, --spin-us, --rehearse-us, --cpus, --supervisor-damping-s (`ranged`: g1run's
+    checked-number type)."""
     p.add_argument("--hot-path", choices=HOT_PATHS, default="lean",
                    help="how a tick computes its numbers: lean (buffers allocated once, default) or reference "
                         "(the earlier code; the same commands, bit for bit)")
@@ -34,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser, ranged: Callable[..., Callable[[st
                         "so the tick finds them in cache (0..10000 µs, default 1000; 0: off)")
     p.add_argument("--cpus", type=_cpu_list, metavar="N[,N...]",
                    help="pin the control loop to these CPUs (e.g. 3 on the robot's computer, away from the DDS threads)")
+    p.add_argument("--supervisor-damping-s", type=ranged(lo=0.05, hi=30.0, unit="s"), default=2.0, metavar="S",
+                   help="after g1run dies or hangs, its supervisor process damps the robot this long "
+                        "(0.05..30 s, default 2)")
 
 
 def loop_fields(p: argparse.ArgumentParser, args: argparse.Namespace) -> dict:

@@ -188,7 +188,6 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     p.add_argument("--summary", type=Path, help="write a JSON summary of the run here")
     p.add_argument("--record", type=Path, metavar="PATH.mcap",
                    help="record every LowState_/IMU/BMS/LowCmd_ sample and every control tick (g1replay re-runs it)")
-    p.add_argument("--supervisor-damping-s", type=float, default=2.0, metavar="S", help="damping after g1run dies (s)")
     p.add_argument("-v", "--verbose", action="store_true")
     args = p.parse_args(argv)
     stale_default, stale_max = STALE_PERIODS[args.backend]
@@ -218,12 +217,10 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     )
     if args.backend == "real" and args.lockstep:
         p.error("--lockstep is only for the MuJoCo mirror")
-    backend: BackendConfig
     try:
         sup = SupervisorConfig(damping_s=args.supervisor_damping_s)
-        backend = (RealConfig(wire=wire, release=args.release, assume_yes=args.yes, supervisor=sup) if args.backend == "real"
-                   else MirrorConfig(wire=wire, headless=args.headless, sim_args=tuple(args.sim_arg), lockstep=args.lockstep,
-                                     supervisor=sup))
+        backend: BackendConfig = RealConfig(wire=wire, release=args.release, assume_yes=args.yes, supervisor=sup) if args.backend == "real" \
+            else MirrorConfig(wire=wire, headless=args.headless, sim_args=tuple(args.sim_arg), lockstep=args.lockstep, supervisor=sup)
     except ValueError as exc:
         p.error(str(exc))
     stale_periods = args.stale_periods if args.stale_periods is not None else stale_default
