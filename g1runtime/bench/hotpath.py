@@ -13,6 +13,7 @@ every condition; only what surrounds the tick changes:
   the kernel's wake-up latency adds nothing to compute but the caches' state does);
 - resend_2ms: as the real loop: wake every 2 ms to re-send the last command, tick every 20 ms;
 - spin_0.5ms: like sleep_20ms, but the last 0.5 ms before the tick is spun (`rt.sleep_until`);
+- rehearse: like spin_0.5ms, with the loop's rehearsal (`ControlLoop.rehearse`) 0.5 ms before;
 - dds_receiver: like sleep_20ms, with a CycloneDDS reader thread in this process receiving
   LowState_ at 500 Hz from a publisher process on loopback (the receive thread of g1run);
 - gc_frozen: like dds_receiver, after `gc.freeze()` (collections skip the set-up's objects).
