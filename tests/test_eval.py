@@ -91,7 +91,7 @@ def test_zero_rollouts_or_workers_are_refused(flag, capsys):
     with pytest.raises(SystemExit) as exc:
         eval_cli.main(["--protocol", "random", flag, "0"])
     assert exc.value.code == 2
-    assert f"argument {flag}: expected a whole number >= 1, got 0" in capsys.readouterr().err
+    assert f"argument {flag}: 0: expected an integer in [1, " in capsys.readouterr().err
 
 
 def test_randomize_chair_and_conditions_reach_every_protocol():

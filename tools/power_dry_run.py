@@ -18,14 +18,12 @@ The numbers come from `g1runtime.sim.battery` — a model calibrated *roughly* t
 means — driven by simulated joint torques. They say that the pipeline measures what the model
 produces; they are not a measurement of a robot.
 
-    python tools/power_dry_run.py [--duration 60] [--settle 10] [--out runs/power_dry_run]
+    python tools/power_dry_run.py [--duration 60] [--settle 10] [--out runs/power_dry_run] [--domain N]
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-import random
 import subprocess
 import sys
 import threading
@@ -36,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from firmware_msgs.codec import TRUTH
+from g1runtime.cli.common import POSITIVE_S, CliParser, WireOptions, add_dds_options, number
 from g1runtime.cli.stop_signals import terminate_as_interrupt
 from g1runtime.system.process import spawn, stop_process
 from g1runtime.policy import POLICIES_DIR
@@ -78,19 +77,19 @@ class TruthWatch:
         return (float(np.min(z)), float(np.max(z))) if z else (float("nan"), float("nan"))
 
 
-def run_posture(p: Posture, *, out: Path, duration_s: float, settle_s: float) -> dict:
-    domain = random.SystemRandom().randint(100, 199)
+def run_posture(p: Posture, *, out: Path, duration_s: float, settle_s: float, wire: WireOptions) -> dict:
+    domain, iface = wire.resolved_domain(), wire.iface
     py = sys.executable
     summary_path = out / f"{p.label}_g1run.json"
     g1run_cmd = [
-        py, "-m", "g1runtime.cli.run", "--backend", "mujoco", "--lockstep", "--iface", "lo", "--domain", str(domain),
+        py, "-m", "g1runtime.cli.run", "--backend", "mujoco", "--lockstep", "--iface", iface, "--domain", str(domain),
         "--headless", "--policy", str(p.policy), "--autostart", "--ramp-s", "0.5",
         "--duration", str(settle_s + duration_s + 600.0), "--summary", str(summary_path),
         "--sim-arg=--pose", f"--sim-arg={p.pose}", "--sim-arg=--gamepad", "--sim-arg=none",
     ]
     watch = TruthWatch()
-    print(f"[{p.label}] g1run + g1sim (pose {p.pose}, policy {p.policy.name}) on dds lo domain {domain}", flush=True)
-    with open_transport("dds", Role.MONITOR, iface="lo", domain=domain) as monitor:
+    print(f"[{p.label}] g1run + g1sim (pose {p.pose}, policy {p.policy.name}) on dds {iface} domain {domain}", flush=True)
+    with open_transport("dds", Role.MONITOR, iface=iface, domain=domain) as monitor:
         monitor.add_listener(Topic.SIM_TRUTH, watch.on_sample)
         run = spawn(g1run_cmd, stdout=(out / f"{p.label}_g1run.log").open("w"), stderr=subprocess.STDOUT)
         try:
@@ -101,7 +100,7 @@ def run_posture(p: Posture, *, out: Path, duration_s: float, settle_s: float) ->
                                        f"(g1run status {run.poll()}); see {out / (p.label + '_g1run.log')}")
                 time.sleep(0.05)
             log_cmd = [py, "-m", "g1runtime.cli.power", "log", "--time-source", "sim", "--duration", str(duration_s),
-                       "--label", p.label, "-o", str(out / f"{p.label}.csv"), "--iface", "lo", "--domain", str(domain),
+                       "--label", p.label, "-o", str(out / f"{p.label}.csv"), "--iface", iface, "--domain", str(domain),
                        "--first-sample-timeout", "30"]
             t_start = watch.time_s
             logger = spawn(log_cmd, stdin=subprocess.DEVNULL)
@@ -122,23 +121,26 @@ def run_posture(p: Posture, *, out: Path, duration_s: float, settle_s: float) ->
             "faults_after_logging": len(summary.get("faults", [])) - len(during)}
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--duration", type=float, default=60.0, help="simulated seconds logged per posture (paper: 60)")
-    ap.add_argument("--settle", type=float, default=10.0, help="simulated seconds of hold before logging starts")
-    ap.add_argument("--battery-wh", type=float, default=421.2)
-    ap.add_argument("--attempts", type=int, default=2,
+def main(argv: list[str] | None = None) -> int:
+    ap = CliParser("power_dry_run.py", __doc__)
+    ap.add_argument("--duration", type=POSITIVE_S, default=60.0, help="simulated seconds logged per posture (paper: 60)")
+    ap.add_argument("--settle", type=POSITIVE_S, default=10.0, help="simulated seconds of hold before logging starts")
+    ap.add_argument("--battery-wh", type=number(lo=0.0, lo_open=True, unit="Wh"), default=421.2,
+                    help="pack energy for the runtime extrapolation")
+    add_dds_options(ap.add_argument_group("wire (DDS; it starts its own mirror per posture)"), own_mirror=True)
+    ap.add_argument("--attempts", type=number(lo=1, hi=20, integer=True), default=2,
                     help="runs per posture if the hold falls while logging (seen once in ~10 runs under CPU load, "
                          "when g1run counted more lockstep ticks than the mirror received commands; every "
                          "attempt is reported and a failed one's files are kept as *_attemptN*)")
-    ap.add_argument("--out", type=Path, default=Path("runs/power_dry_run"))
-    args = ap.parse_args()
+    ap.add_argument("--out", type=Path, default=Path("runs/power_dry_run"), help="output folder")
+    args = ap.parse_args(argv)
+    wire = WireOptions(iface=args.iface, domain=args.domain)
     args.out.mkdir(parents=True, exist_ok=True)
     print("SIMULATION: MuJoCo mirror + g1runtime.sim.battery model, not a measurement of a robot.\n", flush=True)
     checks = []
     for p in POSTURES:
         for attempt in range(1, args.attempts + 1):
-            check = run_posture(p, out=args.out, duration_s=args.duration, settle_s=args.settle)
+            check = run_posture(p, out=args.out, duration_s=args.duration, settle_s=args.settle, wire=wire)
             check["attempt"] = attempt
             if not check["faults_during_logging"]:
                 break

@@ -11,6 +11,7 @@ from firmware_msgs import crc
 from firmware_msgs import unitree_hg as hg
 from firmware_msgs.codec import LOWSTATE, LowCmdBuffer, LowCmdEncoder, LowStateDecoder, decode_lowstate
 from g1runtime.bench.timing import per_call_us
+from g1runtime.cli.common import CliParser
 
 
 def _sample_arrays(rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -102,9 +103,8 @@ def report(results: dict[str, dict[str, float]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import argparse
-
-    argparse.ArgumentParser(prog="g1bench codec", description=__doc__.splitlines()[0]).parse_args(argv)
+    
+    CliParser(prog="g1bench codec", description=__doc__.splitlines()[0]).parse_args(argv)
     print(report(run()))
     return 0
 

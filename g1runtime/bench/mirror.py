@@ -22,7 +22,6 @@ Then a per-call breakdown of the wire part (µs): fill, CRC, gather, publish, IM
 
 from __future__ import annotations
 
-import argparse
 import timeit
 from dataclasses import dataclass
 from typing import Callable
@@ -32,6 +31,7 @@ import numpy as np
 from firmware_msgs.codec import LOWSTATE, LowCmdEncoder
 from firmware_msgs.crc import crc_of_image
 from firmware_msgs.g1_joints import KD_MJLAB, KP_MJLAB
+from g1runtime.cli.common import CliParser
 from g1runtime.sim.mirror import Mirror, MirrorConfig
 from g1runtime.sim.model import SEATED
 from g1runtime.sim.physics import SeatedG1Sim
@@ -133,7 +133,7 @@ def run(cfg: BenchConfig) -> None:
 
 
 def parse_args(argv: list[str] | None = None) -> BenchConfig:
-    ap = argparse.ArgumentParser(prog="g1bench mirror", description=__doc__.split("\n\n")[0])
+    ap = CliParser(prog="g1bench mirror", description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--repeats", type=int, default=20)
     args = ap.parse_args(argv)

@@ -18,7 +18,6 @@ every ~9 s, which lands in single repeats). Real-time factor = simulated time / 
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass
 from typing import Callable
 
@@ -26,6 +25,7 @@ import mujoco
 import numpy as np
 
 from g1runtime.bench.timing import time_repeats
+from g1runtime.cli.common import CliParser
 from g1runtime.sim.model import CONTROL_DECIMATION, SEATED, SceneConfig, SolverConfig
 from g1runtime.sim.motors import MotorCommand
 from g1runtime.sim.physics import SeatedG1Sim
@@ -108,7 +108,7 @@ def run(cfg: BenchConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="g1bench sim", description=__doc__.splitlines()[0])
+    parser = CliParser(prog="g1bench sim", description=__doc__.splitlines()[0])
     parser.add_argument("--cone", default=BenchConfig.cone, choices=("elliptic", "pyramidal"))
     parser.add_argument("--jacobian", default=BenchConfig.jacobian, choices=("sparse", "dense"))
     parser.add_argument("--steps", type=int, default=BenchConfig.steps)

@@ -35,7 +35,6 @@ Sections (each its own module in g1runtime/bench/, with its own options):
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import logging
 import sys
@@ -45,6 +44,7 @@ import numpy as np
 
 from g1runtime.bench import codec as codec_bench
 from g1runtime.bench.timing import print_and_save
+from g1runtime.cli.common import DEFAULT_IFACE, POSITIVE_S, CliParser, add_dds_options, configure_logging
 from g1runtime.cli.stop_signals import terminate_as_interrupt
 
 log = logging.getLogger("g1bench")
@@ -122,15 +122,18 @@ def mirror_lockstep(steps: int = 2000) -> dict:
     return {"control_periods_per_s": round(steps / wall, 1), "realtime_factor": round(steps * 0.02 / wall, 1)}
 
 
-def realtime(transport: str, seconds: float, **loop_kw) -> dict:
-    """g1run's own path against a g1sim subprocess on loopback."""
+def realtime(transport: str, seconds: float, *, iface: str = DEFAULT_IFACE, domain: int | None = None,
+             **loop_kw) -> dict:
+    """g1run's own path against a g1sim subprocess on loopback (DDS: `domain`, None = a private one)."""
     from g1runtime.backends import MirrorConfig, WireConfig, make_backend
     from g1runtime.runtime.commands import FixedCommand
     from g1runtime.runtime.loop import ControlLoop, LoopConfig
     from g1runtime.policy import DEFAULT_POLICY, load_policy
 
     policy = load_policy(DEFAULT_POLICY)
-    with make_backend(MirrorConfig(wire=WireConfig(transport=transport), headless=True)) as backend:
+    wire_config = WireConfig(transport=transport, iface=iface, domain=domain) if transport == "dds" else \
+        WireConfig(transport=transport)
+    with make_backend(MirrorConfig(wire=wire_config, headless=True)) as backend:
         wire = backend.open()
         backend.preflight(wire, confirm=lambda _: True)
         loop = ControlLoop(transport=wire, policy=policy, commands=FixedCommand(),
@@ -217,18 +220,19 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in SECTIONS:
         section = importlib.import_module(f"g1runtime.bench.{argv[0]}")
-        logging.basicConfig(level=logging.WARNING, format="%(levelname).1s %(name)s: %(message)s")
+        configure_logging(quiet=True)
         return int(section.main(argv[1:]) or 0)
-    p = argparse.ArgumentParser(prog="g1bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--duration", type=float, default=30.0, help="seconds of each real-time DDS run (before, after)")
-    p.add_argument("--zenoh-duration", type=float, default=10.0)
+    p = CliParser("g1bench", __doc__)
+    p.add_argument("--duration", type=POSITIVE_S, default=30.0, help="seconds of each real-time DDS run (before, after)")
+    p.add_argument("--zenoh-duration", type=POSITIVE_S, default=10.0, help="seconds of each real-time zenoh run")
     p.add_argument("--skip-realtime", action="store_true", help="only the in-process sections")
+    add_dds_options(p.add_argument_group("wire of the real-time DDS run (it starts its own mirror)"), own_mirror=True)
     p.add_argument("--json", help="also write the numbers here")
     if argv and not argv[0].startswith("-"):
         p.error(f"unknown section {argv[0]!r}; expected one of {', '.join(SECTIONS)}, or options only for "
                 "the default set")
     args = p.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname).1s %(name)s: %(message)s")
+    configure_logging(quiet=True)
     try:
         with terminate_as_interrupt():  # SIGTERM unwinds like Ctrl-C: the mirror is stopped on the way out
             return _run(args)
@@ -246,9 +250,10 @@ def _run(args) -> int:
         results["lockstep"] = {"before": lockstep(**BEFORE), "after": lockstep(**_after())}
         results["mirror"] = mirror_lockstep()
         if not args.skip_realtime:
+            wire = {"iface": args.iface, "domain": args.domain}
             for kind, seconds in (("dds", args.duration), ("zenoh", args.zenoh_duration)):
-                results[f"realtime_{kind}"] = {"before": realtime(kind, seconds, **BEFORE),
-                                               "after": realtime(kind, seconds, **_after())}
+                results[f"realtime_{kind}"] = {"before": realtime(kind, seconds, **wire, **BEFORE),
+                                               "after": realtime(kind, seconds, **wire, **_after())}
     results["stalls"] = stalls.summary()
     results["goals"] = goals(results)
     results["after_config"] = {"hot_path": "lean", "realtime": AFTER_REALTIME}

@@ -19,6 +19,7 @@ import rerun as rr
 
 from firmware_msgs.codec import IMUSTATE, LOWSTATE, decode_lowcmd
 from g1runtime.bench.timing import percentiles_us, single_calls_ns
+from g1runtime.cli.common import CliParser
 from g1runtime.runtime.loop import TickRecord
 from g1runtime.sim.model import SEATED
 from g1runtime.telemetry import Telemetry, TelemetryConfig
@@ -228,8 +229,7 @@ def bench_loop(seconds: float, tmp: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="g1bench telemetry", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = CliParser(prog="g1bench telemetry", description=__doc__)
     ap.add_argument("--n", type=int, default=20000, help="records for the hook and worker benchmarks")
     ap.add_argument("--loop-s", type=float, default=10.0, help="seconds of each real-time loop run (0: skip)")
     args = ap.parse_args(argv)

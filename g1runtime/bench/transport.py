@@ -42,6 +42,7 @@ import numpy as np
 
 from firmware_msgs import unitree_hg as hg
 from firmware_msgs.codec import LOWSTATE, LowCmdEncoder
+from g1runtime.cli.common import CliParser
 from g1runtime.system.process import spawn
 from g1runtime.transport.base import Role, Topic, TransportError
 
@@ -382,7 +383,7 @@ def _ping_pong(case: str, args, peer) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="g1bench transport", description=__doc__.splitlines()[0])
+    ap = CliParser(prog="g1bench transport", description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES), help=f"comma list of {', '.join(CASES)}")
     ap.add_argument("--rate-hz", type=float, default=500.0)
     ap.add_argument("--duration-s", type=float, default=10.0)

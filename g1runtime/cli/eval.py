@@ -18,10 +18,12 @@ import multiprocessing
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from g1runtime.cli.common import EXIT_OK, EXIT_USAGE, CliParser, add_verbose, configure_logging, number, progress
 from g1runtime.eval import protocols, report
 from g1runtime.eval.conditions import CONDITIONS
 from g1runtime.eval.rollout import RolloutResult, RolloutSpec, run_rollout
@@ -34,130 +36,156 @@ log = logging.getLogger("g1eval")
 PROTOCOLS = ("checks", "random", "grid", "direction", "all")
 
 
-def _progress(done: int, total: int, t0: float, label: str) -> None:
-    width = 30
-    filled = int(width * done / max(total, 1))
-    rate = done / max(time.perf_counter() - t0, 1e-9)
-    sys.stderr.write(f"\r{label:10} [{'#' * filled}{'.' * (width - filled)}] {done}/{total}  {rate:.2f} rollouts/s")
-    sys.stderr.flush()
-    if done == total:
-        sys.stderr.write("\n")
-
-
 def run_all(specs: list[RolloutSpec], *, workers: int, label: str) -> list[RolloutResult]:
-    """Run rollouts on `workers` processes (1: in this process), with a progress bar."""
-    t0 = time.perf_counter()
+    """Run rollouts on `workers` processes (1: in this process), with progress (see cli.common)."""
     results: list[RolloutResult] = []
-    _progress(0, len(specs), t0, label)
-    if workers <= 1:
-        for spec in specs:
-            results.append(run_rollout(spec))
-            _progress(len(results), len(specs), t0, label)
-        return results
-    ctx = multiprocessing.get_context("spawn")
-    # Workers are forked by this (main) thread: PDEATHSIG ends them when g1eval dies, whatever kills it.
-    with ctx.Pool(workers, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
-        for result in pool.imap_unordered(run_rollout, specs):
-            results.append(result)
-            _progress(len(results), len(specs), t0, label)
+    with progress(len(specs), label, unit="rollouts") as bar:
+        if workers <= 1:
+            for spec in specs:
+                results.append(run_rollout(spec))
+                bar.advance()
+            return results
+        ctx = multiprocessing.get_context("spawn")
+        # Workers are forked by this (main) thread: PDEATHSIG ends them when g1eval dies, whatever kills it.
+        with ctx.Pool(workers, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
+            for result in pool.imap_unordered(run_rollout, specs):
+                results.append(result)
+                bar.advance()
     order = {s.label: k for k, s in enumerate(specs)}
     return sorted(results, key=lambda r: order[r.spec.label])
 
 
-def _positive_int(text: str) -> int:
-    """argparse type: an integer >= 1 (0 rollouts or 0 workers would evaluate nothing and report NaN)."""
+@dataclass(frozen=True, kw_only=True)
+class EvalConfig:
+    """What `g1eval` evaluates and where it writes the report."""
+
+    policy: Path = DEFAULT_POLICY
+    spec: Path | None = None
+    """Policy spec TOML (default: beside the ONNX, or embedded in it)."""
+    protocol: str = "checks"
+    """One of PROTOCOLS."""
+    n: int = 20
+    """Random-command rollouts."""
+    max_speed: float | None = None
+    """Limit |vx|, |vy| (m/s) of random commands and grids; None: the policy's ranges."""
+    check_magnitude: float = 0.3
+    """Command of the directional checks (m/s, rad/s)."""
+    grid_step: float = 0.25
+    """Grid spacing of vx and vy (m/s)."""
+    speeds: tuple[float, ...] = (0.5, 1.0)
+    """Speeds of the direction/speed protocol (m/s)."""
+    randomize_chair: bool = False
+    """Chair parameters from the paper's DR ranges, per rollout seed (every protocol)."""
+    conditions: str = "nominal"
+    """One of eval.conditions.CONDITIONS (paper: Table III scene, pushes and actor noise kept)."""
+    workers: int = 1
+    seed: int = 0
+    out: Path = Path("runs/eval")
+    verbose: bool = False
+
+
+def _speeds(text: str) -> tuple[float, ...]:
+    parse = number(lo=0.0, lo_open=True, hi=5.0, unit="m/s")
     try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
-    return value
+        return tuple(parse(part) for part in text.split(","))
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: comma-separated speeds, e.g. 0.5,1.0 ({exc})") from None
 
 
-def main(argv: list[str] | None = None) -> int:
-    try:
-        with terminate_as_interrupt():  # SIGTERM unwinds like Ctrl-C: the pool's workers are stopped
-            return _main(argv)
-    except KeyboardInterrupt as exc:
-        print(f"g1eval: interrupted ({exc or 'SIGINT'})", file=sys.stderr)
-        return 130
-
-
-def _main(argv: list[str] | None) -> int:
-    p = argparse.ArgumentParser(prog="g1eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", type=Path, default=DEFAULT_POLICY)
-    p.add_argument("--spec", type=Path)
-    p.add_argument("--protocol", choices=PROTOCOLS, default="checks")
-    p.add_argument("--n", type=_positive_int, default=20, help="random-command rollouts (>= 1)")
-    p.add_argument("--max-speed", type=float, help="limit |vx|,|vy| (m/s) of random commands and grids")
-    p.add_argument("--check-magnitude", type=float, default=0.3, help="command of the directional checks")
-    p.add_argument("--grid-step", type=float, default=0.25)
-    p.add_argument("--speeds", default="0.5,1.0", help="direction/speed protocol speeds (m/s)")
+def parse_args(argv: list[str] | None = None) -> EvalConfig:
+    p = CliParser("g1eval", __doc__)
+    p.add_argument("--policy", type=Path, default=DEFAULT_POLICY, help="ONNX actor")
+    p.add_argument("--spec", type=Path, help="policy spec TOML (default: beside the ONNX, or embedded in it)")
+    p.add_argument("--protocol", choices=PROTOCOLS, default="checks", help="what to run")
+    p.add_argument("--n", type=number(lo=1, hi=100000, integer=True), default=20, help="random-command rollouts")
+    p.add_argument("--max-speed", type=number(lo=0.0, lo_open=True, hi=5.0, unit="m/s"),
+                   help="limit |vx|,|vy| of random commands and grids (default: the policy's ranges)")
+    p.add_argument("--check-magnitude", type=number(lo=0.0, lo_open=True, hi=5.0), default=0.3,
+                   help="command of the directional checks (m/s, rad/s)")
+    p.add_argument("--grid-step", type=number(lo=0.01, hi=5.0, unit="m/s"), default=0.25, help="grid spacing")
+    p.add_argument("--speeds", type=_speeds, default=(0.5, 1.0), help="direction/speed protocol speeds, m/s, comma-separated")
     p.add_argument("--randomize-chair", action="store_true",
                    help="chair parameters from the paper's DR ranges, per rollout seed (every protocol)")
     p.add_argument("--conditions", choices=CONDITIONS, default="nominal",
                    help="nominal, or paper: Table III scene, velocity pushes and actor observation noise kept, "
                         "as the paper's random-command evaluation (every protocol)")
-    p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="worker processes (>= 1)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=Path("runs/eval"))
-    p.add_argument("-v", "--verbose", action="store_true")
-    args = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(asctime)s %(levelname).1s %(name)s: %(message)s")
+    p.add_argument("--workers", type=number(lo=1, hi=256, integer=True), default=os.cpu_count() or 1,
+                   help="rollout processes")
+    p.add_argument("--seed", type=number(lo=0, integer=True), default=0, help="seed of commands and noise")
+    p.add_argument("--out", type=Path, default=Path("runs/eval"), help="report folder")
+    add_verbose(p)
+    a = p.parse_args(argv)
+    return EvalConfig(policy=a.policy, spec=a.spec, protocol=a.protocol, n=a.n, max_speed=a.max_speed,
+                      check_magnitude=a.check_magnitude, grid_step=a.grid_step, speeds=tuple(a.speeds),
+                      randomize_chair=a.randomize_chair, conditions=a.conditions, workers=a.workers, seed=a.seed, out=a.out, verbose=a.verbose)
+
+
+def run(cfg: EvalConfig) -> int:
+    """Run the protocols, write eval.json / eval.md (and heatmaps); returns the exit status."""
+    configure_logging(cfg.verbose, quiet=not cfg.verbose)
     try:
-        spec = load_policy(args.policy, args.spec).spec
+        spec = load_policy(cfg.policy, cfg.spec).spec
     except PolicyError as exc:
-        print(f"g1eval: {exc}", file=sys.stderr)
-        return 2
-    policy, spec_path = str(args.policy), str(args.spec) if args.spec else None
+        log.error("%s", exc)
+        return EXIT_USAGE
+    policy, spec_path = str(cfg.policy), str(cfg.spec) if cfg.spec else None
     lower, upper = spec.commands.lower(), spec.commands.upper()
-    if args.max_speed is not None:
-        lower[:2] = np.maximum(lower[:2], -args.max_speed)
-        upper[:2] = np.minimum(upper[:2], args.max_speed)
-    wanted = PROTOCOLS[:-1] if args.protocol == "all" else (args.protocol,)
+    if cfg.max_speed is not None:
+        lower[:2] = np.maximum(lower[:2], -cfg.max_speed)
+        upper[:2] = np.minimum(upper[:2], cfg.max_speed)
+    wanted = PROTOCOLS[:-1] if cfg.protocol == "all" else (cfg.protocol,)
     summary: dict = {"policy": policy, "ranges": {"lower": lower.tolist(), "upper": upper.tolist()},
-                     "conditions": args.conditions, "randomize_chair": args.randomize_chair}
-    scene = {"randomize_chair": args.randomize_chair, "conditions": args.conditions}
-    args.out.mkdir(parents=True, exist_ok=True)
+                     "conditions": cfg.conditions, "randomize_chair": cfg.randomize_chair}
+    scene = {"randomize_chair": cfg.randomize_chair, "conditions": cfg.conditions}
+    cfg.out.mkdir(parents=True, exist_ok=True)
     t0, sim_s, wall_s = time.perf_counter(), 0.0, 0.0
 
-    def run(specs, label):
+    def rollouts(specs, label):
         nonlocal sim_s, wall_s
-        results = run_all(specs, workers=min(args.workers, len(specs)), label=label)
+        results = run_all(specs, workers=min(cfg.workers, len(specs)), label=label)
         sim_s += sum(r.series.t[-1] + r.dt_s if len(r.series) else 0.0 for r in results) + 0.6 * len(results)
         wall_s += sum(r.wall_s for r in results)
         return results
 
     if "checks" in wanted:
-        summary["checks"] = report.checks(run(protocols.checks(policy, spec_path, magnitude=args.check_magnitude, seed=args.seed, **scene), "checks"))
+        summary["checks"] = report.checks(rollouts(
+            protocols.checks(policy, spec_path, magnitude=cfg.check_magnitude, seed=cfg.seed, **scene), "checks"))
     if "random" in wanted:
-        specs = protocols.random_command(policy, spec_path, n=args.n, lower=lower, upper=upper, seed=args.seed, **scene)
-        summary["random_command"] = report.random_command(run(specs, "random"))
+        specs = protocols.random_command(policy, spec_path, n=cfg.n, lower=lower, upper=upper, seed=cfg.seed, **scene)
+        summary["random_command"] = report.random_command(rollouts(specs, "random"))
     if "grid" in wanted:
-        vx = np.arange(lower[0], upper[0] + 1e-9, args.grid_step)
-        for plane, second in (("vx-vy", np.arange(lower[1], upper[1] + 1e-9, args.grid_step)),
+        vx = np.arange(lower[0], upper[0] + 1e-9, cfg.grid_step)
+        for plane, second in (("vx-vy", np.arange(lower[1], upper[1] + 1e-9, cfg.grid_step)),
                               ("vx-wz", np.linspace(lower[2], upper[2], 5))):
-            specs = protocols.fixed_grid(policy, spec_path, plane=plane, values_x=vx, values_y=second, seed=args.seed,
+            specs = protocols.fixed_grid(policy, spec_path, plane=plane, values_x=vx, values_y=second, seed=cfg.seed,
                                          **scene)
-            g = report.grid(run(specs, f"grid {plane}"), plane=plane, values_x=vx, values_y=second)
+            g = report.grid(rollouts(specs, f"grid {plane}"), plane=plane, values_x=vx, values_y=second)
             summary[f"grid_{plane}"] = g
-            report.plot_grid(g, args.out / f"grid_{plane}.png")
+            report.plot_grid(g, cfg.out / f"grid_{plane}.png")
     if "direction" in wanted:
-        speeds = tuple(float(s) for s in args.speeds.split(","))
-        summary["direction_speed"] = report.direction_speed(run(protocols.direction_speed(policy, spec_path, speeds=speeds, seed=args.seed, **scene), "direction"))
+        summary["direction_speed"] = report.direction_speed(rollouts(
+            protocols.direction_speed(policy, spec_path, speeds=cfg.speeds, seed=cfg.seed, **scene), "direction"))
     summary["speed"] = {
         "wall_s": round(time.perf_counter() - t0, 1),
-        "workers": args.workers,
+        "workers": cfg.workers,
         "realtime_factor_per_worker": round(sim_s / max(wall_s, 1e-9), 1),
     }
-    (args.out / "eval.json").write_text(json.dumps(summary, indent=2))
+    (cfg.out / "eval.json").write_text(json.dumps(summary, indent=2))
     md = report.markdown(summary)
-    (args.out / "eval.md").write_text(md)
+    (cfg.out / "eval.md").write_text(md)
     print(md)
-    print(f"wrote {args.out / 'eval.json'} and {args.out / 'eval.md'}")
-    return 0
+    print(f"wrote {cfg.out / 'eval.json'} and {cfg.out / 'eval.md'}")
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    config = parse_args(argv)
+    try:
+        with terminate_as_interrupt():  # SIGTERM unwinds like Ctrl-C: the pool's workers are stopped
+            return run(config)
+    except KeyboardInterrupt as exc:
+        print(f"g1eval: interrupted ({exc or 'SIGINT'})", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

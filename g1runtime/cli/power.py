@@ -14,7 +14,6 @@ Exit status: 0 ok, 1 error (no samples, unusable CSV), 2 bad usage.
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
@@ -26,6 +25,15 @@ from pathlib import Path
 from typing import TextIO
 
 from g1runtime import power
+from g1runtime.cli.common import (
+    POSITIVE_S,
+    CliParser,
+    add_verbose,
+    add_wire_options,
+    configure_logging,
+    number,
+    wire_options,
+)
 from g1runtime.transport import Role, Topic, TransportError, open_transport
 from g1runtime.system.process import watch_lifeline
 
@@ -195,31 +203,26 @@ def run_compare(cfg: CompareConfig, *, stdout: TextIO = sys.stdout, stderr: Text
     return EXIT_OK
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="g1power", description=__doc__.split("\n\n")[0],
-                                epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="command", required=True)
+def _parser() -> CliParser:
+    p = CliParser("g1power", __doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1])
+    sub = p.add_subparsers(dest="command", required=True, parser_class=CliParser)
     lg = sub.add_parser("log", help="record BmsState_ power to a CSV")
     lg.add_argument("-o", "--output", type=Path, required=True, help="CSV file to write")
     lg.add_argument("--label", help="trial name (default: the output file's stem)")
-    lg.add_argument("--duration", type=float, default=60.0, help="seconds after the first sample (default 60)")
+    lg.add_argument("--duration", type=POSITIVE_S, default=60.0, help="seconds after the first sample")
     lg.add_argument("--time-source", choices=power.TIME_SOURCES, default="wall",
-                    help="wall: receive time (default); sim: a lockstep mirror's simulated time (sim/truth)")
-    lg.add_argument("--samples", type=int, help="stop after this many samples")
-    lg.add_argument("--transport", choices=("dds", "zenoh"), default="dds")
-    lg.add_argument("--iface", default="lo", help="DDS interface (default lo; the G1: its NIC)")
-    lg.add_argument("--domain", type=int, default=1, help="DDS domain id (default 1 as g1sim; the G1: 0)")
-    lg.add_argument("--zenoh-connect", action="append", default=[], metavar="EP", help="zenoh endpoint, repeatable")
-    lg.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer")
+                    help="wall: receive time; sim: a lockstep mirror's simulated time (sim/truth)")
+    lg.add_argument("--samples", type=number(lo=1, integer=True), help="stop after this many samples")
+    add_wire_options(lg, listen=False)
     lg.add_argument("--discharge-sign", type=int, choices=(1, -1), default=1,
                     help="-1 if the BMS reports discharge as negative current")
-    lg.add_argument("--first-sample-timeout", type=float, default=10.0, help="seconds to wait for the first sample")
-    lg.add_argument("-v", "--verbose", action="store_true")
+    lg.add_argument("--first-sample-timeout", type=POSITIVE_S, default=10.0, help="seconds to wait for the first sample")
+    add_verbose(lg)
     cp = sub.add_parser("compare", help="compare two recorded trials")
     cp.add_argument("first", type=Path, help="e.g. standing.csv")
     cp.add_argument("second", type=Path, help="e.g. seated.csv (deltas are second − first)")
-    cp.add_argument("--battery-wh", type=float, default=power.PAPER_BATTERY_WH,
-                    help=f"pack energy for the runtime extrapolation (default {power.PAPER_BATTERY_WH})")
+    cp.add_argument("--battery-wh", type=number(lo=0.0, lo_open=True, unit="Wh"), default=power.PAPER_BATTERY_WH,
+                    help="pack energy for the runtime extrapolation")
     cp.add_argument("--plot", type=Path, help="write a PNG of power over time")
     cp.add_argument("--json", type=Path, dest="json_path", help="write the numbers as JSON")
     return p
@@ -228,14 +231,14 @@ def _parser() -> argparse.ArgumentParser:
 def parse_args(argv: list[str] | None = None) -> LogConfig | CompareConfig:
     p = _parser()
     args = p.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if getattr(args, "verbose", False) else logging.WARNING,
-                        format="%(asctime)s %(levelname).1s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    configure_logging(getattr(args, "verbose", False), quiet=True)
     try:
         if args.command == "log":
+            wire = wire_options(args)
             return LogConfig(
                 output=args.output, label=args.label or args.output.stem, duration_s=args.duration,
-                max_samples=args.samples, time_source=args.time_source, transport=args.transport, iface=args.iface, domain=args.domain,
-                zenoh_connect=tuple(args.zenoh_connect), zenoh_mode=args.zenoh_mode,
+                max_samples=args.samples, time_source=args.time_source, transport=wire.transport, iface=wire.iface,
+                domain=wire.domain, zenoh_connect=wire.zenoh_connect, zenoh_mode=wire.zenoh_mode,
                 discharge_sign=args.discharge_sign, first_sample_timeout_s=args.first_sample_timeout,
             )
         return CompareConfig(first=args.first, second=args.second, battery_wh=args.battery_wh,
@@ -245,12 +248,16 @@ def parse_args(argv: list[str] | None = None) -> LogConfig | CompareConfig:
         raise  # unreachable: p.error exits
 
 
-def main(argv: list[str] | None = None) -> int:
+def run(config: LogConfig | CompareConfig) -> int:
+    """`log` or `compare`; returns the exit status."""
     watch_lifeline()  # started by a tool (power_dry_run): end with it
-    config = parse_args(argv)
     if isinstance(config, LogConfig):
         return run_log(config)
     return run_compare(config)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -10,13 +10,13 @@ difference (named by tick and joint), 2 when the file or the policy cannot be us
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from g1runtime.cli.common import CliParser, add_verbose, configure_logging
 from g1runtime.policy import PolicyError
 from g1runtime.record import ReplayResult, RecordingError, read_recording, replay
 from g1runtime.runtime.observations import ImuSource
@@ -44,17 +44,16 @@ class ReplayConfig:
 
 
 def parse_args(argv: list[str] | None = None) -> ReplayConfig:
-    p = argparse.ArgumentParser(prog="g1replay", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = CliParser("g1replay", __doc__)
     p.add_argument("recording", type=Path, help="a file written by g1run --record")
     p.add_argument("--policy", type=Path, help="another ONNX policy to run over the recorded states")
     p.add_argument("--spec", type=Path, help="spec TOML for --policy")
     p.add_argument("--imu-source", choices=[s.value for s in ImuSource], help="as g1run --imu-source, for --policy")
     p.add_argument("--rerun", default="off", metavar="save:PATH.rrd|off", help="write the replayed ticks to a Rerun file")
     p.add_argument("--report", type=Path, help="write the result as JSON here")
-    p.add_argument("-v", "--verbose", action="store_true")
+    add_verbose(p)
     args = p.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
-                        format="%(levelname).1s %(name)s: %(message)s")
+    configure_logging(args.verbose, quiet=True)
     if (args.spec is not None or args.imu_source is not None) and args.policy is None:
         p.error("--spec and --imu-source go with --policy (the recorded policy replays as it ran)")
     return ReplayConfig(recording=args.recording, policy=args.policy, spec=args.spec, rerun=args.rerun,

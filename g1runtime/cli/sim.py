@@ -12,13 +12,25 @@ Exit status: 0 after a normal end, 1 after an error while running, 2 when it cou
 
 from __future__ import annotations
 
-import argparse
 import logging
 import signal
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from g1runtime.cli.common import (
+    EXIT_ERROR,
+    EXIT_OK,
+    EXIT_USAGE,
+    POSITIVE_S,
+    CliParser,
+    WireOptions,
+    add_verbose,
+    add_wire_options,
+    configure_logging,
+    number,
+    wire_options,
+)
 from g1runtime.sim.mirror import Mirror, MirrorConfig
 from g1runtime.sim.model import POSES, SceneConfig
 from g1runtime.system.process import watch_lifeline
@@ -26,21 +38,13 @@ from g1runtime.transport.base import Role, TransportError
 
 log = logging.getLogger("g1sim")
 
-TRANSPORTS = ("dds", "zenoh")
-
 
 @dataclass(frozen=True, kw_only=True)
 class SimConfig:
     """Everything `g1sim` needs."""
 
-    transport: str = "dds"
-    """"dds" (as the robot) or "zenoh"."""
-    iface: str = "lo"
-    """DDS network interface."""
-    domain: int = 1
-    """DDS domain id (Unitree's simulators: 1; the real robot: 0)."""
-    zenoh_listen: str = "tcp/127.0.0.1:7447"
-    """Zenoh endpoint the mirror listens on (controllers connect to it)."""
+    wire: WireOptions = field(default_factory=WireOptions)
+    """Transport, interface, domain (default 1 on lo), zenoh endpoints (the mirror listens)."""
     robot_xml: Path | None = None
     """Robot MJCF instead of the built-in one."""
     duration_s: float | None = None
@@ -49,46 +53,44 @@ class SimConfig:
     mirror: MirrorConfig = field(default_factory=MirrorConfig)
 
     def __post_init__(self) -> None:
-        if self.transport not in TRANSPORTS:
-            raise ValueError(f"--transport {self.transport!r}: expected one of {', '.join(TRANSPORTS)}")
         if self.duration_s is not None and not self.duration_s > 0:
             raise ValueError(f"--duration {self.duration_s}: expected a positive number of seconds")
 
 
 def parse_args(argv: list[str] | None = None) -> SimConfig:
-    ap = argparse.ArgumentParser(prog="g1sim", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--transport", choices=TRANSPORTS, default="dds")
-    ap.add_argument("--iface", default="lo", help="DDS network interface (default lo)")
-    ap.add_argument("--domain", type=int, default=1, help="DDS domain id (default 1, the sim convention)")
-    ap.add_argument("--zenoh-listen", default="tcp/127.0.0.1:7447", help="zenoh endpoint to listen on")
+    ap = CliParser("g1sim", __doc__)
+    add_wire_options(ap)
     ap.add_argument("--headless", action="store_true", help="no viewer window")
-    ap.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds of wall time")
-    ap.add_argument("--state-rate-hz", type=float, default=500.0, help="LowState_ rate in real time (default 500)")
-    ap.add_argument("--seed", type=int, default=None, help="seed for the starting joint noise (default: none)")
+    ap.add_argument("--duration", type=POSITIVE_S, default=None, metavar="S",
+                    help="stop after S seconds of wall time (default: until SIGINT/SIGTERM)")
+    ap.add_argument("--state-rate-hz", type=number(lo=1.0, hi=2000.0, unit="Hz"), default=500.0,
+                    help="LowState_ rate in real time")
+    ap.add_argument("--seed", type=number(lo=0, integer=True), default=None,
+                    help="seed for the starting joint noise (default: none)")
     ap.add_argument("--lockstep", action="store_true",
                     help="advance one control period per LowCmd_ (evaluation, faster than real time)")
-    ap.add_argument("--pose", choices=sorted(POSES), default="seated")
+    ap.add_argument("--pose", choices=sorted(POSES), default="seated", help="starting pose")
     ap.add_argument("--start-limp", action="store_true",
                     help="motors disabled until the first LowCmd_ (default: they hold the start pose)")
     ap.add_argument("--remote", default="", metavar="SCRIPT",
                     help='scripted remote, e.g. "start@1,A@3,select@10" (KEY[+KEY]@T[:DUR], lx|ly|rx|ry=V@T)')
     ap.add_argument("--builtin-mode", default="", metavar="NAME",
                     help="pretend built-in motion mode NAME owns the robot until ReleaseMode (DDS only)")
-    ap.add_argument("--mode-machine", type=int, default=5, help="LowState_.mode_machine to report (default 5)")
+    ap.add_argument("--mode-machine", type=number(lo=0, hi=255, integer=True), default=5,
+                    help="LowState_.mode_machine to report")
     ap.add_argument("--gamepad", default="/dev/input/js0", metavar="DEV",
-                    help="joystick device for the remote, 'none' to disable (default /dev/input/js0)")
+                    help="joystick device for the remote, 'none' to disable")
     ap.add_argument("--robot-xml", type=Path, default=None, metavar="PATH", help="robot MJCF instead of the built-in")
-    ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    add_verbose(ap)
     args = ap.parse_args(argv)
     try:
         mirror = MirrorConfig(
             state_rate_hz=args.state_rate_hz, mode_machine=args.mode_machine, lockstep=args.lockstep,
-            pose=args.pose, hold_start_pose=not args.start_limp, seed=args.seed, remote_script=args.remote, builtin_mode=args.builtin_mode,
-            headless=args.headless, gamepad_device=None if args.gamepad == "none" else args.gamepad,
+            pose=args.pose, hold_start_pose=not args.start_limp, seed=args.seed, remote_script=args.remote,
+            builtin_mode=args.builtin_mode, headless=args.headless,
+            gamepad_device=None if args.gamepad == "none" else args.gamepad,
         )
-        return SimConfig(transport=args.transport, iface=args.iface, domain=args.domain,
-                         zenoh_listen=args.zenoh_listen, robot_xml=args.robot_xml, duration_s=args.duration,
+        return SimConfig(wire=wire_options(args), robot_xml=args.robot_xml, duration_s=args.duration,
                          verbose=args.verbose, mirror=mirror)
     except ValueError as exc:
         ap.error(str(exc))
@@ -98,17 +100,12 @@ def parse_args(argv: list[str] | None = None) -> SimConfig:
 def _open_wire(config: SimConfig):
     from g1runtime.transport import open_transport
 
-    if config.transport == "dds":
-        return open_transport("dds", Role.ROBOT, iface=config.iface, domain=config.domain)
-    return open_transport("zenoh", Role.ROBOT, listen=[config.zenoh_listen])
+    return open_transport(config.wire.transport, Role.ROBOT, **config.wire.transport_options())
 
 
-def main(config: SimConfig | None = None) -> int:
-    """Run the mirror; with no config, parse sys.argv (the console-script entry point)."""
-    if config is None:
-        config = parse_args()
-    logging.basicConfig(level=logging.DEBUG if config.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+def run(config: SimConfig) -> int:
+    """Run the mirror until stopped; returns the exit status."""
+    configure_logging(config.verbose)
     watch_lifeline()  # started by g1run / a tool: end with it, however it ends
     from g1runtime.sim.physics import SeatedG1Sim
 
@@ -117,8 +114,8 @@ def main(config: SimConfig | None = None) -> int:
         wire = _open_wire(config)
     except (ValueError, TransportError) as exc:
         log.error("%s", exc)
-        return 2
-    status = 0
+        return EXIT_USAGE
+    status = EXIT_OK
     try:
         with wire, Mirror(sim, wire, config.mirror) as mirror:
             def stop(signum, _frame):
@@ -137,11 +134,16 @@ def main(config: SimConfig | None = None) -> int:
                      stats.lowcmd_controllers_max)
     except (ValueError, TransportError) as exc:
         log.error("%s", exc)
-        status = 2
+        status = EXIT_USAGE
     except Exception:
         log.exception("the mirror failed")
-        status = 1
+        status = EXIT_ERROR
     return status
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The console-script entry point: parse → SimConfig → run."""
+    return run(parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from g1runtime.cli.common import CliParser, configure_logging
 from g1runtime.train.checkpoint import (
     CONFIG_FILE,
     LATEST_CHECKPOINT,
@@ -285,7 +286,7 @@ def portable(cfg: TrainConfig) -> TrainConfig:
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = CliParser("g1train", __doc__)
     p.add_argument("--run-dir", type=Path, required=True, help="where config, metrics and checkpoints live")
     p.add_argument("--resume", action="store_true", help="continue from <run-dir>/checkpoint_latest.pt with its config")
     p.add_argument("--iterations", type=int, help="total PPO iterations (a resume may raise it)")
@@ -318,7 +319,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    configure_logging()
     if args.report:
         record = write_report(args.run_dir)
         print(json.dumps(record["final_metrics_last_20_iterations"], indent=2))
