@@ -25,6 +25,7 @@ def _tool(path: str):
 
 CLIS = {
     # name: (how to load its main, the prog it reports, argv prefix)
+    "g1run": (lambda: importlib.import_module("g1runtime.cli.run"), "g1run", []),
     "g1sim": (lambda: importlib.import_module("g1runtime.cli.sim"), "g1sim", []),
     "g1eval": (lambda: importlib.import_module("g1runtime.cli.eval"), "g1eval", []),
     "g1bench": (lambda: importlib.import_module("g1runtime.bench.suite"), "g1bench", []),
@@ -39,6 +40,7 @@ CLIS = {
 
 BAD_VALUES = {
     # name: (argv, what the one line must name)
+    "g1run": (["--send-rate-hz", "0"], "--send-rate-hz"),
     "g1sim": (["--duration", "-1"], "--duration"),
     "g1eval": (["--n", "0"], "--n"),
     "g1bench": (["--duration", "soon"], "--duration"),

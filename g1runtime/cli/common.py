@@ -136,12 +136,13 @@ class WireOptions:
 
 
 def add_wire_options(p: argparse.ArgumentParser, *, own_mirror: bool = False, listen: bool = True,
-                     iface_default: str | None = DEFAULT_IFACE, domain_help: str | None = None,
-                     iface_help: str | None = None) -> None:
+                     zenoh_mode: bool = True, iface_default: str | None = DEFAULT_IFACE,
+                     domain_help: str | None = None, iface_help: str | None = None) -> None:
     """--transport, --iface, --domain, --zenoh-connect, --zenoh-listen, --zenoh-mode.
 
     `own_mirror`: the command starts a mirror, so --domain defaults to a private one.
     `listen`: offer --zenoh-listen (not for a read-only observer, which never listens).
+    `zenoh_mode`: offer --zenoh-mode (g1run derives it: client towards a robot's bridge, else peer).
     """
     g = p.add_argument_group("wire")
     g.add_argument("--transport", choices=TRANSPORTS, default="dds", help="dds (the robot's own) or zenoh")
@@ -153,7 +154,8 @@ def add_wire_options(p: argparse.ArgumentParser, *, own_mirror: bool = False, li
         g.add_argument("--zenoh-listen", action="append", default=[], metavar="EP",
                        help="zenoh endpoint to listen on, repeatable (default: tcp/127.0.0.1:7447 for the mirror, "
                             "none otherwise)")
-    g.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer", help="zenoh session mode")
+    if zenoh_mode:
+        g.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer", help="zenoh session mode")
 
 
 def add_dds_options(g, *, own_mirror: bool = False, iface_default: str | None = DEFAULT_IFACE,
@@ -171,7 +173,7 @@ def add_dds_options(g, *, own_mirror: bool = False, iface_default: str | None = 
 def wire_options(args: argparse.Namespace) -> WireOptions:
     return WireOptions(transport=args.transport, iface=args.iface, domain=args.domain,
                        zenoh_connect=tuple(args.zenoh_connect), zenoh_listen=tuple(getattr(args, "zenoh_listen", ())),
-                       zenoh_mode=args.zenoh_mode)
+                       zenoh_mode=getattr(args, "zenoh_mode", "peer"))
 
 
 def add_verbose(p: argparse.ArgumentParser) -> None:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import os
 import signal
 import sys
@@ -29,6 +28,7 @@ from pathlib import Path
 
 from g1runtime.backends import BackendConfig, MirrorConfig, PreflightError, RealConfig, SupervisorConfig, WireConfig, make_backend
 from g1runtime.cli import realtime_args
+from g1runtime.cli.common import PRIVATE_DOMAINS, CliParser, add_verbose, add_wire_options, configure_logging, number
 from g1runtime.cli.keyboard import KeyReader
 from g1runtime.runtime.commands import (
     DEFAULT_COMMAND_ENDPOINT,
@@ -88,31 +88,6 @@ class RunConfig:
     estop_zenoh_listen: tuple[str, ...] = (DEFAULT_ESTOP_ENDPOINT,)
 
 
-class _Parser(argparse.ArgumentParser):
-    """Errors as one line (what, which flag, what is valid), exit status 2, no usage dump."""
-
-    def error(self, message: str):
-        self.exit(EXIT_REFUSED, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-def _number(text: str, *, lo: float, hi: float, unit: str = "", lo_open: bool = False, integer: bool = False,
-            valid: str | None = None):
-    """A finite number within [lo, hi] (or (lo, hi]), else argparse's one-line error (it names the flag)."""
-    kind = "an integer" if integer else "a number"
-    valid = valid or f"{'(' if lo_open else '['}{lo:g}, {hi:g}]{' ' + unit if unit else ''}"
-    try:
-        value = int(text) if integer else float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected {kind} in {valid}") from None
-    if not math.isfinite(value) or value > hi or value < lo or (lo_open and value == lo):
-        raise argparse.ArgumentTypeError(f"{text}: expected {kind} in {valid}")
-    return value
-
-
-def _ranged(**kwargs):
-    return lambda text: _number(text, **kwargs)
-
-
 def _command(text: str) -> FixedCommand:
     try:
         return FixedCommand.parse(text)
@@ -127,7 +102,7 @@ def _check_rerun(spec: str) -> str | None:
         parsed = parse_spec(spec)
     except ValueError as exc:
         return f"--rerun: {exc}"
-    if parsed.mode == "save":
+    if parsed.path is not None:  # save: and live+save:
         parent = parsed.path.resolve().parent
         if not parent.is_dir():
             return f"--rerun {spec}: directory '{parent}' does not exist; create it first (g1run does not)"
@@ -137,16 +112,16 @@ def _check_rerun(spec: str) -> str | None:
 
 
 def parse_args(argv: list[str] | None = None) -> RunConfig:
-    p = _Parser(prog="g1run", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = CliParser("g1run", __doc__)
     p.add_argument("--policy", type=Path, default=DEFAULT_POLICY, help="ONNX actor (default: the seated-hold policy)")
     p.add_argument("--spec", type=Path, help="policy spec TOML (default: beside the ONNX, or embedded in it)")
-    p.add_argument("--backend", choices=("real", "mujoco"), default="mujoco")
-    p.add_argument("--transport", choices=("dds", "zenoh"), default="dds")
-    p.add_argument("--iface", help="DDS network interface (real robot: the NIC on 192.168.123.x; mirror: lo)")
-    p.add_argument("--domain", type=int, help="DDS domain id (real robot: 0; mirror: a private one)")
-    p.add_argument("--zenoh-connect", action="append", default=[], help="zenoh endpoint to connect to, e.g. tcp/192.168.123.164:7447")
-    p.add_argument("--zenoh-listen", action="append", default=[], help="zenoh endpoint to listen on (default: none)")
-    p.add_argument("--duration", type=_ranged(lo=0.0, hi=1e7, lo_open=True, valid="(0, 1e7] s, finite"),
+    p.add_argument("--backend", choices=("real", "mujoco"), default="mujoco", help="the robot, or its MuJoCo mirror")
+    add_wire_options(p, own_mirror=True, zenoh_mode=False, iface_default=None,
+                     iface_help="DDS network interface (default: lo for the mirror; --backend real needs the "
+                                "robot's NIC on 192.168.123.x, never picked for you)",
+                     domain_help=f"DDS domain id (default: 0 for --backend real; for the mirror a private one in "
+                                 f"{PRIVATE_DOMAINS[0]}..{PRIVATE_DOMAINS[1]})")
+    p.add_argument("--duration", type=number(lo=0.0, hi=1e7, lo_open=True, unit="s"),
                    help="seconds, then an orderly stop (default: until stopped)")
     p.add_argument("--headless", action="store_true", help="mirror without a viewer window")
     p.add_argument("--autostart", action="store_true", help="ramp in and engage the policy without operator input")
@@ -158,15 +133,15 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
                    f"listens on {DEFAULT_COMMAND_ENDPOINT} unless --command-zenoh-listen is given")
     p.add_argument("--command-zenoh-listen", action="append", default=[], help="endpoint for --command-zenoh")
     p.add_argument("--lockstep", action="store_true", help="mirror: one control period per command, faster than real time")
-    p.add_argument("--ramp-s", type=_ranged(lo=0.5, hi=60.0, unit="s"), default=3.0,
+    p.add_argument("--ramp-s", type=number(lo=0.5, hi=60.0, unit="s"), default=3.0,
                    help="ramp from the measured posture to the seated default (0.5..60 s)")
-    p.add_argument("--max-tilt-deg", type=_ranged(lo=0.0, hi=70.0, unit="°", lo_open=True), default=45.0,
+    p.add_argument("--max-tilt-deg", type=number(lo=0.0, hi=70.0, unit="°", lo_open=True), default=45.0,
                    help="pelvis tilt that trips damping, and the most a start may show (0..70°)")
-    p.add_argument("--stale-periods", type=_ranged(lo=1, hi=STALE_PERIODS["mujoco"][1], unit="",
+    p.add_argument("--stale-periods", type=number(lo=1, hi=STALE_PERIODS["mujoco"][1], unit="",
                                                    integer=True),
                    help="control periods the loop ran without a fresh LowState_ that trip damping "
                         "(default: 3 on the robot, at most 10; 25 for the mirror)")
-    p.add_argument("--send-rate-hz", type=_ranged(lo=10.0, hi=2000.0, unit="Hz"), default=500.0,
+    p.add_argument("--send-rate-hz", type=number(lo=10.0, hi=2000.0, unit="Hz"), default=500.0,
                    help="LowCmd_ re-send rate (10..2000 Hz)")
     p.add_argument("--on-fault", choices=("exit", "stay"),
                    help="after a fault: exit (after 1 s of damping) or stay damped for the operator to re-arm "
@@ -174,21 +149,22 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     p.add_argument("--estop-zenoh", metavar="KEY", help="remote e-stop: keep-alives on this zenoh key; none for "
                    f"--estop-timeout-s → damping, payload 'stop' → damping; listens on {DEFAULT_ESTOP_ENDPOINT}")
     p.add_argument("--estop-zenoh-listen", action="append", default=[], help="endpoint for --estop-zenoh")
-    p.add_argument("--estop-timeout-s", type=_ranged(lo=0.05, hi=10.0, unit="s"), default=0.5,
+    p.add_argument("--estop-timeout-s", type=number(lo=0.05, hi=10.0, unit="s"), default=0.5,
                    help="keep-alive lapse that trips damping (0.05..10 s, default 0.5)")
     p.add_argument("--sim-arg", action="append", default=[], help="extra argument for g1sim (repeatable)")
     p.add_argument("--imu-source", choices=[s.value for s in ImuSource],
                    help="which IMU feeds base_ang_vel: 'torso_from_pelvis' computes the torso IMU from the pelvis IMU "
                         "and the waist (for robots/simulators without rt/secondary_imu); default: the policy's contract")
-    p.add_argument("--rt-priority", type=_ranged(lo=1, hi=99, unit="", integer=True), metavar="N",
+    p.add_argument("--rt-priority", type=number(lo=1, hi=99, unit="", integer=True), metavar="N",
                    help="run the loop under SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE)")
-    realtime_args.add_arguments(p, _ranged)
-    p.add_argument("--rerun", default="off", metavar="live|save:PATH.rrd|off",
-                   help="telemetry in Rerun: a viewer on loopback (live, live:web, live:native), a file, or off")
+    realtime_args.add_arguments(p, number)
+    p.add_argument("--rerun", default="off", metavar="live|save:PATH.rrd|live+save:PATH.rrd|off",
+                   help="telemetry in Rerun: a viewer on loopback (live, live:web, live:native; falls back to the "
+                        "web viewer), a file, both, or off")
     p.add_argument("--summary", type=Path, help="write a JSON summary of the run here")
     p.add_argument("--record", type=Path, metavar="PATH.mcap",
                    help="record every LowState_/IMU/BMS/LowCmd_ sample and every control tick (g1replay re-runs it)")
-    p.add_argument("-v", "--verbose", action="store_true")
+    add_verbose(p)
     args = p.parse_args(argv)
     stale_default, stale_max = STALE_PERIODS[args.backend]
     if args.stale_periods is not None and args.stale_periods > stale_max:
@@ -200,11 +176,7 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     if args.backend == "real" and args.transport == "dds" and not args.iface:
         p.error("--iface: the real robot needs the network interface on its subnet (192.168.123.x), e.g. "
                 "--iface enp3s0; g1run never picks one for you")
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
-        datefmt="%H:%M:%S",
-    )
+    configure_logging(args.verbose)
     import numpy as np
 
     wire = WireConfig(
@@ -407,9 +379,14 @@ def main_with(config: RunConfig) -> int:
                 keyboard.key(ch)
 
         keys = KeyReader(on_key)
-        if keys.start():
+        keyboard_on = keys.start()
+        if keyboard_on:
             log.info("keys: r ramp in (or re-arm after a fault), p policy, h hold, space damping, q quit; "
                      "w/s a/d j/l command, z zero")
+        if not config.loop.autostart:
+            log.info("waiting in PASSIVE: press start on the remote%s to ramp in, then A%s to engage the policy "
+                     "(--autostart does both)", " (or key r)" if keyboard_on else "",
+                     " (or key p)" if keyboard_on else "")
         try:
             loop.run()
         except LoopError as exc:

@@ -12,7 +12,6 @@ spec TOML text, with the [command] ranges replaced by the ranges the policy was 
 
 from __future__ import annotations
 
-import argparse
 import io
 import logging
 import re
@@ -23,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from g1runtime.cli.common import CliParser
 from g1runtime.policy import load_policy
 from g1runtime.policy.export import attach_metadata, contract_metadata, save
 from g1runtime.train.compat import onnx_wrapper
@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         load_checkpoint_file,
     )
 
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = CliParser("python -m g1runtime.train.export", __doc__)
     p.add_argument("--run-dir", type=Path, required=True)
     p.add_argument("--checkpoint", type=Path, help="default: <run-dir>/checkpoint_latest.pt")
     p.add_argument("--output", "-o", type=Path, required=True)
