@@ -17,11 +17,8 @@ LONG_REASON = "Why this module is long:"
 KNOWN_CYCLES: set[frozenset[str]] = set()
 """Circles being removed on another branch right now; each goes from here when that branch lands."""
 
-KNOWN_LONG = {
-    # TODO(issue 12): being split on other branches; each goes from here when that branch lands.
-    "g1runtime/runtime/loop.py",  # still ~810 lines after `hotpath` (the tick's numbers moved to hot_path.py);
-    # the real-time scheduling (re-send, rehearsal, window wait) is the next piece to split out
-}
+KNOWN_LONG: set[str] = set()
+"""Modules allowed over MAX_LINES without a stated reason (none)."""
 
 
 def _modules() -> dict[str, ast.Module]:

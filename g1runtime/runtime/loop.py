@@ -27,6 +27,11 @@ An abnormal end (exception, `abort()`) still sends `final_damping_s` of damping.
 After a fault the loop stays in DAMPING. Only an explicit operator *start* (remote start, key r)
 re-arms it (→ RAMP from the measured posture), and only once fresh, plausible state without any
 active fault condition has flowed for `rearm_s`; `--autostart` never re-arms.
+
+Why this module is long: what one control tick decides — faults and their hints, operator events,
+re-arming, the remote e-stop, the state machine's actions, the hooks' record — reads as one story
+over the loop's own counters; what could go has gone (pacing.py: when ticks run; loop_types.py:
+config and records; intake.py: state checks; hot_path.py: the tick's numbers).
 """
 
 from __future__ import annotations
@@ -36,12 +41,10 @@ import math
 import queue
 import time
 import traceback
-from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
-from firmware_msgs.codec import lowstate_tick
 from firmware_msgs.remote import Key, KeyEdges
 from g1runtime.runtime.commands import CommandSource
 from g1runtime.runtime.cycle import DeadlineSchedule, Stats
@@ -50,14 +53,18 @@ from g1runtime.runtime.hot_path import HOT_PATHS, make_hot_path
 from g1runtime.runtime.intake import Measured, StateIntake
 from g1runtime.geometry.rotations import projected_gravity, tilt_of_gravity, tilt_scalar
 from g1runtime.runtime.guards import Guard
-from g1runtime.runtime.plausibility import PlausibilityLimits, StateBounds
+from g1runtime.runtime.loop_types import Fault, LoopConfig, LoopError, TickRecord, _with_hint
+from g1runtime.runtime.pacing import Pacing
+from g1runtime.runtime.plausibility import StateBounds
 from g1runtime.policy import LoadedPolicy
-from g1runtime.runtime.safety import SafetyConfig, all_finite
-from g1runtime.runtime.state_machine import Event, State, StateMachine, StateMachineConfig
+from g1runtime.runtime.safety import all_finite
+from g1runtime.runtime.state_machine import Event, State, StateMachine
 from g1runtime.system import rt
 from g1runtime.transport.base import Topic, Transport
 
 log = logging.getLogger(__name__)
+
+__all__ = ["HOT_PATHS", "REMOTE_EVENTS", "ControlLoop", "Fault", "LoopConfig", "LoopError", "TickRecord"]
 
 REMOTE_EVENTS: dict[Key, Event] = {
     Key.START: Event.START,
@@ -68,136 +75,14 @@ REMOTE_EVENTS: dict[Key, Event] = {
 """Unitree remote buttons (edge-triggered): start ramps in, A engages, B holds, select damps."""
 
 
-@dataclass(frozen=True, kw_only=True)
-class LoopConfig:
-    """How the loop runs."""
 
-    duration_s: float | None = None
-    """Stop (orderly) after this long; None runs until an exit event."""
-    send_rate_hz: float = 500.0
-    """LowCmd_ re-send rate; a multiple of the control rate is not required."""
-    state_window_s: float = 0.001
-    """A control tick fires on a fresh state arriving within ± this of its deadline."""
-    lockstep: bool = False
-    """Evaluation mode: one command, one answering state, simulated time."""
-    lockstep_timeout_s: float = 2.0
-    first_state_timeout_s: float = 5.0
-    """How long to wait for the first valid LowState_ before giving up."""
-    autostart: bool = False
-    """Start the ramp at once and engage the policy `autostart_hold_s` after reaching HOLD."""
-    autostart_hold_s: float = 1.0
-    exit_on_fault: bool = False
-    """End the run (after `damping_exit_s` of damping) on the first fault: unattended runs."""
-    rearm_s: float = 1.0
-    """Fresh, plausible state needed (in control ticks the loop ran) before an operator may re-arm."""
-    final_damping_s: float = 0.25
-    """Damping sent at an abnormal end (exception, `abort()`), real time only."""
-    estop_timeout_s: float = 0.5
-    """With a remote e-stop: no keep-alive across this long of control ticks → DAMPING."""
-    realtime: rt.RealtimeConfig = field(default_factory=rt.RealtimeConfig)
-    """Scheduling aids of the real-time loop (spin, rehearsal, affinity, SCHED_FIFO); off by default."""
-    hot_path: str = "lean"
-    """Which implementation computes a tick's numbers (`hot_path.HOT_PATHS`): "lean" (buffers
-    allocated once) or "reference" (the earlier code, for comparison); the commands are the same."""
-    state_machine: StateMachineConfig = field(default_factory=StateMachineConfig)
-    safety: SafetyConfig = field(default_factory=SafetyConfig)
-    plausibility: PlausibilityLimits = field(default_factory=PlausibilityLimits)
+class ControlLoop(Pacing):
+    """Runs one session: PASSIVE → … → EXIT. Create, `run()`, read `summary()`.
 
-    def __post_init__(self):
-        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
-            raise ValueError("duration_s must be a positive, finite number of seconds")
-        if not 10.0 <= self.send_rate_hz <= 2000.0:
-            raise ValueError("send_rate_hz must be in [10, 2000]")
-        if not 0.0 <= self.state_window_s <= 0.005:
-            raise ValueError("state_window_s must be in [0, 5 ms]")
-        if not 0.0 <= self.rearm_s <= 60.0 or not 0.0 <= self.final_damping_s <= 5.0:
-            raise ValueError("rearm_s must be in [0, 60] s and final_damping_s in [0, 5] s")
-        if not 0.05 <= self.estop_timeout_s <= 10.0:
-            raise ValueError("estop_timeout_s must be in [0.05, 10] s")
-        if self.hot_path not in HOT_PATHS:
-            raise ValueError(f"hot_path {self.hot_path!r}: expected one of {', '.join(HOT_PATHS)}")
+    What one tick does lives here; when ticks run (real time, lockstep, the final damping) in
+    `pacing.Pacing`."""
 
-
-@dataclass(frozen=True, slots=True)
-class Fault:
-    t: float
-    kind: str
-    detail: str
-
-    def as_dict(self) -> dict:
-        return {"t": round(self.t, 4), "kind": self.kind, "detail": self.detail}
-
-
-@dataclass(frozen=True, slots=True)
-class TickRecord:
-    """What one control tick saw and did (for telemetry; arrays are copies, motor order)."""
-
-    t: float
-    state: str
-    q: np.ndarray
-    dq: np.ndarray
-    tau_est: np.ndarray
-    q_target: np.ndarray
-    command: np.ndarray
-    gravity: np.ndarray
-    tilt_rad: float
-    period_err_us: float
-    compute_us: float
-    inference_us: float
-    faults: int
-    mode_machine: int = 0
-    """LowState_.mode_machine of the state this tick used (the command echoes it)."""
-    # What the tick consumed and decided, for the recorder (`g1runtime.record`) and offline replay.
-    fresh: bool = False
-    """Whether this tick took a new valid LowState_."""
-    state_seq: int = 0
-    """Transport seq of the last LowState_ the loop consumed (valid or not)."""
-    measured_seq: int = 0
-    """Transport seq of the LowState_ the tick's measured state came from."""
-    imu_seq: int = 0
-    """Transport seq of the last rt/secondary_imu sample consumed (0: none yet)."""
-    torso_seq: int = 0
-    """Transport seq of the torso IMU sample in use (0: none)."""
-    imu_fresh: bool = False
-    """Whether this tick took a new valid torso IMU sample."""
-    wanted: np.ndarray | None = None
-    """(3,) the command source's [vx, vy, wz] before clamping to the policy's ranges."""
-    events: tuple[tuple[str, str], ...] = ()
-    """Operator events (event value, reason) taken from `ControlLoop.events` this tick."""
-    obs: np.ndarray | None = None
-    """(obs_width,) float32 observation, when the policy ran this tick."""
-    action: np.ndarray | None = None
-    """(n_actions,) float32 raw policy output, when the policy ran this tick."""
-    kp: np.ndarray | None = None
-    """(29,) gains sent, motor order."""
-    kd: np.ndarray | None = None
-    clamps: tuple[int, int, int] = (0, 0, 0)
-    """Joints changed this tick by the joint-limit, effort and step clamps."""
-    new_faults: tuple[Fault, ...] = ()
-    """Faults raised in this tick."""
-
-
-class LoopError(RuntimeError):
-    """The loop could not start (no state, bad state) — nothing unsafe was sent."""
-
-
-FAULT_HINTS: dict[str, str] = {
-    "stale_state": "--stale-periods",
-    "stale_torso_imu": "--stale-periods",
-    "tilt": "--max-tilt-deg",
-    "action_bound": "[policy] max_abs_action in the policy spec",
-    "estop_lapsed": "--estop-timeout-s",
-}
-"""Fault kind → what tunes it (named in the fault's log line)."""
-
-
-def _with_hint(kind: str, detail: str) -> str:
-    hint = FAULT_HINTS.get(kind)
-    return f"{detail}; tune with {hint}" if hint else detail
-
-
-class ControlLoop:
-    """Runs one session: PASSIVE → … → EXIT. Create, `run()`, read `summary()`."""
+    config: LoopConfig
 
     def __init__(
         self,
@@ -624,151 +509,14 @@ class ControlLoop:
         self.sm.handle(Event.FAULT, t, f"exception: {type(exc).__name__}")
         self.abort(f"exception: {type(exc).__name__}")
 
-    def _rehearse(self, t: float) -> None:
-        """Warm-up shortly before a real-time tick: the tick's heavy steps on the data in hand,
-        every result discarded (`LeanPath.rehearse`), so the tick itself runs with warm caches."""
-        self.rehearsals += 1
-        try:
-            self.intake.rehearse()
-            if self.intake.measured is not None:
-                self._path.rehearse(self.intake.measured.q)
-        except Exception as exc:  # as in a tick: recorded, damped, re-raised after the loop
-            self._tick_failed(t, exc)
 
-    def _damping_frame(self) -> bytes | None:
-        """The constant damping frame (kp 0, kd, q = dq = τ = 0) with the live mode_machine."""
-        if self.intake.mode_machine is None:
-            return None
-        self._path.constant_frame(self._path.damping_kd)
-        return self._encode()
 
-    def _run_realtime(self) -> None:
-        period = self.spec.control_period_s
-        send_period = 1.0 / self.config.send_rate_hz
-        window = self.config.state_window_s
-        self._t0 = self._clock()
-        schedule = DeadlineSchedule(period, self._t0)
-        self._schedule = schedule
-        next_send = self._t0
-        spin_s, rehearse_s = self.config.realtime.spin_s, self.config.realtime.rehearse_s
-        while self._running:
-            deadline = schedule.deadline
-            opens = deadline - window
-            rehearse_at = opens - rehearse_s if rehearse_s > 0 else math.inf
-            # Re-send the latest command until the state window of the next control tick opens;
-            # rehearse the tick `rehearse_s` before it; spin the last `spin_s` instead of sleeping.
-            while self._abort_reason is None:
-                now = self._clock()
-                if now >= opens:
-                    break
-                if now >= rehearse_at:
-                    self._rehearse(now - self._t0)
-                    rehearse_at = math.inf
-                    continue
-                if now >= next_send:
-                    self._send()
-                    next_send += send_period
-                    if next_send < now:
-                        next_send = now + send_period
-                    continue
-                wake = min(next_send, opens, rehearse_at)
-                rt.sleep_until(wake, spin_s=spin_s if wake == opens else 0.0, clock=self._clock, sleep=self._sleep)
-            if self._abort_reason is not None:
-                break
-            # Fire on the first fresh state inside the window, or at its end.
-            self._await_state(deadline + window, spin=spin_s > 0)
-            t_start = time.perf_counter()
-            now = self._clock()
-            if self._last_tick_start is not None:
-                self.period_err.add((now - self._last_tick_start) - period)
-            self._last_tick_start = now
-            fresh = self.intake.take_state()
-            self._guarded_tick(now - self._t0, fresh, t_start)
-            next_send = now + send_period
-            schedule.advance(self._clock())
-        self.duration_s = self._clock() - self._t0
 
-    def _await_state(self, until: float, *, spin: bool) -> None:
-        """Until a LowState_ newer than the one in hand arrives, or `until` (loop clock).
 
-        `spin`: poll, yielding the GIL each turn (the receive thread runs), instead of blocking:
-        the tick starts within µs of the arrival, not after the kernel's wake-up latency."""
-        latest = self.transport.latest(Topic.LOWSTATE)
-        seq = latest.seq if latest is not None else 0
-        if not spin:
-            remaining = until - self._clock()
-            if remaining > 0:
-                self.transport.wait_newer(Topic.LOWSTATE, seq, remaining)
-            return
-        while self._clock() < until:
-            latest = self.transport.latest(Topic.LOWSTATE)
-            if latest is not None and latest.seq > seq:
-                return
-            self._sleep(0.0)
 
-    def rehearse(self) -> None:
-        """The real-time loop's warm-up before a tick (benchmarks; see `_rehearse`)."""
-        self._rehearse(0.0)
 
-    def resend(self) -> None:
-        """Re-send the current command (what the real-time loop does between control ticks)."""
-        self._send()
 
-    def _run_lockstep(self) -> None:
-        period = self.spec.control_period_s
-        k = 0
-        while self._running:
-            t_start = time.perf_counter()
-            fresh = self.intake.take_state()
-            latest = self.transport.latest(Topic.LOWSTATE)
-            tick_used = lowstate_tick(latest.data) if latest is not None else -1
-            self._guarded_tick(k * period, fresh, t_start)
-            k += 1
-            if not self._running:
-                break
-            if not self._await_answer(tick_used):
-                log.error("lockstep: no state answered command %d within %.1f s", k, self.config.lockstep_timeout_s)
-        self.duration_s = k * period
 
-    def _await_answer(self, tick_used: int) -> bool:
-        """Wait for the state that answers the last command: one whose robot tick has advanced.
-
-        A state that arrives but carries the old tick (a robot re-sending its initial state until
-        it hears from us) is not an answer; taking it would put two commands in flight and a
-        keep-last-1 reader on the robot side would drop one.
-        """
-        deadline = self._clock() + self.config.lockstep_timeout_s
-        seq = self.intake.seen_state_seq
-        while (remaining := deadline - self._clock()) > 0:
-            sample = self.transport.wait_newer(Topic.LOWSTATE, seq, remaining)
-            if sample is None:
-                return False
-            if len(sample.data) < 20 or lowstate_tick(sample.data) != tick_used:
-                return True
-            seq = sample.seq
-        return False
-
-    def _finish(self) -> None:
-        """An abnormal end (exception, abort, KeyboardInterrupt): leave the robot damped.
-
-        Real time: the damping frame for `final_damping_s` at the send rate (a reader that drops
-        samples still gets it), lockstep: once. Then the state machine records EXIT.
-        """
-        if self.sm.state is State.EXIT:
-            return
-        reason = self._abort_reason or "loop ended early"
-        try:
-            self._frame = self._damping_frame()
-            self._send()
-            if not self.config.lockstep:
-                send_period = 1.0 / self.config.send_rate_hz
-                end = self._clock() + self.config.final_damping_s
-                while (now := self._clock()) < end:
-                    self._sleep(min(send_period, end - now))
-                    self._send()
-        except Exception:  # the transport itself failed; nothing more can be sent
-            log.exception("could not send damping")
-        self.sm.force_exit(self._t_last, reason)
 
     # ----------------------------------------------------------------------------- offline replay
     def start(self) -> None:
