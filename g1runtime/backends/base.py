@@ -20,6 +20,7 @@ from g1runtime.geometry.rotations import tilt_scalar
 from g1runtime.runtime.plausibility import PlausibilityLimits, StateBounds, check_imu, check_joints, describe
 from g1runtime.backends.single_writer import ForeignWriterGuard, WriterSession, refuse_if_another_writer
 from g1runtime.backends.supervisor import Supervisor, SupervisorConfig
+from g1runtime.runtime.robot_profile import ROBOT, RobotProfile, crc_acceptable
 from g1runtime.transport import Role, Topic, Transport, open_transport
 
 
@@ -171,19 +172,26 @@ class WireBackend:
         self.close()
 
 
-def wait_for_state(transport: Transport, timeout_s: float) -> Record:
-    """The first CRC-valid LowState_ as decoded fields, or PreflightError."""
+def wait_for_state(transport: Transport, timeout_s: float, profile: RobotProfile = ROBOT) -> Record:
+    """The first valid LowState_ (CRC, or crc 0 where `profile` allows it) as decoded fields, or PreflightError."""
     deadline = time.monotonic() + timeout_s
-    seq, bad = 0, 0
+    seq, bad, zero = 0, 0, 0
     while time.monotonic() < deadline:
         sample = transport.wait_newer(Topic.LOWSTATE, seq, min(0.2, max(deadline - time.monotonic(), 0)))
         if sample is None:
             continue
         seq = sample.seq
         rec = decode_lowstate(sample.data)
-        if rec.crc_ok:
+        if crc_acceptable(rec, profile):
             return rec
         bad += 1
+        zero += int(rec["crc"]) == 0
+    if bad and zero == bad:
+        raise PreflightError(
+            f"every LowState_ on {Topic.LOWSTATE.value} ({bad} in {timeout_s:g} s) carries crc = 0: a G1 always "
+            "fills it, Unitree's simulator (unitree_mujoco) leaves it unset; if this is unitree_mujoco, pass "
+            "--robot-profile unitree_mujoco (loopback, its domain); nothing was sent"
+        )
     raise PreflightError(
         f"no valid LowState_ on {Topic.LOWSTATE.value} within {timeout_s:g} s ({bad} with a bad CRC); "
         "check the interface, the domain id, and that the robot (or mirror) is on; nothing was sent"

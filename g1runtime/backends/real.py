@@ -10,6 +10,8 @@ from typing import Callable
 
 from g1runtime.backends.supervisor import SupervisorConfig
 from g1runtime.backends.base import PreflightError, WireBackend, WireConfig, check_start_state, check_torso_imu, wait_for_state
+from g1runtime.backends.stream_check import judge_stream, measure_stream
+from g1runtime.runtime.robot_profile import ROBOT, RobotProfile, check_peer_wire
 from g1runtime.transport import Transport
 
 log = logging.getLogger(__name__)
@@ -27,8 +29,13 @@ class RealConfig:
     state_timeout_s: float = 5.0
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     """The controller-death supervisor."""
+    profile: RobotProfile = ROBOT
+    """The G1, or a named simulator peer (loopback only) whose stream differs: `robot_profile`."""
+    stream_window_s: float = 1.0
+    """Pre-flight measures the state rate and the tick over this long (a VM stall of 150 ms costs 15 %)."""
 
     def __post_init__(self):
+        check_peer_wire(self.profile, transport=self.wire.transport, iface=self.wire.iface, domain=self.wire.domain)
         if self.wire.transport == "dds" and not self.wire.iface:
             raise ValueError(
                 "the real robot needs --iface: the network interface on the robot's subnet "
@@ -61,11 +68,27 @@ class RealBackend(WireBackend):
 
     def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False,
                   max_tilt_rad: float | None = None) -> dict:
-        cfg = self.config
-        state = wait_for_state(transport, cfg.state_timeout_s)
+        cfg, profile = self.config, self.config.profile
+        for line in profile.relaxations():
+            log.warning("robot profile %s: %s", profile.name, line)
+        state = wait_for_state(transport, cfg.state_timeout_s, profile)
         self.check_single_writer(transport)
         tilt = check_start_state(state, max_tilt_rad=max_tilt_rad)
-        facts: dict[str, object] = {"mode_machine": int(state["mode_machine"]), "pelvis_tilt_deg": round(tilt, 1)}
+        mode_machine = int(state["mode_machine"])
+        if mode_machine == 0 and not profile.accept_mode_machine_zero:
+            raise PreflightError(
+                "LowState_.mode_machine is 0: a G1 reports its hardware variant (4, 5 or 6); 0 is what Unitree's "
+                "Python simulator (unitree_mujoco) sends — pass --robot-profile unitree_mujoco if this is it; "
+                "nothing was sent")
+        facts: dict[str, object] = {"mode_machine": mode_machine, "pelvis_tilt_deg": round(tilt, 1)}
+        if not profile.is_robot:
+            facts["robot_profile"] = profile.name
+        stream = measure_stream(transport, cfg.stream_window_s, profile)
+        facts.update(stream.as_dict())
+        log.info("state stream: %.0f Hz over %.1f s, tick %s, content %s; freshness judged by %s",
+                 stream.rate_hz, cfg.stream_window_s, "advancing" if stream.tick_advances else "not advancing",
+                 "changing" if stream.content_changes else "frozen", profile.freshness.value)
+        judge_stream(stream, profile)
         if needs_torso_imu:
             check_torso_imu(transport, cfg.state_timeout_s)
         facts["motion_switcher"] = self._check_motion_switcher(transport)
@@ -78,6 +101,14 @@ class RealBackend(WireBackend):
             )
             if not confirm(prompt):
                 raise PreflightError("not confirmed by the operator; nothing was sent")
+        # The waits above (motion switcher: up to 3 s, the operator: longer) leave the first reading
+        # old: read the posture again; the loop reads it once more on its first state.
+        try:
+            again = check_start_state(wait_for_state(transport, cfg.state_timeout_s, profile), max_tilt_rad=max_tilt_rad)
+        except PreflightError as exc:
+            raise PreflightError(f"posture re-read before the first command (pre-flight read {tilt:.1f}°): "
+                                 f"{exc}") from None
+        facts["pelvis_tilt_deg_before_start"] = round(again, 1)
         return facts
 
     def _check_motion_switcher(self, transport: Transport) -> str:

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from g1runtime.backends import BackendConfig, MirrorConfig, PreflightError, RealConfig, SupervisorConfig, WireConfig, make_backend
-from g1runtime.cli import realtime_args
+from g1runtime.cli import peer_args, realtime_args
 from g1runtime.cli.common import PRIVATE_DOMAINS, CliParser, add_verbose, add_wire_options, configure_logging, number
 from g1runtime.cli.keyboard import KeyReader
 from g1runtime.runtime.commands import (
@@ -152,9 +152,7 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     p.add_argument("--estop-timeout-s", type=number(lo=0.05, hi=10.0, unit="s"), default=0.5,
                    help="keep-alive lapse that trips damping (0.05..10 s, default 0.5)")
     p.add_argument("--sim-arg", action="append", default=[], help="extra argument for g1sim (repeatable)")
-    p.add_argument("--imu-source", choices=[s.value for s in ImuSource],
-                   help="which IMU feeds base_ang_vel: 'torso_from_pelvis' computes the torso IMU from the pelvis IMU "
-                        "and the waist (for robots/simulators without rt/secondary_imu); default: the policy's contract")
+    peer_args.add_arguments(p, number)
     p.add_argument("--rt-priority", type=number(lo=1, hi=99, unit="", integer=True), metavar="N",
                    help="run the loop under SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE)")
     realtime_args.add_arguments(p, number)
@@ -166,7 +164,7 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
                    help="record every LowState_/IMU/BMS/LowCmd_ sample and every control tick (g1replay re-runs it)")
     add_verbose(p)
     args = p.parse_args(argv)
-    stale_default, stale_max = STALE_PERIODS[args.backend]
+    stale_default, stale_max = peer_args.stale_periods(args) or STALE_PERIODS[args.backend]
     if args.stale_periods is not None and args.stale_periods > stale_max:
         p.error(f"--stale-periods {args.stale_periods}: expected an integer in [1, {stale_max}] for --backend "
                 f"{args.backend}" + (" (a longer watchdog leaves the robot unwatched)" if args.backend == "real" else ""))
@@ -189,9 +187,11 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     )
     if args.backend == "real" and args.lockstep:
         p.error("--lockstep is only for the MuJoCo mirror")
+    peer = peer_args.settings(args, p)
     try:
         sup = SupervisorConfig(damping_s=args.supervisor_damping_s)
-        backend: BackendConfig = RealConfig(wire=wire, release=args.release, assume_yes=args.yes, supervisor=sup) if args.backend == "real" \
+        backend: BackendConfig = RealConfig(wire=wire, release=args.release, assume_yes=args.yes, supervisor=sup,
+                                            profile=peer.profile) if args.backend == "real" \
             else MirrorConfig(wire=wire, headless=args.headless, sim_args=tuple(args.sim_arg), lockstep=args.lockstep, supervisor=sup)
     except ValueError as exc:
         p.error(str(exc))
@@ -209,8 +209,9 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
         exit_on_fault=on_fault == "exit",
         estop_timeout_s=args.estop_timeout_s,
         state_machine=StateMachineConfig(ramp_s=args.ramp_s),
-        safety=SafetyConfig(max_tilt_rad=float(np.deg2rad(args.max_tilt_deg)), stale_control_periods=stale_periods),
-        **realtime_args.loop_fields(p, args),
+        safety=SafetyConfig(max_tilt_rad=float(np.deg2rad(args.max_tilt_deg)), stale_control_periods=stale_periods,
+                            damping_kd=peer.damping_kd, passive_kd=peer.passive_kd),
+        robot_profile=peer.profile, **realtime_args.loop_fields(p, args),
     )
     return RunConfig(
         policy=args.policy,

@@ -4,6 +4,7 @@
     g1sim --headless --duration 30 --remote "start@1,A@3"
     g1sim --lockstep --transport zenoh --zenoh-listen tcp/127.0.0.1:7447
     g1sim --builtin-mode ai                     # CheckMode says "ai" until ReleaseMode
+    g1sim --peer-profile unitree_mujoco         # play Unitree's Python simulator (crc/tick/mode_machine 0, 200 Hz)
 
 Defaults follow Unitree's simulator convention (domain 1 on lo); the real robot is domain 0 on
 its own NIC, so the two never meet by accident. SIGINT/SIGTERM or --duration stop it cleanly.
@@ -34,6 +35,7 @@ from g1runtime.cli.common import (
 from g1runtime.sim.mirror import Mirror, MirrorConfig
 from g1runtime.sim.model import POSES, SceneConfig
 from g1runtime.system.process import watch_lifeline
+from g1runtime.sim.peer_profile import PEER_PROFILES, ROBOT_QUIRKS
 from g1runtime.transport.base import Role, TransportError
 
 log = logging.getLogger("g1sim")
@@ -63,8 +65,8 @@ def parse_args(argv: list[str] | None = None) -> SimConfig:
     ap.add_argument("--headless", action="store_true", help="no viewer window")
     ap.add_argument("--duration", type=POSITIVE_S, default=None, metavar="S",
                     help="stop after S seconds of wall time (default: until SIGINT/SIGTERM)")
-    ap.add_argument("--state-rate-hz", type=number(lo=1.0, hi=2000.0, unit="Hz"), default=500.0,
-                    help="LowState_ rate in real time")
+    ap.add_argument("--state-rate-hz", type=number(lo=1.0, hi=2000.0, unit="Hz"), default=None,
+                    help="LowState_ rate in real time (default 500, or the peer profile's)")
     ap.add_argument("--seed", type=number(lo=0, integer=True), default=None,
                     help="seed for the starting joint noise (default: none)")
     ap.add_argument("--lockstep", action="store_true",
@@ -76,16 +78,24 @@ def parse_args(argv: list[str] | None = None) -> SimConfig:
                     help='scripted remote, e.g. "start@1,A@3,select@10" (KEY[+KEY]@T[:DUR], lx|ly|rx|ry=V@T)')
     ap.add_argument("--builtin-mode", default="", metavar="NAME",
                     help="pretend built-in motion mode NAME owns the robot until ReleaseMode (DDS only)")
-    ap.add_argument("--mode-machine", type=number(lo=0, hi=255, integer=True), default=5,
-                    help="LowState_.mode_machine to report")
+    ap.add_argument("--mode-machine", type=number(lo=0, hi=255, integer=True), default=None,
+                    help="LowState_.mode_machine to report (default 5, or the peer profile's)")
+    ap.add_argument("--peer-profile", choices=sorted(PEER_PROFILES),
+                    help="play another peer than the G1: unitree_mujoco = crc, tick and mode_machine 0, 200 Hz, no "
+                         "rt/secondary_imu, no motion-switcher answer, PD torque computed once per LowCmd_ and held")
     ap.add_argument("--gamepad", default="/dev/input/js0", metavar="DEV",
                     help="joystick device for the remote, 'none' to disable")
     ap.add_argument("--robot-xml", type=Path, default=None, metavar="PATH", help="robot MJCF instead of the built-in")
     add_verbose(ap)
     args = ap.parse_args(argv)
+    quirks, peer = PEER_PROFILES[args.peer_profile] if args.peer_profile else (ROBOT_QUIRKS, {})
+    if args.peer_profile:
+        logging.getLogger("g1sim").warning("playing %s, not the G1: %s, %s", args.peer_profile, quirks, peer)
+    state_rate_hz = args.state_rate_hz if args.state_rate_hz is not None else peer.get("state_rate_hz", 500.0)
+    mode_machine = args.mode_machine if args.mode_machine is not None else peer.get("mode_machine", 5)
     try:
         mirror = MirrorConfig(
-            state_rate_hz=args.state_rate_hz, mode_machine=args.mode_machine, lockstep=args.lockstep,
+            quirks=quirks, state_rate_hz=state_rate_hz, mode_machine=mode_machine, lockstep=args.lockstep,
             pose=args.pose, hold_start_pose=not args.start_limp, seed=args.seed, remote_script=args.remote,
             builtin_mode=args.builtin_mode, headless=args.headless,
             gamepad_device=None if args.gamepad == "none" else args.gamepad,

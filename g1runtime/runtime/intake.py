@@ -29,6 +29,7 @@ from firmware_msgs.codec import IMUSTATE, LOWSTATE, LowStateDecoder, Record, Wir
 from firmware_msgs.remote import RemoteState
 from g1runtime.runtime.observations import Proprioception
 from g1runtime.runtime.plausibility import StateBounds, TickVerdict, TickWatch, check_imu, check_joints, describe, fault_kind
+from g1runtime.runtime.robot_profile import ROBOT, Freshness, RobotProfile, content_key, crc_acceptable
 from g1runtime.transport.base import Sample, Topic, Transport
 
 log = logging.getLogger(__name__)
@@ -77,7 +78,8 @@ class _StateViews:
 class StateIntake:
     """Takes the newest samples from a transport (see the module docstring). Not thread-safe."""
 
-    def __init__(self, transport: Transport, bounds: StateBounds, *, in_place: bool = False):
+    def __init__(self, transport: Transport, bounds: StateBounds, *, in_place: bool = False,
+                 profile: RobotProfile = ROBOT):
         self.transport = transport
         self.in_place = in_place
         self._decoder = LowStateDecoder()  # in place only
@@ -86,6 +88,9 @@ class StateIntake:
         self._remote_raw = b""
         self._remote = RemoteState()
         self.bounds = bounds
+        self.profile = profile
+        """Which checks a named peer relaxes (`robot_profile`): zero CRC, freshness by content."""
+        self._by_content = profile.freshness is Freshness.CONTENT
         self.ticks = TickWatch()
         self.measured: Measured | None = None
         self.torso: tuple[np.ndarray, np.ndarray] | None = None
@@ -153,14 +158,17 @@ class StateIntake:
         self.seen_state_seq = sample.seq
         if rec is None:
             return False
-        if not rec.crc_ok:
+        if not crc_acceptable(rec, self.profile):
             self.crc_rejected += 1
             if _worth_logging(self.crc_rejected):
                 log.warning("dropped LowState_ with a bad CRC (%d so far)", self.crc_rejected)
             return False
         mode_machine, tick = int(rec["mode_machine"]), int(rec["tick"])
         self.mode_machine = mode_machine
-        verdict = self.ticks.observe(tick, mode_machine)
+        if self._by_content:
+            verdict = self.ticks.observe_content(content_key(rec), mode_machine)
+        else:
+            verdict = self.ticks.observe(tick, mode_machine)
         if verdict is TickVerdict.REPEAT:
             self.repeated += 1
             return False

@@ -111,7 +111,8 @@ class ControlLoop(Pacing):
         self.events: queue.SimpleQueue[tuple[Event, str]] = queue.SimpleQueue()
         """Thread-safe: keyboard threads and signal handlers put (event, reason) here."""
         spec = self.spec
-        self.intake = StateIntake(transport, StateBounds.of(config.plausibility), in_place=config.hot_path == "lean")
+        self.intake = StateIntake(transport, StateBounds.of(config.plausibility), in_place=config.hot_path == "lean",
+                                  profile=config.robot_profile)
         self._path = make_hot_path(config.hot_path, policy, config.safety, self.intake)
         self._needs_torso_imu = spec.needs_torso_imu
         self._edges = KeyEdges()

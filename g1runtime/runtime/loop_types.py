@@ -13,6 +13,7 @@ import numpy as np
 
 from g1runtime.runtime.hot_path import HOT_PATHS
 from g1runtime.runtime.plausibility import PlausibilityLimits
+from g1runtime.runtime.robot_profile import ROBOT, RobotProfile
 from g1runtime.runtime.safety import SafetyConfig
 from g1runtime.runtime.state_machine import StateMachineConfig
 from g1runtime.system import rt
@@ -52,6 +53,8 @@ class LoopConfig:
     state_machine: StateMachineConfig = field(default_factory=StateMachineConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     plausibility: PlausibilityLimits = field(default_factory=PlausibilityLimits)
+    robot_profile: RobotProfile = ROBOT
+    """The robot, or a named simulator peer whose stream differs (zero CRC, no tick): `robot_profile`."""
 
     def __post_init__(self):
         if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):

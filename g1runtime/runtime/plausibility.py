@@ -182,6 +182,8 @@ class TickWatch:
         """The newest tick taken as fresh."""
         self.mode_machine: int | None = None
         """The mode_machine of the first state (the robot's hardware variant; it does not change)."""
+        self.last_content: bytes | None = None
+        """`observe_content`: the content of the newest state taken as fresh."""
 
     def observe(self, tick: int, mode_machine: int) -> TickVerdict:
         if self.mode_machine is None:
@@ -195,4 +197,15 @@ class TickWatch:
             if 0 < (last - tick) % (1 << 32) < _HALF_RANGE:
                 return TickVerdict.BACKWARDS
         self.last_tick = tick
+        return TickVerdict.FRESH
+
+    def observe_content(self, content: bytes, mode_machine: int) -> TickVerdict:
+        """For a peer whose tick never advances: fresh when `content` changed (never BACKWARDS)."""
+        if self.mode_machine is None:
+            self.mode_machine = mode_machine
+        elif mode_machine != self.mode_machine:
+            return TickVerdict.MODE_CHANGED
+        if content == self.last_content:
+            return TickVerdict.REPEAT
+        self.last_content = content
         return TickVerdict.FRESH

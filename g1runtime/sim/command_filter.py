@@ -24,7 +24,7 @@ from typing import Callable
 
 from firmware_msgs.codec import WireFormatError, decode_lowcmd
 from g1runtime.sim.mirror_config import MirrorCounts
-from g1runtime.sim.motors import MotorDriver
+from g1runtime.sim.motors import MotorCommand, MotorDriver
 from g1runtime.sim.wire import motor_block_bytes, motor_command_of
 
 logger = logging.getLogger(__name__)
@@ -34,8 +34,12 @@ class CommandFilter:
     """The robot's acceptance chain for LowCmd_, counting into the mirror's `MirrorCounts`."""
 
     def __init__(self, driver: MotorDriver, counts: MirrorCounts, *, mode_machine: int,
-                 builtin_mode: Callable[[], str]):
-        """`builtin_mode()`: the built-in motion mode owning the robot now ("" = released)."""
+                 builtin_mode: Callable[[], str], transform: Callable[[MotorCommand], MotorCommand] | None = None):
+        """`builtin_mode()`: the built-in motion mode owning the robot now ("" = released).
+
+        `transform`: what the drivers run instead of an accepted command (a peer that computes the
+        torque once per command, `peer_profile.HeldTorque`); every sample is then applied afresh."""
+        self._transform = transform
         self._driver = driver
         self._counts = counts
         self._mode_machine = mode_machine
@@ -86,10 +90,13 @@ class CommandFilter:
                        "the motion switcher (ReleaseMode) first", mode_name)
             return
         block = motor_block_bytes(rec)
-        if block == self._last_block:
+        if block == self._last_block and self._transform is None:
             c.applied += 1
             return
-        if self._driver.submit(motor_command_of(rec)):
+        cmd = motor_command_of(rec)
+        if self._transform is not None:
+            cmd = self._transform(cmd)
+        if self._driver.submit(cmd):
             c.applied += 1
             self._last_block = block
         else:

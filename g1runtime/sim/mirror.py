@@ -6,12 +6,8 @@ CRC, tick, mode_machine, rpy, remote), `rt/secondary_imu` (torso IMU, same rate)
 (battery model, ~10 Hz) and answers the motion switcher RPC on DDS. Its own `sim/truth` carries
 what only a simulator knows.
 
-Commands, as the robot treats them: every LowCmd_ sample is decoded (a transport listener, so
-none is missed behind keep-last-1) and goes through `CommandFilter` (g1runtime.sim.command_filter:
-size/header, CRC, mode_pr, mode_machine, built-in mode, the motor driver's checks, each ignored
-one counted). The motors always run on the last good command. The motion switcher
-(`g1runtime.transport.motion_switcher`) is served on DDS; the window is `g1runtime.sim.viewer`;
-motor temperatures come from `g1runtime.sim.thermal`.
+Every LowCmd_ sample (a listener: none missed) goes through `CommandFilter`, which accepts what the
+robot would (motors run on the last good one); `sim.peer_profile` plays other peers (unitree_mujoco).
 
 Two ways to run:
 
@@ -34,10 +30,9 @@ Two ways to run:
   that matched late. Every received sample advances time, rejected or not: the robot's clock
   does not stop for a bad command.
 
-`tick` is 1 + the simulated milliseconds at publication — in real time, of the state deadline
-being served, so it advances by exactly 2 at 500 Hz and jumps over skipped deadlines; in
-lockstep, of the physics time — never 0 (unitree_rl_gym's deploy waits for a non-zero tick). Motor temperatures come from a first-order thermal model driven by
-the same copper losses as the battery model (`MotorThermal`); they are plausible, not measured.
+`tick` is 1 + the simulated ms of the state deadline served (real time: +2 at 500 Hz, skipped
+deadlines jumped) or of the physics (lockstep) — never 0 (unitree_rl_gym's deploy waits for one).
+Motor temperatures: `MotorThermal`, from the battery model's copper losses (plausible, not measured).
 """
 
 from __future__ import annotations
@@ -56,6 +51,7 @@ from g1runtime.sim.command_filter import CommandFilter
 from g1runtime.sim.mirror_config import MirrorConfig, MirrorCounts, MirrorStats, StatusLog
 from g1runtime.sim.model import POSES
 from g1runtime.sim.motors import MotorCommand
+from g1runtime.sim.peer_profile import held_torque_of
 from g1runtime.sim.physics import SeatedG1Sim, SimulationDivergedError
 from g1runtime.sim.thermal import MotorThermal
 from g1runtime.sim.viewer import MirrorViewer
@@ -105,7 +101,7 @@ class Mirror:
         self.transport = transport
         self._clock = clock
         self._sleep = sleep if sleep is not None else self._stop_wait
-        self._writer = StateWriter(sim, mode_machine=cfg.mode_machine)
+        self._writer = StateWriter(sim, mode_machine=cfg.mode_machine, quirks=cfg.quirks)
         self._battery = Battery(cfg.battery)
         self._thermal = MotorThermal(cfg.battery.copper_coefficients(), ambient_c=cfg.battery.ambient_temperature_c,
                                      resistance_k_per_w=cfg.motor_thermal_resistance_k_per_w,
@@ -123,7 +119,8 @@ class Mirror:
         self._counts = MirrorCounts()
         self._switcher = MotionSwitcherServer(cfg.builtin_mode)
         self._filter = CommandFilter(sim.driver, self._counts, mode_machine=cfg.mode_machine,
-                                     builtin_mode=lambda: self._switcher.mode_name)
+                                     builtin_mode=lambda: self._switcher.mode_name,
+                                     transform=held_torque_of(sim, cfg.quirks))
         self._writers = WriterReport(transport)
         self._started = False
         self._closed = False
@@ -155,7 +152,7 @@ class Mirror:
             self._status.mark(self._t_start, self._sim_t0)
             handler = self._on_command_lockstep if cfg.lockstep else self._on_command_realtime
             self.transport.add_listener(Topic.LOWCMD, handler)
-            if self.transport.supports_rpc:
+            if self.transport.supports_rpc and cfg.quirks.motion_switcher:
                 self._switcher.serve(self.transport)
             else:
                 logger.debug("no motion switcher RPC on %r (DDS only)", self.transport)
@@ -342,9 +339,10 @@ class Mirror:
     def publish_state(self, tick_time_s: float | None = None) -> None:
         """Torso IMU, then LowState_, of the latest snapshot; tick from `tick_time_s` (default: physics time)."""
         tick = self.tick_ms(self.sim.time_s if tick_time_s is None else tick_time_s)
-        w = self._writer
-        self.transport.publish(Topic.SECONDARY_IMU, w.torso_imu_bytes())
-        self._counts.imu += 1
+        w, quirks = self._writer, self.config.quirks
+        if quirks.torso_imu:
+            self.transport.publish(Topic.SECONDARY_IMU, w.torso_imu_bytes())
+            self._counts.imu += 1
         # The remote is sampled at the tick's millisecond, so scripted times compare exactly.
         self.transport.publish(Topic.LOWSTATE, w.lowstate_bytes(tick, self.remote.sample((tick - 1) / 1000.0)))
         self._counts.states += 1
@@ -391,6 +389,8 @@ class Mirror:
             busy0 = clock()
             # Physics: keep data.time just ahead of wall time (the snapshot lags it by one step).
             due = math.floor((now - t0) / dt) + 1 - steps_run
+            if due > 1 and cfg.quirks.held_torque:  # a held torque must not span a burst: fall behind instead
+                steps_run, due = steps_run + due - 1, 1
             if due > 0:
                 if due > 1:
                     self._counts.catchup += due - 1

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 from g1runtime.sim.battery import BatteryConfig
 from g1runtime.sim.model import CONTROL_DECIMATION, POSES
+from g1runtime.sim.peer_profile import ROBOT_QUIRKS, PeerQuirks
 from g1runtime.sim.virtual_remote import parse_remote_script
 
 logger = logging.getLogger(__name__)
@@ -69,6 +70,8 @@ class MirrorConfig:
     """Lockstep: re-publish the initial state this often until the first command arrives."""
     viewer_rate_hz: float = 30.0
     """How often the passive viewer is synced."""
+    quirks: PeerQuirks = ROBOT_QUIRKS
+    """How the wire differs from the G1's when the mirror plays another peer (g1runtime.sim.peer_profile)."""
 
     def __post_init__(self) -> None:
         rates = {"state_rate_hz": self.state_rate_hz, "bms_rate_hz": self.bms_rate_hz,

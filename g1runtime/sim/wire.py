@@ -28,6 +28,7 @@ from firmware_msgs.g1_joints import NUM_JOINTS
 from firmware_msgs.bms import BatteryLike, bms_fields_from
 from g1runtime.geometry.rotations import rpy_into, yaw_scalar
 from g1runtime.sim.motors import MotorCommand
+from g1runtime.sim.peer_profile import ROBOT_QUIRKS, PeerQuirks
 from g1runtime.sim.physics import GroundTruth, SeatedG1Sim
 
 IMU_TEMPERATURE_C = 35
@@ -62,7 +63,9 @@ def heading_twist(quat_wxyz: np.ndarray, lin_vel_world: np.ndarray, ang_vel_worl
 class StateWriter:
     """Reused records + views for one `SeatedG1Sim`; encodes the robot's messages."""
 
-    def __init__(self, sim: SeatedG1Sim, *, mode_machine: int):
+    def __init__(self, sim: SeatedG1Sim, *, mode_machine: int, quirks: PeerQuirks = ROBOT_QUIRKS):
+        """`quirks`: a peer that leaves LowState_.tick and .crc at 0 (g1runtime.sim.peer_profile)."""
+        self._quirks = quirks
         if not 0 <= mode_machine <= 255:
             raise ValueError(f"mode_machine={mode_machine}; expected 0..255 (uint8; 5 on a 29-DoF G1)")
         self.sim = sim
@@ -131,11 +134,12 @@ class StateWriter:
         for src, dst in self._dst_motor:
             dst[:] = src
         self._fill_imu(self._pelvis_dst, self._pelvis)
-        self._tick["tick"] = tick & 0xFFFFFFFF
+        self._tick["tick"] = 0 if self._quirks.frozen_tick else tick & 0xFFFFFFFF
         if remote is not self._remote_src:
             self._dst_remote[:] = np.frombuffer(remote, dtype=np.uint8)
             self._remote_src = remote
-        return LOWSTATE.encode(self.lowstate)
+        data = LOWSTATE.encode(self.lowstate)
+        return data[:-4] + bytes(4) if self._quirks.zero_crc else data  # crc: the body's last field
 
     def torso_imu_bytes(self) -> bytes:
         """Framed IMUState_ of the torso IMU (`rt/secondary_imu`), same snapshot as the LowState_."""

@@ -9,6 +9,7 @@ encoder), frozen states (byte-identical re-sends), a tick going backwards.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 
 import numpy as np
@@ -132,3 +133,17 @@ class FakeRobot:
     def last_gains(self) -> tuple[np.ndarray, np.ndarray]:
         motors = self.commands[-1]["motor_cmd"]
         return motors["kp"][:29].copy(), motors["kd"][:29].copy()
+
+
+@contextlib.contextmanager
+def fake_robot_on_dds(domain: int):
+    """A FakeRobot on real DDS (lo, `domain`), its threads stopped and its endpoint closed at the end."""
+    from g1runtime.transport import open_transport
+
+    endpoint = open_transport("dds", Role.ROBOT, iface="lo", domain=domain)
+    robot = FakeRobot(endpoint=endpoint)
+    try:
+        yield robot
+    finally:
+        robot.stop()
+        endpoint.close()
