@@ -116,7 +116,9 @@ def _open_wire(config: SimConfig):
 def run(config: SimConfig) -> int:
     """Run the mirror until stopped; returns the exit status."""
     configure_logging(config.verbose)
-    watch_lifeline()  # started by g1run / a tool: end with it, however it ends
+    # started by g1run / a tool: end with it, however it ends; a mirror whose controller died has
+    # nothing to finish, so it is gone within a second even when its clean stop is slow (a busy host)
+    watch_lifeline(grace_s=1.0)
     from g1runtime.sim.physics import SeatedG1Sim
 
     try:

@@ -93,7 +93,9 @@ def _names(value: str) -> tuple[str, ...]:
 def _per_term_groups(value: str, key: str = "") -> list[str]:
     """Split a per-term list at top-level commas: '[a, b],[c, d]' (older form), 'a;b,c;d' (newer
     form), or both mixed ('0.25,[2.0, 2.0, 0.25]'); a bracketed group is one term."""
-    groups, depth, current = [], 0, []
+    groups: list[str] = []
+    current: list[str] = []
+    depth = 0
     for ch in value:
         if ch == "[":
             depth += 1

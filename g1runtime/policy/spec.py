@@ -13,6 +13,7 @@ import logging
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -327,7 +328,7 @@ def resolve(
         if len(seq) != k:
             raise PolicyError(f"{len(seq)} observation {label} for {k} terms")
     terms = tuple(
-        TermSpec(name=t, scale=s if np.isscalar(s) else tuple(s), clip=(float(c[0]), float(c[1])), history_length=int(h))
+        TermSpec(name=t, scale=_term_scale(s), clip=(float(c[0]), float(c[1])), history_length=int(h))
         for t, s, c, h in zip(term_names, scales, clips, history)
     )
     width = observation_width(terms, n)
@@ -378,6 +379,13 @@ def resolve(
         sources=sources,
         imu_origin=imu_origin,
     )
+
+
+def _term_scale(value: Any) -> float | tuple[float, ...]:
+    """A term's scale from metadata or TOML: one number, or one per dimension."""
+    if isinstance(value, (int, float, np.number)):
+        return float(value)
+    return tuple(float(v) for v in value)
 
 
 IMU_TERMS = {"base_ang_vel": "angular_velocity_source", "projected_gravity": "gravity_source"}
