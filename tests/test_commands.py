@@ -11,7 +11,7 @@ import pytest
 
 from firmware_msgs.remote import RemoteState
 from g1runtime.runtime.commands import FixedCommand, KeyboardCommand, RemoteSticks, ZenohCommand
-from g1runtime.policy.spec import CommandRanges
+from g1runtime.policy.command_ranges import CommandRanges
 
 
 def test_fixed_command_parse():

@@ -19,6 +19,7 @@ import numpy as np
 
 from firmware_msgs import g1_joints as gj
 from g1runtime.runtime.observations import ImuSource, TermSpec, canonical_term, observation_width
+from g1runtime.policy.command_ranges import CommandRanges
 from g1runtime.policy.metadata import PolicyMetadata
 
 import tomllib
@@ -44,25 +45,6 @@ MAX_ABS_ACTION_CEILING = 100.0
 
 class PolicyError(ValueError):
     """The policy or its spec is unusable; the message says what and what to do."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class CommandRanges:
-    """Velocity command limits in the base frame."""
-
-    vx_mps: tuple[float, float] = (-1.0, 1.0)
-    vy_mps: tuple[float, float] = (-1.0, 1.0)
-    wz_radps: tuple[float, float] = (-0.5, 0.5)
-
-    def lower(self) -> np.ndarray:
-        return np.array([self.vx_mps[0], self.vy_mps[0], self.wz_radps[0]])
-
-    def upper(self) -> np.ndarray:
-        return np.array([self.vx_mps[1], self.vy_mps[1], self.wz_radps[1]])
-
-    def clamp(self, command: np.ndarray) -> np.ndarray:
-        lo, hi = self.lower(), self.upper()
-        return np.minimum(np.maximum(command, lo), hi)
 
 
 @dataclass(frozen=True, kw_only=True)

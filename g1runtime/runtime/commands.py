@@ -16,7 +16,7 @@ from typing import Protocol
 import numpy as np
 
 from firmware_msgs.remote import RemoteState
-from g1runtime.policy.spec import CommandRanges
+from g1runtime.policy.command_ranges import CommandRanges
 
 log = logging.getLogger(__name__)
 
