@@ -11,19 +11,9 @@ import numpy as np
 import pytest
 
 from firmware_msgs.g1_joints import EFFORT_LIMIT_NM, KD_MJLAB, KP_MJLAB, NUM_JOINTS, J
-from g1runtime.sim.model import CONTROL_DECIMATION, SEATED, SceneIndex, build_model
+from g1runtime.sim.model import CONTROL_DECIMATION, SEATED, build_model
 from g1runtime.sim.motors import MotorCommand, integration_gain_caps, pd_torque
 from g1runtime.sim.physics import SeatedG1Sim
-
-
-@pytest.fixture(scope="module")
-def model() -> mujoco.MjModel:
-    return build_model()
-
-
-@pytest.fixture(scope="module")
-def index(model) -> SceneIndex:
-    return SceneIndex.from_model(model)
 
 
 def _random_command(rng: np.random.Generator) -> MotorCommand:
