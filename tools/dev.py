@@ -20,7 +20,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import platform
 import re
 import shutil
 import subprocess
@@ -123,11 +122,6 @@ def cyclonedds_home() -> Path:
     return prefix
 
 
-def _needs_c_library() -> bool:
-    has_wheel = sys.version_info < (3, 11) and platform.machine() in ("x86_64", "AMD64")
-    return not has_wheel
-
-
 def _venv_python() -> Path:
     return VENV / "bin" / "python"
 
@@ -137,10 +131,9 @@ def _pip(python: Path) -> list[str]:
 
 
 def _build_env() -> dict[str, str]:
-    env = dict(os.environ)
-    if _needs_c_library():
-        env["CYCLONEDDS_HOME"] = str(cyclonedds_home())
-    return env
+    """The environment pip builds in: cyclonedds 0.10 has no wheel for CPython >= 3.11 (all the lock
+    targets), so its sdist always builds against the C library."""
+    return dict(os.environ, CYCLONEDDS_HOME=str(cyclonedds_home()))
 
 
 def _digest(path: Path) -> str:
