@@ -116,7 +116,7 @@ def test_g1run_killed_by_sigkill_leaves_no_process_behind():
 
 
 def test_g1eval_killed_by_sigkill_takes_its_workers_with_it(tmp_path):
-    proc = subprocess.Popen([PY, "-m", "g1runtime.cli.eval", "--protocol", "random", "--n", "4", "--workers", "2",
+    proc = subprocess.Popen([PY, "-m", "g1runtime.cli.eval", "--protocol", "random", "--n", "16", "--workers", "2",
                              "--out", str(tmp_path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
     kids: list[int] = []
     try:
