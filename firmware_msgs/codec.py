@@ -19,7 +19,7 @@ import numpy as np
 
 from firmware_msgs import unitree_hg as hg
 from firmware_msgs.sim_truth import Truth_
-from firmware_msgs.crc import crc_of_image
+from firmware_msgs.crc import _wire, crc_of_image
 from firmware_msgs.g1_joints import NUM_MOTOR_SLOTS
 from firmware_msgs.layout import CDR_HEADER, Layout, layout_of
 
@@ -85,6 +85,8 @@ class Codec:
         `out`: a reused (framed_size,) uint8 scratch for the gather (the hot path); the bytes
         returned are a copy either way, so a transport may keep them.
         """
+        if self.has_crc and _wire is not None:  # CRC, store and gather in one native call
+            return _wire.encode(record.buffer, self.layout.c_size, self.layout.framed_from_c)
         if self.has_crc:
             record.fields["crc"] = crc_of_image(record.image)
         if out is None:
@@ -123,6 +125,9 @@ class Codec:
             )
         if record.layout is not self.layout:
             raise TypeError(f"decode_into: a {record.layout.type_name} record is not a {self._name}")
+        if self.has_crc and _wire is not None:  # gather and CRC check in one native call
+            record.crc_ok = _wire.decode(data, self.layout.c_from_cdr, record.buffer)
+            return record
         raw.take(self.layout.c_from_cdr, out=record.image, mode="clip")
         if self.has_crc:
             record.crc_ok = crc_of_image(record.image) == int(record.fields["crc"])
@@ -201,15 +206,19 @@ class LowCmdEncoder:
 _FLOAT_FIELDS = ("q", "dq", "tau", "kp", "kd")
 
 
+def _motor_float_block() -> tuple[int, int]:
+    """(byte offset of motor 0's q, bytes per motor) in a LowCmd_ C image: q, dq, tau, kp, kd follow q."""
+    c_fields: Mapping[str, tuple] = LOWCMD.layout.c_dtype.fields or {}
+    motor_dtype = c_fields["motor_cmd"][0].base
+    motor_fields: Mapping[str, tuple] = motor_dtype.fields or {}
+    return c_fields["motor_cmd"][1] + motor_fields["q"][1], motor_dtype.itemsize
+
+
 def _motor_floats(record: Record) -> np.ndarray:
     """(35, 5) float32 view of q, dq, tau, kp, kd of every motor of a LowCmd_: one finiteness check."""
-    motors = record.fields["motor_cmd"]
-    c_fields: Mapping[str, tuple] = LOWCMD.layout.c_dtype.fields or {}
-    motor_fields: Mapping[str, tuple] = motors.dtype.fields or {}
-    start = c_fields["motor_cmd"][1] + motor_fields["q"][1]
-    stride = motors.dtype.itemsize // 4
-    words = record.buffer[start: start + NUM_MOTOR_SLOTS * motors.dtype.itemsize].view(np.float32)
-    return words.reshape(NUM_MOTOR_SLOTS, stride)[:, :5]
+    start, itemsize = _motor_float_block()
+    words = record.buffer[start: start + NUM_MOTOR_SLOTS * itemsize].view(np.float32)
+    return words.reshape(NUM_MOTOR_SLOTS, itemsize // 4)[:, :len(_FLOAT_FIELDS)]
 
 
 def _refuse_non_finite(floats: np.ndarray) -> None:
@@ -290,14 +299,19 @@ class LowCmdBuffer:
         motors["mode"][:n_motors] = mode
         self._floats = _motor_floats(self.record)
         self._framed = np.empty(LOWCMD.layout.framed_size, dtype=np.uint8)
+        c_fields: Mapping[str, tuple] = LOWCMD.layout.c_dtype.fields or {}
+        self._mode_machine_at, self._mode_pr_at = c_fields["mode_machine"][1], c_fields["mode_pr"][1]
+        self._floats_layout = (*_motor_float_block(), NUM_MOTOR_SLOTS, len(_FLOAT_FIELDS))
+        """(offset, stride, motors, floats per motor) of the finiteness check in the C image."""
 
     def encode(self, *, mode_machine: int, mode_pr: int = 0) -> bytes:
         """Framed LowCmd_ bytes with the CRC set, gathered through a reused scratch.
 
         Raises `NonFiniteCommandError` (as `LowCmdEncoder` does) if any value is NaN or ±inf.
         """
-        _refuse_non_finite(self._floats)
-        fields = self.record.fields
-        fields["mode_machine"] = mode_machine
-        fields["mode_pr"] = mode_pr
+        buffer = self.record.buffer
+        if _wire is None or not _wire.finite_f32(buffer, *self._floats_layout):
+            _refuse_non_finite(self._floats)
+        buffer[self._mode_machine_at] = mode_machine  # uint8 fields: numpy refuses a value beyond 0..255
+        buffer[self._mode_pr_at] = mode_pr
         return LOWCMD.encode(self.record, out=self._framed)

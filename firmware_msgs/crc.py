@@ -9,7 +9,9 @@ CRC-32 with polynomial 0x04C11DB7, init 0xFFFFFFFF, no reflection, no final XOR.
 That is CRC-32/MPEG-2 over the words' big-endian bytes. We compute it with `zlib.crc32` (the
 reflected CRC-32 in C): feeding each word bit-reversed gives the reflected register, so
     crc = ~bitrev32(zlib.crc32(bitrev32(w) for w in words)).
-`reference_crc` is the plain bit-serial definition, kept for tests.
+`crc_of_image` is the C table loop of `firmware_msgs._wire` when that extension is built (the
+editable install builds it), else the zlib form `crc_of_image_zlib`; `reference_crc` is the plain
+bit-serial definition, kept for tests.
 """
 
 from __future__ import annotations
@@ -34,13 +36,23 @@ def _bitrev32(x: int) -> int:
     return int.from_bytes(x.to_bytes(4, "little").translate(_REV8_BYTES), "big")
 
 
-def crc_of_image(image: np.ndarray) -> int:
+try:
+    from firmware_msgs import _wire
+except ImportError:  # a source tree without the built extension: the zlib form below
+    _wire = None  # type: ignore[assignment]
+
+
+def crc_of_image_zlib(image: np.ndarray) -> int:
     """CRC of a C image given as a (4·n,) uint8 array whose last word is the crc field."""
     # bitrev32 of each word = its bytes swapped, then each byte bit-reversed; `bytes.translate`
     # is the fastest byte-table lookup here (~1 µs for LowState_, numpy's take ~3 µs).
     swapped = image[:-4].view("<u4").byteswap()
     fed = swapped.tobytes().translate(_REV8_BYTES)
     return (~_bitrev32(zlib.crc32(fed))) & 0xFFFFFFFF
+
+
+crc_of_image = _wire.crc if _wire is not None else crc_of_image_zlib
+"""CRC of a contiguous C image ((4·n,) uint8, the last word the crc field): native, or the zlib form."""
 
 
 def reference_crc(words: list[int]) -> int:

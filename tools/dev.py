@@ -140,6 +140,13 @@ def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes() if path.is_file() else b"").hexdigest()
 
 
+def _project_digest() -> str:
+    """pyproject.toml and the C kernels' sources: a change to either re-installs (re-compiles) the project."""
+    sources = [lockfile.PYPROJECT, *sorted(ROOT.glob("csrc/*.h")), *sorted(ROOT.glob("firmware_msgs/*.c")),
+               *sorted(ROOT.glob("g1runtime/**/*.c"))]
+    return hashlib.sha256(b"".join(_digest(p).encode() for p in sources)).hexdigest()
+
+
 def _stamped(stamp: Path, digest: str) -> bool:
     return stamp.is_file() and stamp.read_text().strip() == digest
 
@@ -148,10 +155,11 @@ def ensure_env() -> Path:
     """Create/refresh the virtual environment from the lock; return its python.
 
     A changed lock rebuilds the environment from scratch (so it stays exactly the lock); a changed
-    pyproject.toml only re-installs the project itself (new console scripts, package data).
+    pyproject.toml or C kernel only re-installs the project itself (console scripts, package data,
+    the compiled kernels).
     """
     lock_stamp, project_stamp = VENV / ".installed-lock", VENV / ".installed-project"
-    lock_digest, project_digest = _digest(lockfile.LOCK_PATH), _digest(lockfile.PYPROJECT)
+    lock_digest, project_digest = _digest(lockfile.LOCK_PATH), _project_digest()
     if _venv_python().exists() and _stamped(lock_stamp, lock_digest) and _stamped(project_stamp, project_digest):
         return _venv_python()
     env = _build_env()

@@ -10,7 +10,9 @@ recorded state sequence through both and compares the LowCmd_ bytes):
 - `LeanPath`: every buffer allocated once, the observation written in place into the ONNX
   input (`ObservationWriter` over the intake's live views), ONNX Runtime with bound input and
   output, targets and clamps computed with `out=`, constant gains and their effort reach
-  precomputed, the command kept as a C image (`LowCmdBuffer`). It exists because a tick that
+  precomputed, the command kept as a C image (`LowCmdBuffer`); the targets and the clamps are
+  one call each into the C kernels (`_kernel.c`, built by the install; `native=False`, or a tree
+  without the build, runs the same steps in numpy). It exists because a tick that
   runs right after the core woke from an 18 ms sleep pays for every Python call and every
   touched cache line several times over (`g1bench hotpath`); fewer of both is what helps.
 
@@ -28,6 +30,11 @@ from g1runtime.policy import LoadedPolicy
 from g1runtime.runtime.intake import StateIntake
 from g1runtime.runtime.observations import ObservationBuilder, ObservationWriter, Proprioception, TermContext
 from g1runtime.runtime.safety import ClampReport, SafetyConfig, TargetBounds, bound_gains, clamp_targets
+
+try:
+    from g1runtime.runtime import _kernel
+except ImportError:  # a source tree without the built extension: the lean path's numpy steps
+    _kernel = None  # type: ignore[assignment]
 
 HOT_PATHS = ("lean", "reference")
 """The implementations of a control tick's numbers (`LoopConfig.hot_path`)."""
@@ -145,8 +152,10 @@ class LeanPath(_Common):
 
     name = "lean"
 
-    def __init__(self, policy: LoadedPolicy, safety: SafetyConfig, intake: StateIntake):
+    def __init__(self, policy: LoadedPolicy, safety: SafetyConfig, intake: StateIntake, *, native: bool = True):
         super().__init__(policy, safety, intake)
+        self.native = native and _kernel is not None
+        """Targets and clamps by the C kernels (else numpy; the same numbers, tests/test_native.py)."""
         spec, n = self.spec, gj.NUM_JOINTS
         self._bound = policy.actor.bind()
         self.last_action = np.zeros(spec.n_actions, dtype=np.float32)
@@ -202,12 +211,16 @@ class LeanPath(_Common):
         """`PolicySpec.motor_targets` in place (default + blend × scale × action at the joints)."""
         spec, delta = self.spec, self._delta
         np.copyto(self.last_action, action)
+        self._gains = (self._kp_hold, self._kd_hold, self._reach_hold)
+        if self.native:
+            _kernel.policy_targets(self._pending, spec.default_q_motor, self._default_policy, spec.action_scale, blend,
+                                   self.last_action, spec.joint_index)
+            return
         np.multiply(spec.action_scale, blend, out=delta)
         np.multiply(delta, action, out=delta)
         np.add(self._default_policy, delta, out=delta)
         np.copyto(self._pending, spec.default_q_motor)
         self._pending.put(spec.joint_index, delta)
-        self._gains = (self._kp_hold, self._kd_hold, self._reach_hold)
 
     def _blend(self, progress: float) -> None:
         np.multiply(self._span, progress, out=self._pending)
@@ -254,6 +267,10 @@ class LeanPath(_Common):
 
     def _clamp_into(self, target: np.ndarray, q_measured: np.ndarray) -> ClampReport:
         reach = self._gains[2]
+        if self.native:
+            b = self.bounds
+            return ClampReport(*_kernel.clamp(self._pending, q_measured, self.q_target, reach, b.max_step_rad,
+                                              b.lower_rad, b.upper_rad, target))
         lo, hi, effort, stepped, changed, b = self._lo, self._hi, self._effort, self._stepped, self._changed, self.bounds
         previous = self.q_target
         np.subtract(q_measured, reach, out=lo)

@@ -24,6 +24,11 @@ import numpy as np
 
 from firmware_msgs import g1_joints as gj
 
+try:
+    from g1runtime.runtime import _kernel
+except ImportError:  # a source tree without the built extension: numpy only
+    _kernel = None  # type: ignore[assignment]
+
 
 @dataclass(frozen=True, kw_only=True)
 class PlausibilityLimits:
@@ -104,6 +109,9 @@ NO_VIOLATIONS: tuple[Violation, ...] = ()
 
 def check_joints(q: np.ndarray, dq: np.ndarray, tau: np.ndarray, bounds: StateBounds) -> tuple[Violation, ...]:
     """Violations of (29,) measured q, dq, tau_est (motor order); () when all are plausible."""
+    if _kernel is not None and _kernel.joints_plausible(q, dq, tau, bounds.q_mid_rad, bounds.q_half_range_rad,
+                                                        bounds.dq_max_rads):
+        return NO_VIOLATIONS  # the usual case in one native call; the numpy below names what failed
     q_ok = np.abs(q - bounds.q_mid_rad) <= bounds.q_half_range_rad  # NaN compares False
     dq_ok = np.abs(dq) <= bounds.dq_max_rads
     if q_ok.all() and dq_ok.all() and np.isfinite(tau).all():
