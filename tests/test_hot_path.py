@@ -152,11 +152,11 @@ def test_lean_and_reference_paths_send_identical_bytes_for_a_recorded_sequence(p
 def test_without_the_native_kernels_the_lean_path_sends_the_same_bytes(policy, recorded, monkeypatch):
     """A tree without the built C kernels runs the lean path's numpy steps: the same commands."""
     from firmware_msgs import codec, crc
-    from g1runtime.runtime import hot_path, plausibility
+    from g1runtime.runtime import hot_path, plausibility, safety
 
     frames = _with_faults(recorded)
     native_sent, _ = _replay(policy, frames, "lean")
-    for module in (codec, hot_path, plausibility):
+    for module in (codec, hot_path, plausibility, safety):
         monkeypatch.setattr(module, "_wire" if module is codec else "_kernel", None)
     monkeypatch.setattr(codec, "crc_of_image", crc.crc_of_image_zlib)
     numpy_sent, summary = _replay(policy, frames, "lean")

@@ -17,7 +17,7 @@ from hypothesis.extra import numpy as hnp
 from firmware_msgs import codec, crc
 from firmware_msgs import g1_joints as gj
 from firmware_msgs.codec import LOWCMD, LOWSTATE, LowCmdBuffer, NonFiniteCommandError
-from g1runtime.runtime import _kernel, plausibility
+from g1runtime.runtime import _kernel, plausibility, safety
 from g1runtime.runtime.plausibility import PlausibilityLimits, StateBounds
 from tests.support.vectors import load_vector
 
@@ -173,6 +173,17 @@ def test_policy_targets_equal_numpy(action, blend, perm):
     pending = np.empty(N)
     _kernel.policy_targets(pending, default_motor, default_policy, scale, blend, action, index)
     assert pending.tobytes() == expected.tobytes()
+
+
+@settings(max_examples=100, deadline=None)
+@given(a=hnp.arrays(np.float32, st.integers(0, 40), elements=st.one_of(st.floats(-1e6, 1e6, width=32), st.sampled_from(
+    [np.nan, np.inf, -np.inf, -0.0]))))
+def test_peak_abs_equals_numpy_and_flags_nan(a):
+    expected = float(np.abs(a).max()) if a.size else 0.0
+    got = _kernel.peak_abs(a)
+    assert (got == expected) or (np.isnan(got) and np.isnan(expected))
+    assert np.isfinite(got) == bool(np.isfinite(a).all())
+    assert safety.peak_abs(a[::2]) == safety.peak_abs(a[::2].copy()) or not np.isfinite(a).all()
 
 
 def test_kernel_arguments_are_checked_and_nothing_is_written():

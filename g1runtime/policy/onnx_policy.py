@@ -103,8 +103,15 @@ class BoundPolicy:
         self._binding.bind_output(output_name, "cpu", 0, np.float32, self._output.shape, self._output.ctypes.data)
         self.obs = self._input[0]
         self.action = self._output[0]
+        # The C++ session's own call: the Python wrapper adds graph-capture bookkeeping (for WebGPU)
+        # that a CPU session never uses, ~2 µs a tick. The public call where the internals differ.
+        inner, bound = getattr(session, "_sess", None), getattr(self._binding, "_iobinding", None)
+        if inner is not None and bound is not None and hasattr(inner, "run_with_iobinding"):
+            self._run, self._args = inner.run_with_iobinding, (bound, None)
+        else:
+            self._run, self._args = session.run_with_iobinding, (self._binding,)
 
     def run(self) -> np.ndarray:
         """Run on `obs`; returns `action` (the bound output, overwritten by the next run)."""
-        self._session.run_with_iobinding(self._binding)
+        self._run(*self._args)
         return self.action

@@ -110,7 +110,27 @@ done:
     return result;
 }
 
+/* peak_abs(a) -> float: max |a[i]| of a float32 (n,) array, NaN if any element is NaN (so one
+ * math.isfinite on the result checks the whole array), 0.0 for an empty one. */
+static PyObject *k_peak_abs(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 1) return PyErr_Format(PyExc_TypeError, "peak_abs takes 1 argument, got %zd", nargs);
+    Vec v[1] = {{.held = 0}};
+    if (g1_vec(args[0], 'f', -1, 0, "a", &v[0]) < 0) {
+        g1_release(v, 1);
+        return NULL;
+    }
+    double peak = 0.0;
+    for (Py_ssize_t i = 0; i < v[0].n; i++) {
+        double x = fabs((double)G1_AT(v[0], float, i));
+        if (x != x) { peak = x; break; }
+        if (x > peak) peak = x;
+    }
+    g1_release(v, 1);
+    return PyFloat_FromDouble(peak);
+}
+
 static PyMethodDef methods[] = {
+    {"peak_abs", (PyCFunction)(void (*)(void))k_peak_abs, METH_FASTCALL, "peak_abs(a) -> float: max |a|, NaN if any is NaN"},
     {"joints_plausible", (PyCFunction)(void (*)(void))k_joints_plausible, METH_FASTCALL,
      "joints_plausible(q, dq, tau, q_mid, q_half, dq_max) -> bool"},
     {"clamp", (PyCFunction)(void (*)(void))k_clamp, METH_FASTCALL,

@@ -45,7 +45,7 @@ from typing import Callable
 
 import numpy as np
 
-from firmware_msgs.remote import Key, KeyEdges
+from firmware_msgs.remote import Key, KeyEdges, RemoteState
 from g1runtime.runtime.commands import CommandSource
 from g1runtime.runtime.cycle import DeadlineSchedule, Stats
 from g1runtime.runtime.estop import EstopSource
@@ -57,7 +57,7 @@ from g1runtime.runtime.loop_types import Fault, LoopConfig, LoopError, TickRecor
 from g1runtime.runtime.pacing import Pacing
 from g1runtime.runtime.plausibility import StateBounds
 from g1runtime.policy import LoadedPolicy
-from g1runtime.runtime.safety import all_finite
+from g1runtime.runtime.safety import peak_abs
 from g1runtime.runtime.state_machine import Event, State, StateMachine
 from g1runtime.system import rt
 from g1runtime.transport.base import Topic, Transport
@@ -116,11 +116,14 @@ class ControlLoop(Pacing):
         self._path = make_hot_path(config.hot_path, policy, config.safety, self.intake)
         self._needs_torso_imu = spec.needs_torso_imu
         self._edges = KeyEdges()
+        self._remote_seen: RemoteState | None = None
         self._tick_inputs: dict = {}
         """What the current tick consumed and decided beyond the loop's state (for `TickRecord`)."""
         self._frame: bytes | None = None
         """The encoded command of the latest control tick, re-sent between ticks."""
         self._command_clamped = False
+        self._wanted: tuple[float, ...] = ()
+        """The last command the source gave (as floats): an unchanged one is not clamped again."""
         self._stale_ticks = 0
         self._stale_imu_ticks = 0
         self._healthy_ticks = 0
@@ -261,15 +264,14 @@ class ControlLoop(Pacing):
 
     def _events(self, t: float, fresh: bool) -> None:
         m = self._measured
-        if fresh:
+        if fresh and m.remote is not self._remote_seen:  # the intake decodes the remote only when its bytes change
+            self._remote_seen = m.remote
             for key in Key(self._edges.update(m.remote.keys)):
                 if key in REMOTE_EVENTS:
                     self._operator(REMOTE_EVENTS[key], t, f"remote {key.name}")
-        while True:
-            try:
-                event, reason = self.events.get_nowait()
-            except queue.Empty:
-                break
+        events = self.events
+        while not events.empty():  # this thread is the only consumer: not empty means get succeeds
+            event, reason = events.get_nowait()
             self._operator(event, t, reason)
             self._tick_inputs["events"] += ((event.value, reason),)
         cfg = self.config
@@ -298,13 +300,13 @@ class ControlLoop(Pacing):
         """Observation → ONNX → raw action (n,), or None after a fault (non-finite, beyond bound)."""
         path, spec = self._path, self.spec
         obs = path.observe()
-        if not all_finite(obs):
+        if not math.isfinite(peak_abs(obs)):
             self._fault(t, "nan_action", "non-finite observation")
             return None
         t_inf = time.perf_counter()
         action = path.infer(obs)
         self.inference.add(time.perf_counter() - t_inf)
-        peak = float(np.abs(action).max())  # NaN propagates; the method skips np.max's dispatch
+        peak = peak_abs(action)
         if not math.isfinite(peak):
             self._fault(t, "nan_action", "non-finite action")
             return None
@@ -320,12 +322,17 @@ class ControlLoop(Pacing):
         wanted = self.commands.command(t, self._measured.remote)
         if self.hooks:
             self._tick_inputs["wanted"] = np.array(wanted, dtype=np.float64)
-        if not all_finite(wanted):
+        values = tuple(np.asarray(wanted, dtype=np.float64).tolist())
+        if values == self._wanted:  # the usual tick: the same command as the last one, clamped or not
+            self.commands_clamped += self._command_clamped
+            return
+        self._wanted = values
+        if not all(map(math.isfinite, values)):
             self._path.set_command(np.zeros(3))
             return
-        command = self.spec.commands.clamp(wanted)
+        command = self.spec.commands.clamp(np.array(values))
         self._path.set_command(command)
-        clamped = bool((command != wanted).any())
+        clamped = bool((command != np.array(values)).any())
         if clamped:
             self.commands_clamped += 1
             if not self._command_clamped:

@@ -305,7 +305,9 @@ class ObservationWriter:
             fill = _in_place_term(canonical_term(term.name), sources, last_action, command, ctx, scratch)
             frames = term.frames()
             window = out[col : col + size * frames].reshape(frames, size)
-            self._steps.append((fill, scratch, term.clip if clipped else None, scale if scaled else None, window))
+            history = window if frames > 1 else None
+            self._steps.append((fill, scratch, term.clip if clipped else None, scale if scaled else None, history,
+                                window[-1]))
             col += size * frames
         self._refill = True
 
@@ -320,7 +322,7 @@ class ObservationWriter:
         that brings the code and data into cache without changing anything.
         """
         refill = self._refill
-        for fill, scratch, clip, scale, window in self._steps:
+        for fill, scratch, clip, scale, history, newest in self._steps:
             fill()
             if clip is not None:
                 np.maximum(scratch, clip[0], out=scratch)
@@ -329,11 +331,11 @@ class ObservationWriter:
                 np.multiply(scratch, scale, out=scratch)
             if not store:
                 continue
-            if len(window) > 1:
-                window[:-1] = window[1:]
-            window[-1] = scratch
-            if refill:
-                window[:-1] = window[-1]
+            if history is not None:
+                history[:-1] = history[1:]
+            np.copyto(newest, scratch)
+            if refill and history is not None:
+                history[:-1] = newest
         self._refill = self._refill and not store
         return self.out
 

@@ -28,6 +28,11 @@ import numpy as np
 
 from firmware_msgs import g1_joints as gj
 
+try:
+    from g1runtime.runtime import _kernel
+except ImportError:  # a source tree without the built extension: numpy
+    _kernel = None  # type: ignore[assignment]
+
 
 @dataclass(frozen=True, kw_only=True)
 class SafetyConfig:
@@ -74,6 +79,13 @@ class ClampReport:
 
 def all_finite(*arrays: np.ndarray) -> bool:
     return all(bool(np.isfinite(a).all()) for a in arrays)
+
+
+def peak_abs(a: np.ndarray) -> float:
+    """max |a| of a 1-D array, NaN when any element is NaN: one `math.isfinite` then checks them all."""
+    if _kernel is not None and a.dtype == np.float32 and a.ndim == 1:
+        return _kernel.peak_abs(a)
+    return float(np.abs(a).max()) if a.size else 0.0
 
 
 @dataclass(frozen=True, kw_only=True)

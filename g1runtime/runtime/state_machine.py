@@ -105,6 +105,8 @@ class StateMachine:
         self.transitions: list[Transition] = []
         self._stopping = False
         self._exit_requested = False
+        self._blend_s = {State.RAMP: config.ramp_s, State.POLICY: config.blend_s, State.HOLD: config.blend_s}
+        """How long each state's ramp or blend lasts (the config is frozen: built once, read every tick)."""
 
     def _go(self, target: State, t: float, reason: str) -> None:
         transition = Transition(t, self.state, target, reason)
@@ -114,8 +116,7 @@ class StateMachine:
 
     def progress(self, t: float) -> float:
         """Smoothstep progress of the current state's ramp or blend (1 when it has none)."""
-        duration = {State.RAMP: self.config.ramp_s, State.POLICY: self.config.blend_s, State.HOLD: self.config.blend_s}
-        d = duration.get(self.state, 0.0)
+        d = self._blend_s.get(self.state, 0.0)
         return 1.0 if d <= 0 else smoothstep((t - self.entered_at) / d)
 
     def handle(self, event: Event, t: float, reason: str = "") -> bool:
