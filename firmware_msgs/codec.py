@@ -71,6 +71,7 @@ class Codec:
         """The IdlStruct class (cyclonedds adds `serialize`/`deserialize` at runtime)."""
         self.layout = layout_of(cls)
         self.has_crc = cls in _CRC_TYPES
+        self._framed_size, self._c_size = self.layout.framed_size, self.layout.c_size  # read every tick
         self._name = cls.__name__
 
     def new(self) -> Record:
@@ -86,7 +87,7 @@ class Codec:
         returned are a copy either way, so a transport may keep them.
         """
         if self.has_crc and _wire is not None:  # CRC, store and gather in one native call
-            return _wire.encode(record.buffer, self.layout.c_size, self.layout.framed_from_c)
+            return _wire.encode(record.buffer, self._c_size, self.layout.framed_from_c)
         if self.has_crc:
             record.fields["crc"] = crc_of_image(record.image)
         if out is None:
@@ -110,17 +111,16 @@ class Codec:
 
         The record is only written once the size and header are known good.
         """
-        expected = self.layout.framed_size
+        expected = self._framed_size
         padded = (expected + 3) // 4 * 4  # DDS writers pad samples to a multiple of 4
         if not expected <= len(data) <= padded:
             raise WireFormatError(
                 f"{self._name}: got {len(data)} bytes, expected {expected} "
                 f"(4-byte header + {self.layout.cdr_size}-byte XCDR1 body)"
             )
-        raw = np.frombuffer(data, dtype=np.uint8)
-        if bytes(data[:4]) != CDR_HEADER:
+        if data[:4] != CDR_HEADER:
             raise WireFormatError(
-                f"{self._name}: encapsulation header {bytes(raw[:4]).hex(' ')}, expected "
+                f"{self._name}: encapsulation header {bytes(data[:4]).hex(' ')}, expected "
                 f"{CDR_HEADER.hex(' ')} (XCDR1 little endian)"
             )
         if record.layout is not self.layout:
@@ -128,6 +128,7 @@ class Codec:
         if self.has_crc and _wire is not None:  # gather and CRC check in one native call
             record.crc_ok = _wire.decode(data, self.layout.c_from_cdr, record.buffer)
             return record
+        raw = np.frombuffer(data, dtype=np.uint8)
         raw.take(self.layout.c_from_cdr, out=record.image, mode="clip")
         if self.has_crc:
             record.crc_ok = crc_of_image(record.image) == int(record.fields["crc"])
@@ -271,7 +272,7 @@ class LowStateDecoder:
 
     def commit(self) -> None:
         """Make the staged state the live one (one 2 KB copy)."""
-        np.copyto(self.live.buffer, self.staged.buffer)
+        self.live.buffer[...] = self.staged.buffer
 
     @property
     def mode_machine(self) -> int:

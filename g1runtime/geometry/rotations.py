@@ -77,7 +77,7 @@ def projected_gravity(quat_wxyz: np.ndarray, out: np.ndarray | None = None) -> n
 
     `out`: an existing (..., 3) array to write into (the in-place observation), else a new one.
     """
-    w, x, y, z = (quat_wxyz[..., i] for i in range(4))
+    w, x, y, z = quat_wxyz[..., 0], quat_wxyz[..., 1], quat_wxyz[..., 2], quat_wxyz[..., 3]
     # R^T @ (0, 0, -1) is minus the third row of the rotation matrix R(q).
     out = np.empty(np.shape(quat_wxyz)[:-1] + (3,)) if out is None else out
     out[..., 0] = -2.0 * (x * z - w * y)
@@ -132,7 +132,7 @@ def normalized(quat_wxyz: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------------------ scalar
 def tilt_scalar(quat_wxyz: np.ndarray) -> float:
     """`tilt_of_gravity(projected_gravity(q))` of one (4,) quaternion, in scalar maths (any norm)."""
-    w, x, y, z = (float(v) for v in quat_wxyz)
+    w, x, y, z = quat_wxyz.tolist()  # float32 → the same doubles as float(v), without a generator
     norm2 = w * w + x * x + y * y + z * z
     cos = 1.0 - 2.0 * (x * x + y * y) / norm2 if norm2 > 0 else -1.0
     return math.acos(min(max(cos, -1.0), 1.0))

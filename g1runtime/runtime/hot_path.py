@@ -181,7 +181,7 @@ class LeanPath(_Common):
         self._gains = (self._kp_hold, self._kd_hold, self._reach_hold)
 
     def set_command(self, command: np.ndarray) -> None:
-        np.copyto(self.command, command)
+        self.command[...] = command
 
     def _next_target(self) -> np.ndarray:
         return self._targets[1] if self.q_target is self._targets[0] else self._targets[0]
@@ -210,7 +210,7 @@ class LeanPath(_Common):
     def policy_targets(self, action: np.ndarray, blend: float) -> None:
         """`PolicySpec.motor_targets` in place (default + blend × scale × action at the joints)."""
         spec, delta = self.spec, self._delta
-        np.copyto(self.last_action, action)
+        self.last_action[...] = action  # (`a[...] = b`: the same cast as np.copyto, a third of its cost)
         self._gains = (self._kp_hold, self._kd_hold, self._reach_hold)
         if self.native:
             _kernel.policy_targets(self._pending, spec.default_q_motor, self._default_policy, spec.action_scale, blend,
@@ -219,7 +219,7 @@ class LeanPath(_Common):
         np.multiply(spec.action_scale, blend, out=delta)
         np.multiply(delta, action, out=delta)
         np.add(self._default_policy, delta, out=delta)
-        np.copyto(self._pending, spec.default_q_motor)
+        self._pending[...] = spec.default_q_motor
         self._pending.put(spec.joint_index, delta)
 
     def _blend(self, progress: float) -> None:
@@ -287,9 +287,7 @@ class LeanPath(_Common):
 
     def encode(self, mode_machine: int) -> bytes:
         cmd = self._cmd
-        np.copyto(cmd.q, self.q_target)
-        np.copyto(cmd.kp, self.kp)
-        np.copyto(cmd.kd, self.kd)
+        cmd.q[...], cmd.kp[...], cmd.kd[...] = self.q_target, self.kp, self.kd
         return cmd.encode(mode_machine=mode_machine)
 
 

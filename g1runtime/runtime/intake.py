@@ -64,15 +64,24 @@ class Measured:
 class _StateViews:
     """Views of one LowState_ record: what the checks read (motor order, the 29 joints)."""
 
-    __slots__ = ("record", "q", "dq", "tau", "quat", "gyro", "accel", "remote")
+    __slots__ = ("record", "q", "dq", "tau", "quat", "gyro", "accel", "remote", "header")
 
     def __init__(self, record: Record):
         motors, imu = record["motor_state"], record["imu_state"]
         n = gj.NUM_JOINTS
         self.record = record
+        fields = record.layout.c_dtype.fields or {}
+        self.header = record.buffer[fields["mode_machine"][1]: fields["tick"][1] + 4]
+        """The bytes from mode_machine to the end of tick (read every state; `mode_machine_and_tick`)."""
         self.q, self.dq, self.tau = motors["q"][:n], motors["dq"][:n], motors["tau_est"][:n]
         self.quat, self.gyro, self.accel = imu["quaternion"], imu["gyroscope"], imu["accelerometer"]
         self.remote = record["wireless_remote"]
+
+
+def _mode_machine_and_tick(header: np.ndarray) -> tuple[int, int]:
+    """(mode_machine, tick) of a LowState_ from `_StateViews.header` (uint8 at 0, uint32 LE in the last 4)."""
+    raw = header.tobytes()
+    return raw[0], int.from_bytes(raw[-4:], "little")
 
 
 class StateIntake:
@@ -163,7 +172,10 @@ class StateIntake:
             if _worth_logging(self.crc_rejected):
                 log.warning("dropped LowState_ with a bad CRC (%d so far)", self.crc_rejected)
             return False
-        mode_machine, tick = int(rec["mode_machine"]), int(rec["tick"])
+        if self.in_place:
+            mode_machine, tick = _mode_machine_and_tick(self._staged.header)
+        else:
+            mode_machine, tick = int(rec["mode_machine"]), int(rec["tick"])
         self.mode_machine = mode_machine
         if self._by_content:
             verdict = self.ticks.observe_content(content_key(rec), mode_machine)
@@ -229,7 +241,7 @@ class StateIntake:
             self.problem = (fault_kind(violations), describe(violations))
             return False
         if self.in_place:
-            np.copyto(self._imu_live.buffer, rec.buffer)
+            self._imu_live.buffer[...] = rec.buffer
             rec = self._imu_live  # `torso` stays the same two views, now holding this sample
         if self.torso is None or not self.in_place:
             self.torso = (rec["quaternion"], rec["gyroscope"])

@@ -17,6 +17,7 @@ History: `history_length` 0 or 1 means one frame; H > 1 stacks H frames oldest â
 from __future__ import annotations
 
 import enum
+import functools
 from dataclasses import dataclass
 from typing import Callable
 
@@ -333,11 +334,16 @@ class ObservationWriter:
                 continue
             if history is not None:
                 history[:-1] = history[1:]
-            np.copyto(newest, scratch)
+            newest[...] = scratch
             if refill and history is not None:
                 history[:-1] = newest
         self._refill = self._refill and not store
         return self.out
+
+
+def _copy_into(out: np.ndarray, source: np.ndarray) -> Callable[[], object]:
+    """`out[...] = source` as a no-argument call (a C-level partial: a third of np.copyto's cost)."""
+    return functools.partial(out.__setitem__, Ellipsis, source)
 
 
 def _in_place_term(name: str, p: Proprioception, last_action: np.ndarray, command: np.ndarray,
@@ -349,15 +355,15 @@ def _in_place_term(name: str, p: Proprioception, last_action: np.ndarray, comman
     if name == "joint_vel":
         return lambda: p.dq.take(ctx.joint_index, out=out, mode="clip")
     if name == "actions":
-        return lambda: np.copyto(out, last_action)
+        return _copy_into(out, last_action)
     if name == "command":
-        return lambda: np.copyto(out, command)
+        return _copy_into(out, command)
     if name == "projected_gravity" and ctx.gravity_source is not ImuSource.TORSO_FROM_PELVIS:
         quat = p.quat(ctx.gravity_source)
         return lambda: projected_gravity(quat, out)
     if name == "base_ang_vel" and ctx.ang_vel_source is not ImuSource.TORSO_FROM_PELVIS:
         gyro = p.gyro(ctx.ang_vel_source)
-        return lambda: np.copyto(out, gyro)
+        return _copy_into(out, gyro)
     # torso_from_pelvis: computed (allocating) by the builder's own term function.
     fn = TERMS[name].fn
     return lambda: np.copyto(out, fn(p, last_action, command, ctx))
