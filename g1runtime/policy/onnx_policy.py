@@ -12,6 +12,7 @@ place, with no feed dict, no output list and no new arrays (~3.5 µs instead of 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import onnxruntime as ort
@@ -106,10 +107,10 @@ class BoundPolicy:
         # The C++ session's own call: the Python wrapper adds graph-capture bookkeeping (for WebGPU)
         # that a CPU session never uses, ~2 µs a tick. The public call where the internals differ.
         inner, bound = getattr(session, "_sess", None), getattr(self._binding, "_iobinding", None)
+        self._run: Callable[..., object] = session.run_with_iobinding
+        self._args: tuple[object, ...] = (self._binding,)
         if inner is not None and bound is not None and hasattr(inner, "run_with_iobinding"):
             self._run, self._args = inner.run_with_iobinding, (bound, None)
-        else:
-            self._run, self._args = session.run_with_iobinding, (self._binding,)
 
     def run(self) -> np.ndarray:
         """Run on `obs`; returns `action` (the bound output, overwritten by the next run)."""

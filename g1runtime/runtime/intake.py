@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -70,7 +70,7 @@ class _StateViews:
         motors, imu = record["motor_state"], record["imu_state"]
         n = gj.NUM_JOINTS
         self.record = record
-        fields = record.layout.c_dtype.fields or {}
+        fields: Mapping[str, tuple] = record.layout.c_dtype.fields or {}
         self.header = record.buffer[fields["mode_machine"][1]: fields["tick"][1] + 4]
         """The bytes from mode_machine to the end of tick (read every state; `mode_machine_and_tick`)."""
         self.q, self.dq, self.tau = motors["q"][:n], motors["dq"][:n], motors["tau_est"][:n]
