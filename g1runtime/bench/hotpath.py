@@ -9,6 +9,8 @@ every condition; only what surrounds the tick changes:
 - hot: ticks back to back (the floor: caches and branch predictors warm);
 - cache_cold: back to back, but 8 MB of memory is swept between ticks (what the mirror's physics,
   or any other process on the core, does to the caches in lockstep);
+- physics: back to back, with one control period of MuJoCo physics (the seated scene, 10 substeps)
+  between ticks on the same core: what the in-process mirror does in lockstep, without its wire;
 - sleep_20ms: one tick per 20 ms period, sleeping in between (the core idles, caches go cold,
   the kernel's wake-up latency adds nothing to compute but the caches' state does);
 - resend_2ms: as the real loop: wake every 2 ms to re-send the last command, tick every 20 ms;
@@ -38,7 +40,8 @@ from g1runtime.bench.timing import print_and_save
 from g1runtime.system.rt import StallMonitor, sleep_until
 
 PERIOD_S = 0.02
-CONDITIONS = ("hot", "cache_cold", "sleep_20ms", "resend_2ms", "spin_0.5ms", "rehearse", "dds_receiver", "gc_frozen")
+CONDITIONS = ("hot", "cache_cold", "physics", "sleep_20ms", "resend_2ms", "spin_0.5ms", "rehearse", "dds_receiver",
+              "gc_frozen")
 
 
 def record(ticks: int) -> list[tuple[bytes, bytes]]:
@@ -98,14 +101,17 @@ class Replay:
         self._robot.publish(self._topic.SECONDARY_IMU, imu)
         self._robot.publish(self._topic.LOWSTATE, state)
 
-    def tick(self) -> tuple[float, float]:
-        """One control tick on the next frame: the loop's tick compute (wall, s) and this
-        thread's CPU time over the tick (s; what the code cost, preemption and GIL waits excluded)."""
+    def tick(self) -> tuple[float, float, float]:
+        """One control tick on the next frame: the loop's tick compute (wall, s), this thread's CPU
+        time over the tick (s; what the code cost, preemption and GIL waits excluded) and the ONNX
+        Runtime call inside it (wall, s; 0 outside the policy state)."""
         self._k += 1
         self._feed()
+        inferences = len(self.loop.inference)
         cpu0 = time.thread_time()
         self.loop.step(self._k * PERIOD_S)
-        return self.loop.compute.last, time.thread_time() - cpu0
+        cpu = time.thread_time() - cpu0
+        return self.loop.compute.last, cpu, self.loop.inference.last if len(self.loop.inference) > inferences else 0.0
 
     def resend(self) -> None:
         self.loop.resend()
@@ -119,15 +125,23 @@ def _sweep(buffer: np.ndarray) -> None:
 
 
 def run_condition(name: str, frames, ticks: int, loop_kw: dict) -> np.ndarray:
-    """(ticks, 2) µs: tick compute (wall) and the thread's CPU time per tick, under condition `name`."""
+    """(ticks, 3) µs: tick compute (wall), the thread's CPU time and the ONNX call per tick, under `name`."""
     replay = Replay(frames, **loop_kw)
-    out = np.empty((ticks, 2))
+    out = np.empty((ticks, 3))
     sweep = np.zeros(2 << 20, dtype=np.float32)  # 8 MB
+    sim = substeps = None
+    if name == "physics":
+        from g1runtime.sim.physics import SeatedG1Sim
+
+        sim = SeatedG1Sim.from_config()
+        substeps = max(1, round(PERIOD_S / sim.timestep_s))
     deadline = time.monotonic()
     for k in range(ticks):
         deadline += PERIOD_S
         if name == "cache_cold":
             _sweep(sweep)
+        elif sim is not None:
+            sim.step(substeps)
         elif name == "resend_2ms":
             for j in range(1, 10):
                 sleep_until(deadline - PERIOD_S + j * 0.002, spin_s=0.0)
@@ -189,8 +203,11 @@ def run(ticks: int = 300, paths: tuple[str, ...] | None = None,
                 row = {}
                 for path in paths:
                     us = run_condition(name, frames, ticks, {"hot_path": path})
-                    row[path] = {"wall": _percentiles(us[:, 0]), "cpu": _percentiles(us[:, 1])}
-                    progress(f"{name:13s} {path:9s} wall {_fmt(row[path]['wall'])}   cpu {_fmt(row[path]['cpu'])}")
+                    onnx = us[:, 2][us[:, 2] > 0]
+                    row[path] = {"wall": _percentiles(us[:, 0]), "cpu": _percentiles(us[:, 1]),
+                                 "onnx": _percentiles(onnx) if onnx.size else None}
+                    progress(f"{name:13s} {path:9s} wall {_fmt(row[path]['wall'])}   cpu {_fmt(row[path]['cpu'])}   "
+                             f"onnx {_fmt(row[path]['onnx']) if onnx.size else '-'}")
                 results["conditions"][name] = row
             finally:
                 if receiver is not None:
@@ -216,10 +233,12 @@ def report(results: dict) -> str:
     conditions = results["conditions"]
     paths = list(next(iter(conditions.values())))
     lines = [f"tick compute by surroundings, µs ({results['ticks']} ticks each; p50 p99 max; "
-             "wall = the loop's tick compute, cpu = the thread's CPU time in it)",
-             "  condition    " + "".join(f"{p + ' wall':>22s}{p + ' cpu':>22s}" for p in paths)]
+             "wall = the loop's tick compute, cpu = the thread's CPU time in it, onnx = ONNX Runtime's call in it)",
+             "  condition    " + "".join(f"{p + ' wall':>22s}{p + ' cpu':>22s}{p + ' onnx':>22s}" for p in paths)]
     for name, row in conditions.items():
-        lines.append(f"  {name:12s} " + "".join(f"{_fmt(row[p]['wall']):>22s}{_fmt(row[p]['cpu']):>22s}" for p in paths))
+        lines.append(f"  {name:12s} " + "".join(
+            f"{_fmt(row[p]['wall']):>22s}{_fmt(row[p]['cpu']):>22s}{_fmt(row[p]['onnx']) if row[p]['onnx'] else '-':>22s}"
+            for p in paths))
     s = results["stalls"]
     lines.append(f"  machine stalls > {s['threshold_ms']:.0f} ms: {s['stall_share_pct']}% of {s['wall_s']} s "
                  f"({s['stalls']} stalls, largest {s['largest_stall_ms']} ms); 1 ms sleep overshoot "

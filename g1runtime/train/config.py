@@ -293,6 +293,10 @@ class PpoConfig:
     """SY: mirrored data augmentation + mirror loss."""
     mirror_loss_coeff: float = 1.0
     """Paper λ_mir."""
+    freeze_normalizer: bool = False
+    """Keep the observation normalizers' statistics fixed (staged training from a trained policy: new
+    statistics re-scale the inputs the actor was trained on, which changes the policy faster than a
+    small learning rate can follow)."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.learning_rate_min <= self.learning_rate <= self.learning_rate_max:

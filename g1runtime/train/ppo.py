@@ -21,9 +21,11 @@ class IterationKlPPO(PPO):
     updated from the rollout afterwards, as rsl_rl does.
     """
 
-    def __init__(self, *args, learning_rate_min: float, learning_rate_max: float, **kwargs) -> None:
+    def __init__(self, *args, learning_rate_min: float, learning_rate_max: float, freeze_normalizer: bool = False,
+                 **kwargs) -> None:
         kwargs["schedule"] = "fixed"
         super().__init__(*args, **kwargs)
+        self.freeze_normalizer = freeze_normalizer
         self.learning_rate_min = learning_rate_min
         self.learning_rate_max = learning_rate_max
         self.adaptive = self.desired_kl is not None
@@ -59,9 +61,10 @@ class IterationKlPPO(PPO):
                 self.learning_rate = min(self.learning_rate_max, self.learning_rate * 1.5)
             for group in self.optimizer.param_groups:
                 group["lr"] = self.learning_rate
-        obs = self.storage.observations.flatten(0, 1)
-        self.actor.update_normalization(obs)
-        self.critic.update_normalization(obs)
+        if not self.freeze_normalizer:
+            obs = self.storage.observations.flatten(0, 1)
+            self.actor.update_normalization(obs)
+            self.critic.update_normalization(obs)
         losses["kl"] = self.last_kl
         return losses
 
@@ -81,6 +84,7 @@ def build_algorithm(env, cfg: TrainConfig) -> IterationKlPPO:
         entropy_coef=ppo.entropy_coef, learning_rate=ppo.learning_rate, max_grad_norm=ppo.max_grad_norm,
         desired_kl=ppo.desired_kl, device="cpu", symmetry_cfg=symmetry_cfg,
         learning_rate_min=ppo.learning_rate_min, learning_rate_max=ppo.learning_rate_max,
+        freeze_normalizer=ppo.freeze_normalizer,
     )
 
 

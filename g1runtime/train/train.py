@@ -260,7 +260,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                      if v is not None}
     if args.lr_max is not None and base.ppo.learning_rate > args.lr_max:
         ppo_overrides["learning_rate"] = args.lr_max
-    ppo = dataclasses.replace(base.ppo, symmetry=args.sy, **ppo_overrides)
+    ppo = dataclasses.replace(base.ppo, symmetry=args.sy, freeze_normalizer=args.freeze_normalizer, **ppo_overrides)
     if args.stepping is not None:
         env = dataclasses.replace(env, stepping=args.stepping)
     overrides = {k: v for k, v in (("num_envs", args.envs), ("num_threads", args.threads), ("seed", args.seed),
@@ -306,6 +306,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--critic-warmup", type=int, help="iterations at the start in which only the critic learns "
                    "(use with --init-from a policy .onnx, whose critic is fresh)")
     p.add_argument("--init-std", type=float, help="initial action std (default 0.5)")
+    p.add_argument("--freeze-normalizer", action="store_true",
+                   help="keep the observation normalizers fixed (staged training from a trained policy)")
     p.add_argument("--lr-max", type=float, help="upper bound of the KL-adaptive learning rate (default 1e-2)")
     p.add_argument("--lr-min", type=float, help="lower bound of the KL-adaptive learning rate (default 1e-4)")
     p.add_argument("--desired-kl", type=float, help="KL target of the adaptive learning rate (default 0.01)")
