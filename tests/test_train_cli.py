@@ -82,6 +82,29 @@ def test_train_checkpoint_resume_export(tmp_path):
     assert check_parity(fresh, onnx_path) <= 1e-5, "the actor is the shipped policy after the warm-up"
 
 
+def test_frozen_normalizer_and_a_warm_up_that_does_not_move_the_learning_rate(tmp_path):
+    """Staged training: --freeze-normalizer keeps the statistics the actor was trained on (an updating
+    normalizer re-scales its inputs); during a critic warm-up the actor's discarded step must not
+    adapt the shared learning rate (it starved the critic at the floor)."""
+    base = tmp_path / "base"
+    assert train_cli.main(["--run-dir", str(base), "--iterations", "1", *TINY]) == 0
+    start = torch.load(base / "checkpoint_latest.pt", weights_only=False)
+    norm_keys = [k for k in start["actor_state_dict"] if "normalizer" in k]
+    args = ["--iterations", "2", "--init-from", str(base / "checkpoint_latest.pt"), "--lr-min", "1e-5",
+            "--lr-max", "1e-3", "--desired-kl", "1e-9", *TINY]  # any KL is "too large": an adapting rate falls
+    frozen, moving = tmp_path / "frozen", tmp_path / "moving"
+    assert train_cli.main(["--run-dir", str(frozen), "--freeze-normalizer", "--critic-warmup", "2", *args]) == 0
+    assert train_cli.main(["--run-dir", str(moving), *args]) == 0
+    after_frozen = torch.load(frozen / "checkpoint_latest.pt", weights_only=False)["actor_state_dict"]
+    after_moving = torch.load(moving / "checkpoint_latest.pt", weights_only=False)["actor_state_dict"]
+    assert all(torch.equal(after_frozen[k], start["actor_state_dict"][k]) for k in norm_keys)
+    assert not all(torch.equal(after_moving[k], start["actor_state_dict"][k]) for k in norm_keys)
+    lr_warm = [r["learning_rate"] for r in read_metrics(frozen)]
+    lr_learning = [r["learning_rate"] for r in read_metrics(moving)]
+    assert lr_warm[0] == lr_warm[-1] == pytest.approx(1e-3), lr_warm
+    assert lr_learning[-1] < 1e-3, lr_learning
+
+
 def test_onnx_with_other_layer_sizes_is_refused(tmp_path):
     actor, _ = build_models(dummy_observations(), train_cli.TrainConfig().ppo, 29)
     path = export_actor(actor, tmp_path / "p.onnx", env_cfg=train_cli.TrainConfig().env)

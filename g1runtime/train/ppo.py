@@ -44,7 +44,11 @@ class IterationKlPPO(PPO):
             old = tuple(p.flatten(0, 1) for p in st.distribution_params)
             return float(self.actor.get_kl_divergence(old, new).mean())
 
-    def update(self) -> dict[str, float]:
+    def update(self, *, adapt_lr: bool = True) -> dict[str, float]:
+        """rsl_rl's update, then the learning rate adapted to the rollout's KL (unless `adapt_lr` is
+        False: in a critic warm-up the actor's step is discarded, so its KL must not starve the
+        critic's rate — measured: value loss stuck at 0.30 for 40 iterations at the 1e-5 floor,
+        0.19 → 0.05 in 25 at a fixed 1e-4)."""
         norms = self._normalizers()
         for n in norms:
             n.train(False)
@@ -54,7 +58,7 @@ class IterationKlPPO(PPO):
             for n in norms:
                 n.train(True)
         self.last_kl = self.rollout_kl()
-        if self.adaptive:
+        if self.adaptive and adapt_lr:
             if self.last_kl > 2.0 * self.desired_kl:
                 self.learning_rate = max(self.learning_rate_min, self.learning_rate / 1.5)
             elif self.last_kl < 0.5 * self.desired_kl:

@@ -193,7 +193,7 @@ class Trainer:
                 t1 = time.monotonic()
                 warming_up = self.iteration < cfg.critic_warmup_iterations
                 frozen = {k: v.clone() for k, v in alg.actor.state_dict().items()} if warming_up else None
-                losses = alg.update()
+                losses = alg.update(adapt_lr=not warming_up)
                 if frozen is not None:  # critic warm-up: the value function learns, the actor stays as it was
                     alg.actor.load_state_dict(frozen)
                 t2, c2 = time.monotonic(), time.process_time()
