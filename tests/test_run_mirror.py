@@ -92,7 +92,9 @@ def test_killed_mirror_trips_damping_within_three_periods_and_damping_keeps_comi
     else:
         pytest.fail(f"the watchdog tripped before the kill in 3 runs: {s['faults']}")
     fault = s["faults"][0]
-    assert fault["kind"] == "stale_state" and "3 control ticks" in fault["detail"]
+    # Both of the mirror's streams stop; whichever delivered its last sample a tick earlier trips
+    # first (a kill between the torso IMU and the LowState_ of one cycle leaves the IMU older).
+    assert fault["kind"] in ("stale_state", "stale_torso_imu") and "3 control ticks" in fault["detail"], fault
     damping = next(t for t in s["transitions"] if t["to"] == "DAMPING")
     assert damping["from"] == "POLICY" and damping["t"] == fault["t"]
     # Damping on the 3rd tick without a fresh state. The tick after the kill may still take a state

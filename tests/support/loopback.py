@@ -6,7 +6,8 @@ import random
 import socket
 import time
 
-_domains = iter(random.sample(range(100, 201), 101))
+_domains = iter(random.sample(range(1, 100), 99))
+"""Below the range a g1run or g1bench that starts its own mirror picks from (100 and up): never the same."""
 
 
 def wait_for(predicate, timeout_s: float = 15.0, what: str = "condition"):
@@ -29,7 +30,7 @@ def publish_until(wire, topic, data, predicate, what, timeout_s: float = 15.0):
 
 
 def fresh_domain() -> int:
-    """A DDS domain id in 100..200 not used before in this test session."""
+    """A DDS domain id in 1..99 not used before in this test session (0 is the robot's)."""
     return next(_domains)
 
 
