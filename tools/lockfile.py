@@ -31,7 +31,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 LOCK_PATH = ROOT / "requirements.lock"
 PYPROJECT = ROOT / "pyproject.toml"
-LOCKED_EXTRAS = ("dev", "train")
+LOCKED_EXTRAS = ("dev", "train", "ray")
 BUILD_PACKAGES = ("setuptools", "wheel")
 """Installed first; cyclonedds' sdist and the project build with them (no build isolation)."""
 
