@@ -4,14 +4,19 @@
     g1eval --policy policies/seated.onnx --protocol random --n 100 --max-speed 0.5
     g1eval --policy policies/seated.onnx --protocol all --out runs/eval
     g1eval --protocol random --conditions paper --n 200      # DR, pushes and actor noise kept (Sec. IV)
+    g1eval --protocol random --conditions paper --n 1000 --ray HEAD:6379   # on a Ray cluster
 
 Rollouts run in lockstep (faster than real time) on a process pool, one worker per core by
-default. Writes `eval.json`, `eval.md` and, for grids, heatmap PNGs into `--out`.
+default, or as Ray tasks with `--ray`: alone, a Ray of its own on this machine (loopback only,
+shut down with g1eval); with an address, that cluster's (g1runtime.eval.ray_backend). With
+`--ray`, `--workers N` caps the rollouts in flight at once (and sizes the local Ray); without it,
+every CPU Ray has. Writes `eval.json`, `eval.md` and, for grids, heatmap PNGs into `--out`.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import multiprocessing
@@ -23,9 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from g1runtime.cli.common import EXIT_OK, EXIT_USAGE, CliParser, add_verbose, configure_logging, number, progress
+from g1runtime.cli.common import EXIT_ERROR, EXIT_OK, EXIT_USAGE, CliParser, add_verbose, configure_logging, number, progress
 from g1runtime.eval import protocols, report
 from g1runtime.eval.conditions import CONDITIONS
+from g1runtime.eval.ray_backend import LOCAL, RayBackendError, RayNotInstalled, RaySession, RolloutFailed, ray_session
 from g1runtime.eval.rollout import RolloutResult, RolloutSpec, run_rollout
 from g1runtime.policy import DEFAULT_POLICY, PolicyError, load_policy
 from g1runtime.cli.stop_signals import terminate_as_interrupt
@@ -36,21 +42,30 @@ log = logging.getLogger("g1eval")
 PROTOCOLS = ("checks", "random", "grid", "direction", "all")
 
 
-def run_all(specs: list[RolloutSpec], *, workers: int, label: str) -> list[RolloutResult]:
-    """Run rollouts on `workers` processes (1: in this process), with progress (see cli.common)."""
+def run_all(specs: list[RolloutSpec], *, workers: int | None, label: str,
+            ray: RaySession | None = None) -> list[RolloutResult]:
+    """Run rollouts on `workers` processes (1: in this process; None: one per core), or as tasks on
+    `ray` with at most `workers` in flight (None: no cap); with progress (see cli.common), in the
+    order of `specs`."""
     results: list[RolloutResult] = []
     with progress(len(specs), label, unit="rollouts") as bar:
-        if workers <= 1:
+        if ray is not None:
+            results = ray.run(specs, max_in_flight=workers, on_result=lambda _: bar.advance())
+            workers = 0
+        elif workers is None:
+            workers = os.cpu_count() or 1
+        if workers == 1:
             for spec in specs:
                 results.append(run_rollout(spec))
                 bar.advance()
             return results
-        ctx = multiprocessing.get_context("spawn")
-        # Workers are forked by this (main) thread: PDEATHSIG ends them when g1eval dies, whatever kills it.
-        with ctx.Pool(workers, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
-            for result in pool.imap_unordered(run_rollout, specs):
-                results.append(result)
-                bar.advance()
+        if workers > 1:
+            ctx = multiprocessing.get_context("spawn")
+            # Workers are forked by this (main) thread: PDEATHSIG ends them when g1eval dies, whatever kills it.
+            with ctx.Pool(workers, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
+                for result in pool.imap_unordered(run_rollout, specs):
+                    results.append(result)
+                    bar.advance()
     order = {s.label: k for k, s in enumerate(specs)}
     return sorted(results, key=lambda r: order[r.spec.label])
 
@@ -78,7 +93,10 @@ class EvalConfig:
     """Chair parameters from the paper's DR ranges, per rollout seed (every protocol)."""
     conditions: str = "nominal"
     """One of eval.conditions.CONDITIONS (paper: Table III scene, pushes and actor noise kept)."""
-    workers: int = 1
+    workers: int | None = 1
+    """Rollout processes (None: one per core); with `ray`, the most rollouts in flight (None: no cap)."""
+    ray: str | None = None
+    """None: the process pool; ray_backend.LOCAL: a Ray of our own on loopback; else a cluster's address."""
     seed: int = 0
     out: Path = Path("runs/eval")
     verbose: bool = False
@@ -109,15 +127,21 @@ def parse_args(argv: list[str] | None = None) -> EvalConfig:
     p.add_argument("--conditions", choices=CONDITIONS, default="nominal",
                    help="nominal, or paper: Table III scene, velocity pushes and actor observation noise kept, "
                         "as the paper's random-command evaluation (every protocol)")
-    p.add_argument("--workers", type=number(lo=1, hi=256, integer=True), default=os.cpu_count() or 1,
-                   help="rollout processes")
+    p.add_argument("--workers", type=number(lo=1, hi=256, integer=True),
+                   help="rollout processes (default: one per core); with --ray, the most rollouts in flight at "
+                        "once, and the local Ray's CPUs (default: every CPU Ray has)")
+    p.add_argument("--ray", nargs="?", const=LOCAL, metavar="ADDRESS",
+                   help="run rollouts as Ray tasks: alone, on a Ray started on this machine (loopback only, stopped "
+                        "with g1eval); with ADDRESS (host:port, auto), on that cluster (pip install 'g1runtime[ray]')")
     p.add_argument("--seed", type=number(lo=0, integer=True), default=0, help="seed of commands and noise")
     p.add_argument("--out", type=Path, default=Path("runs/eval"), help="report folder")
     add_verbose(p)
     a = p.parse_args(argv)
+    workers = a.workers if a.workers is not None or a.ray else os.cpu_count() or 1
     return EvalConfig(policy=a.policy, spec=a.spec, protocol=a.protocol, n=a.n, max_speed=a.max_speed,
                       check_magnitude=a.check_magnitude, grid_step=a.grid_step, speeds=tuple(a.speeds),
-                      randomize_chair=a.randomize_chair, conditions=a.conditions, workers=a.workers, seed=a.seed, out=a.out, verbose=a.verbose)
+                      randomize_chair=a.randomize_chair, conditions=a.conditions, workers=workers, ray=a.ray,
+                      seed=a.seed, out=a.out, verbose=a.verbose)
 
 
 def run(cfg: EvalConfig) -> int:
@@ -128,21 +152,45 @@ def run(cfg: EvalConfig) -> int:
     except PolicyError as exc:
         log.error("%s", exc)
         return EXIT_USAGE
-    policy, spec_path = str(cfg.policy), str(cfg.spec) if cfg.spec else None
     lower, upper = spec.commands.lower(), spec.commands.upper()
     if cfg.max_speed is not None:
         lower[:2] = np.maximum(lower[:2], -cfg.max_speed)
         upper[:2] = np.minimum(upper[:2], cfg.max_speed)
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    backend = (ray_session(cfg.ray, num_cpus=cfg.workers if cfg.ray == LOCAL else None, verbose=cfg.verbose)
+               if cfg.ray else contextlib.nullcontext())
+    try:
+        with backend as session:
+            summary = _evaluate(cfg, session, lower, upper)
+    except RayNotInstalled as exc:
+        log.error("%s", exc)
+        return EXIT_USAGE
+    except (RayBackendError, RolloutFailed) as exc:
+        log.error("%s", exc)
+        return EXIT_ERROR
+    summary["speed"]["wall_s"] = round(time.perf_counter() - t0, 1)
+    (cfg.out / "eval.json").write_text(json.dumps(summary, indent=2))
+    md = report.markdown(summary)
+    (cfg.out / "eval.md").write_text(md)
+    print(md)
+    print(f"wrote {cfg.out / 'eval.json'} and {cfg.out / 'eval.md'}")
+    return EXIT_OK
+
+
+def _evaluate(cfg: EvalConfig, ray: RaySession | None, lower: np.ndarray, upper: np.ndarray) -> dict:
+    """The protocols `cfg` asks for, on the pool or on `ray`: the summary eval.json holds."""
+    policy, spec_path = str(cfg.policy), str(cfg.spec) if cfg.spec else None
     wanted = PROTOCOLS[:-1] if cfg.protocol == "all" else (cfg.protocol,)
     summary: dict = {"policy": policy, "ranges": {"lower": lower.tolist(), "upper": upper.tolist()},
                      "conditions": cfg.conditions, "randomize_chair": cfg.randomize_chair}
     scene = {"randomize_chair": cfg.randomize_chair, "conditions": cfg.conditions}
-    cfg.out.mkdir(parents=True, exist_ok=True)
-    t0, sim_s, wall_s = time.perf_counter(), 0.0, 0.0
+    sim_s, wall_s = 0.0, 0.0
 
     def rollouts(specs, label):
         nonlocal sim_s, wall_s
-        results = run_all(specs, workers=min(cfg.workers, len(specs)), label=label)
+        workers = cfg.workers if cfg.workers is None else min(cfg.workers, len(specs))
+        results = run_all(specs, workers=workers, label=label, ray=ray)
         sim_s += sum(r.series.t[-1] + r.dt_s if len(r.series) else 0.0 for r in results) + 0.6 * len(results)
         wall_s += sum(r.wall_s for r in results)
         return results
@@ -166,25 +214,21 @@ def run(cfg: EvalConfig) -> int:
         summary["direction_speed"] = report.direction_speed(rollouts(
             protocols.direction_speed(policy, spec_path, speeds=cfg.speeds, seed=cfg.seed, **scene), "direction"))
     summary["speed"] = {
-        "wall_s": round(time.perf_counter() - t0, 1),
+        "backend": "pool" if ray is None else f"ray {ray.address}",
         "workers": cfg.workers,
         "realtime_factor_per_worker": round(sim_s / max(wall_s, 1e-9), 1),
     }
-    (cfg.out / "eval.json").write_text(json.dumps(summary, indent=2))
-    md = report.markdown(summary)
-    (cfg.out / "eval.md").write_text(md)
-    print(md)
-    print(f"wrote {cfg.out / 'eval.json'} and {cfg.out / 'eval.md'}")
-    return EXIT_OK
+    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
     config = parse_args(argv)
     try:
-        with terminate_as_interrupt():  # SIGTERM unwinds like Ctrl-C: the pool's workers are stopped
+        with terminate_as_interrupt():  # SIGTERM unwinds like Ctrl-C: the pool's workers (or Ray) are stopped
             return run(config)
     except KeyboardInterrupt as exc:
-        print(f"g1eval: interrupted ({exc or 'SIGINT'})", file=sys.stderr)
+        # The signal's name, where the KeyboardInterrupt still carries it (Ray's wait raises a bare one).
+        print(f"g1eval: interrupted ({exc})" if str(exc) else "g1eval: interrupted", file=sys.stderr)
         return 130
 
 

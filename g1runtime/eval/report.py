@@ -142,8 +142,9 @@ def markdown(summary: dict) -> str:
             lines += [f"## Fixed-command grid {g['plane']}: command area at error < 0.3: {area.get(0.3, float('nan'))}", ""]
     if "speed" in summary:
         s = summary["speed"]
+        workers = "every CPU Ray has" if s["workers"] is None else f"{s['workers']} workers"
         lines += [f"Lockstep speed: {s['realtime_factor_per_worker']:.1f}× real time per worker, "
-                  f"{s['workers']} workers, {s['wall_s']:.1f} s wall.", ""]
+                  f"{workers} ({s.get('backend', 'pool')}), {s['wall_s']:.1f} s wall.", ""]
     return "\n".join(lines)
 
 

@@ -1,0 +1,186 @@
+"""Rollouts as Ray tasks: `g1eval --ray [ADDRESS]`, for sweeps larger than one machine's pool.
+
+`run_rollout` is a pure function of a picklable `RolloutSpec`, so each rollout is one Ray task
+(`num_cpus=1`) and the results come back as they complete (`ray.wait`). `ray` is an optional
+extra (`pip install 'g1runtime[ray]'`; the lock has it): it is imported when a session opens,
+never when this module is.
+
+Local or a cluster. With no address, `ray_session` starts a Ray of its own on this machine and
+confines it to loopback — the project's rule is that nothing listens beyond loopback unless the
+user asks for it. `_node_ip_address="127.0.0.1"` alone does not do that: ray.init turns a loopback
+node address into the machine's routable one unless `RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0` (the
+single-machine mode Ray uses on macOS and Windows), so that is set before ray is imported; with the
+node on 127.0.0.1 the GCS, the raylet, the runtime-env agent and every worker bind 127.0.0.1 only.
+No dashboard, no usage stats (`RAY_USAGE_STATS_ENABLED=0`). The session refuses to run if the node
+still came up on another address (a `ray` imported earlier in this process, before the setting).
+That local Ray shares its fate with this process: Ray starts it with PR_SET_PDEATHSIG, and
+`ray.shutdown()` runs in a `finally`, so Ctrl-C, SIGTERM (as KeyboardInterrupt, see
+cli.stop_signals) and SIGKILL all leave no Ray process behind. With an address, the session
+connects (`ray.init(address=...)`) and leaves the cluster running when it disconnects; an
+address on loopback gets the same driver confinement, any other is the user asking for a network.
+
+A failed rollout fails the run with one line naming its label (`RolloutFailed`); the tasks still
+pending are cancelled. Ray retries a task whose worker died (its default), never one that raised.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import os
+import signal
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+from g1runtime.eval.rollout import RolloutResult, RolloutSpec, run_rollout
+
+log = logging.getLogger(__name__)
+
+LOCAL = "local"
+"""The address that means: start a Ray of our own on this machine, on loopback."""
+INSTALL_HINT = "pip install 'g1runtime[ray]', or `python3 tools/dev.py setup` (requirements.lock includes ray)"
+CONFINED_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
+"""Set while a session on this machine opens (inherited by the Ray processes it starts): node on
+127.0.0.1, no telemetry. Read by ray when it is imported, so before the first `import ray`."""
+_WAIT_S = 0.5
+"""`ray.wait` timeout: a signal (Ctrl-C, SIGTERM) is handled within this."""
+
+
+class RayBackendError(RuntimeError):
+    """Ray could not be used: it did not start, could not be reached, or is not confined."""
+
+
+class RayNotInstalled(RayBackendError):
+    """The optional `ray` extra is missing."""
+
+
+class RolloutFailed(RuntimeError):
+    """A rollout task failed; the message is one line that names the rollout."""
+
+    def __init__(self, label: str, reason: str):
+        super().__init__(f"rollout {label!r} failed on Ray: {reason}")
+        self.label = label
+
+
+def is_loopback(address: str) -> bool:
+    """Whether a Ray address (`host[:port]`, `localhost`, `[::1]:port`) names this machine's loopback."""
+    host = address.removeprefix("ray://")
+    if host.startswith("["):
+        host = host[1:].partition("]")[0]
+    elif host.count(":") == 1:
+        host = host.partition(":")[0]
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _one_line(text: str) -> str:
+    lines = [ln.strip() for ln in str(text).strip().splitlines() if ln.strip()]
+    return lines[-1] if lines else ""
+
+
+def _reason(ray: Any, exc: BaseException) -> str:
+    """The cause of a failed task in one line: the rollout's own exception, not Ray's traceback."""
+    cause = getattr(exc, "cause", None)
+    if isinstance(exc, ray.exceptions.RayTaskError) and isinstance(cause, BaseException):
+        return f"{type(cause).__name__}: {_one_line(str(cause)) or '(no message)'}"
+    return f"{type(exc).__name__}: {_one_line(str(exc))}"
+
+
+class RaySession:
+    """An open Ray (ours on this machine, or a cluster) that runs rollouts as tasks."""
+
+    def __init__(self, ray: Any, *, address: str):
+        self._ray = ray
+        self.address = address
+        self._remote = ray.remote(num_cpus=1)(run_rollout)
+
+    @property
+    def cpus(self) -> int:
+        """CPUs the Ray cluster has (what limits concurrent rollouts when nothing else does)."""
+        return int(self._ray.cluster_resources().get("CPU", 0))
+
+    def run(self, specs: Sequence[RolloutSpec], *, max_in_flight: int | None = None,
+            on_result: Callable[[RolloutResult], None] = lambda r: None) -> list[RolloutResult]:
+        """Run `specs` as tasks, at most `max_in_flight` at once (None: all submitted, Ray schedules
+        them on its CPUs); `on_result` after each; results in completion order."""
+        ray = self._ray
+        pending: dict[Any, RolloutSpec] = {}
+        todo = list(reversed(specs))
+        results: list[RolloutResult] = []
+        try:
+            while todo or pending:
+                while todo and (max_in_flight is None or len(pending) < max_in_flight):
+                    spec = todo.pop()
+                    pending[self._remote.remote(spec)] = spec
+                done, _ = ray.wait(list(pending), num_returns=1, timeout=_WAIT_S)
+                for ref in done:
+                    spec = pending.pop(ref)
+                    try:
+                        result = ray.get(ref)
+                    except ray.exceptions.RayError as exc:
+                        raise RolloutFailed(spec.label, _reason(ray, exc)) from None
+                    results.append(result)
+                    on_result(result)
+        finally:
+            for ref in pending:  # on a failure or an interrupt: nothing keeps running for us
+                try:
+                    ray.cancel(ref, force=True)
+                except Exception as exc:  # noqa: BLE001 - best effort, the session shuts down next
+                    log.debug("cancelling a pending rollout: %s", exc)
+        return results
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError as exc:
+        raise RayNotInstalled(f"--ray needs the optional 'ray' package ({exc}); install it: {INSTALL_HINT}") from None
+    return ray
+
+
+@contextmanager
+def ray_session(address: str = LOCAL, *, num_cpus: int | None = None, verbose: bool = False) -> Iterator[RaySession]:
+    """Open Ray — `LOCAL`: start one on this machine, on loopback, with `num_cpus` (None: one per
+    core); else connect to the cluster at `address` — and shut it down (or disconnect) on exit."""
+    confined = address == LOCAL or is_loopback(address)
+    saved = {k: os.environ.get(k) for k in CONFINED_ENV}
+    if confined:
+        os.environ.update(CONFINED_ENV)
+    ray = _import_ray()
+    quiet = {"logging_level": logging.DEBUG if verbose else logging.WARNING, "log_to_driver": verbose}
+    main_thread = threading.current_thread() is threading.main_thread()
+    sigterm = signal.getsignal(signal.SIGTERM) if main_thread else None
+    try:
+        try:
+            if address == LOCAL:
+                ray.init(address=LOCAL, _node_ip_address="127.0.0.1", include_dashboard=False, num_cpus=num_cpus,
+                         **quiet)
+            else:
+                ray.init(address=address, **quiet)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            what = "could not start a local Ray" if address == LOCAL else f"could not connect to Ray at {address!r}"
+            raise RayBackendError(f"{what}: {_one_line(str(exc))}") from None
+        finally:
+            if sigterm is not None:  # ray.init takes SIGTERM (exit 1 from a handler); the caller's stop path it is
+                signal.signal(signal.SIGTERM, sigterm)
+        node_ip = ray.util.get_node_ip_address()
+        if confined and not is_loopback(node_ip):
+            raise RayBackendError(
+                f"Ray came up on {node_ip}, not on loopback: `ray` was imported in this process before "
+                "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 was set; run g1eval in a fresh process")
+        log.info("Ray %s: %s CPUs, node %s", "started on this machine" if address == LOCAL else f"at {address}",
+                 ray.cluster_resources().get("CPU", 0), node_ip)
+        yield RaySession(ray, address=address)
+    finally:
+        ray.shutdown()
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
