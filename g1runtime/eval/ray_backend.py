@@ -13,9 +13,10 @@ single-machine mode Ray uses on macOS and Windows), so that is set before ray is
 node on 127.0.0.1 the GCS, the raylet, the runtime-env agent and every worker bind 127.0.0.1 only.
 No dashboard, no usage stats (`RAY_USAGE_STATS_ENABLED=0`). The session refuses to run if the node
 still came up on another address (a `ray` imported earlier in this process, before the setting).
-That local Ray shares its fate with this process: Ray starts it with PR_SET_PDEATHSIG, and
-`ray.shutdown()` runs in a `finally`, so Ctrl-C, SIGTERM (as KeyboardInterrupt, see
-cli.stop_signals) and SIGKILL all leave no Ray process behind. With an address, the session
+That local Ray shares its fate with this process: `ray.shutdown()` runs in a `finally` (Ctrl-C,
+SIGTERM as KeyboardInterrupt: ray.init's own SIGTERM handler, an exit(1), is put back to the
+caller's), Ray starts GCS and raylet with PR_SET_PDEATHSIG, and a reaper (g1runtime.system.reaper)
+ends the raylet's agents, which a SIGKILL would otherwise leave running for a minute. With an address, the session
 connects (`ray.init(address=...)`) and leaves the cluster running when it disconnects; an
 address on loopback gets the same driver confinement, any other is the user asking for a network.
 
@@ -35,6 +36,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from g1runtime.eval.rollout import RolloutResult, RolloutSpec, run_rollout
+from g1runtime.system.reaper import start_reaper, stop_reaper
 
 log = logging.getLogger(__name__)
 
@@ -156,6 +158,7 @@ def ray_session(address: str = LOCAL, *, num_cpus: int | None = None, verbose: b
     quiet = {"logging_level": logging.DEBUG if verbose else logging.WARNING, "log_to_driver": verbose}
     main_thread = threading.current_thread() is threading.main_thread()
     sigterm = signal.getsignal(signal.SIGTERM) if main_thread else None
+    reaper = start_reaper() if address == LOCAL else None
     try:
         try:
             if address == LOCAL:
@@ -179,6 +182,8 @@ def ray_session(address: str = LOCAL, *, num_cpus: int | None = None, verbose: b
         yield RaySession(ray, address=address)
     finally:
         ray.shutdown()
+        if reaper is not None:
+            stop_reaper(reaper)
         for key, value in saved.items():
             if value is None:
                 os.environ.pop(key, None)
