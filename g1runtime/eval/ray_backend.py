@@ -76,9 +76,11 @@ def is_loopback(address: str) -> bool:
     if host == "localhost":
         return True
     try:
-        return ipaddress.ip_address(host).is_loopback
+        ip = ipaddress.ip_address(host)
     except ValueError:
         return False
+    mapped = getattr(ip, "ipv4_mapped", None)  # ::ffff:127.0.0.1, as a dual-stack socket shows 127.0.0.1
+    return (mapped or ip).is_loopback
 
 
 def _one_line(text: str) -> str:
@@ -147,45 +149,55 @@ def _import_ray() -> Any:
 
 
 @contextmanager
-def ray_session(address: str = LOCAL, *, num_cpus: int | None = None, verbose: bool = False) -> Iterator[RaySession]:
-    """Open Ray — `LOCAL`: start one on this machine, on loopback, with `num_cpus` (None: one per
-    core); else connect to the cluster at `address` — and shut it down (or disconnect) on exit."""
-    confined = address == LOCAL or is_loopback(address)
-    saved = {k: os.environ.get(k) for k in CONFINED_ENV}
-    if confined:
-        os.environ.update(CONFINED_ENV)
-    ray = _import_ray()
-    quiet = {"logging_level": logging.DEBUG if verbose else logging.WARNING, "log_to_driver": verbose}
-    main_thread = threading.current_thread() is threading.main_thread()
-    sigterm = signal.getsignal(signal.SIGTERM) if main_thread else None
-    reaper = start_reaper() if address == LOCAL else None
+def _environment(values: dict[str, str]) -> Iterator[None]:
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
     try:
-        try:
-            if address == LOCAL:
-                ray.init(address=LOCAL, _node_ip_address="127.0.0.1", include_dashboard=False, num_cpus=num_cpus,
-                         **quiet)
-            else:
-                ray.init(address=address, **quiet)
-        except (ConnectionError, RuntimeError, ValueError) as exc:
-            what = "could not start a local Ray" if address == LOCAL else f"could not connect to Ray at {address!r}"
-            raise RayBackendError(f"{what}: {_one_line(str(exc))}") from None
-        finally:
-            if sigterm is not None:  # ray.init takes SIGTERM (exit 1 from a handler); the caller's stop path it is
-                signal.signal(signal.SIGTERM, sigterm)
-        node_ip = ray.util.get_node_ip_address()
-        if confined and not is_loopback(node_ip):
-            raise RayBackendError(
-                f"Ray came up on {node_ip}, not on loopback: `ray` was imported in this process before "
-                "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 was set; run g1eval in a fresh process")
-        log.info("Ray %s: %s CPUs, node %s", "started on this machine" if address == LOCAL else f"at {address}",
-                 ray.cluster_resources().get("CPU", 0), node_ip)
-        yield RaySession(ray, address=address)
+        yield
     finally:
-        ray.shutdown()
-        if reaper is not None:
-            stop_reaper(reaper)
         for key, value in saved.items():
             if value is None:
                 os.environ.pop(key, None)
             else:
                 os.environ[key] = value
+
+
+def _init(ray: Any, address: str, *, num_cpus: int | None, verbose: bool) -> None:
+    quiet = {"logging_level": logging.DEBUG if verbose else logging.WARNING, "log_to_driver": verbose}
+    main_thread = threading.current_thread() is threading.main_thread()
+    sigterm = signal.getsignal(signal.SIGTERM) if main_thread else None
+    try:
+        if address == LOCAL:
+            ray.init(address=LOCAL, _node_ip_address="127.0.0.1", include_dashboard=False, num_cpus=num_cpus, **quiet)
+        else:
+            ray.init(address=address, **quiet)
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        what = "could not start a local Ray" if address == LOCAL else f"could not connect to Ray at {address!r}"
+        raise RayBackendError(f"{what}: {_one_line(str(exc))}") from None
+    finally:
+        if sigterm is not None:  # ray.init takes SIGTERM (an exit(1) handler): give it back to the caller's stop path
+            signal.signal(signal.SIGTERM, sigterm)
+
+
+@contextmanager
+def ray_session(address: str = LOCAL, *, num_cpus: int | None = None, verbose: bool = False) -> Iterator[RaySession]:
+    """Open Ray — `LOCAL`: start one on this machine, on loopback, with `num_cpus` (None: one per
+    core); else connect to the cluster at `address` — and shut it down (or disconnect) on exit."""
+    confined = address == LOCAL or is_loopback(address)
+    with _environment(CONFINED_ENV if confined else {}):
+        ray = _import_ray()
+        reaper = start_reaper() if address == LOCAL else None
+        try:
+            _init(ray, address, num_cpus=num_cpus, verbose=verbose)
+            node_ip = ray.util.get_node_ip_address()
+            if confined and not is_loopback(node_ip):
+                raise RayBackendError(
+                    f"Ray came up on {node_ip}, not on loopback: `ray` was imported in this process before "
+                    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 was set; run g1eval in a fresh process")
+            log.info("Ray %s: %s CPUs, node %s", "started on this machine" if address == LOCAL else f"at {address}",
+                     ray.cluster_resources().get("CPU", 0), node_ip)
+            yield RaySession(ray, address=address)
+        finally:
+            ray.shutdown()
+            if reaper is not None:
+                stop_reaper(reaper)
