@@ -1,9 +1,11 @@
 """g1eval on Ray: the same rollouts as the process pool, on loopback only, and nothing left behind.
 
-Real Ray, on this machine: a head the module starts on 127.0.0.1 (the `--ray ADDRESS` path, in this
-process), and the local Ray `g1eval --ray` starts itself (in a g1eval subprocess, watched by PID
-from /proc: which sockets its processes listen on, and that every one of them is gone after it).
-Rollouts are short (0.5 s command segments) where the test builds the specs itself.
+Real Ray, on this machine: a head the module starts on 127.0.0.1, which a driver subprocess joins
+(the `--ray ADDRESS` path), and the local Ray `g1eval --ray` starts itself (watched by PID from
+/proc: which sockets its processes listen on, and that every one of them is gone after it). Ray
+runs only in subprocesses: imported, it puts its vendored colorama and psutil on sys.path, which
+test_lock would rightly see as not in the lock. Rollouts are short (0.5 s command segments) where
+the test builds the specs itself.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import dataclasses
 import importlib.util
 import json
 import os
+import pickle
 import signal
 import socket
 import subprocess
@@ -26,7 +29,7 @@ import pytest
 
 from g1runtime.cli import eval as eval_cli
 from g1runtime.eval import protocols
-from g1runtime.eval.ray_backend import CONFINED_ENV, LOCAL, RolloutFailed, is_loopback, ray_session
+from g1runtime.eval.ray_backend import CONFINED_ENV, LOCAL, is_loopback
 from g1runtime.policy import DEFAULT_POLICY
 from g1runtime.system.process import spawn, stop_process
 from tests.support.loopback import free_port
@@ -72,6 +75,35 @@ def head():
         kill_all(kids)
 
 
+DRIVER = """
+import dataclasses, pickle, sys
+from g1runtime.cli.eval import run_all
+from g1runtime.eval.ray_backend import RolloutFailed, ray_session
+address, specs = pickle.load(sys.stdin.buffer)
+broken = dataclasses.replace(specs[0], policy="/nonexistent/policy.onnx", label="random/broken")
+with ray_session(address) as session:
+    cpus = session.cpus
+    results = run_all(specs, workers=None, label="ray", ray=session)
+    capped = session.run(specs[:2], max_in_flight=1)
+    try:
+        session.run([specs[0], broken, specs[0]], max_in_flight=2)
+        failure = None
+    except RolloutFailed as exc:
+        failure = str(exc)
+pickle.dump((cpus, results, capped, failure), sys.stdout.buffer)
+"""
+
+
+@pytest.fixture(scope="module")
+def on_the_head(head):
+    """What a driver joining the head got: (its CPUs, the specs' results, 2 with one in flight, the
+    message of a run with a broken rollout)."""
+    run = subprocess.run([PY, "-c", DRIVER], input=pickle.dumps((head, _specs())), capture_output=True, env=ENV,
+                         timeout=120)
+    assert run.returncode == 0, run.stderr.decode()
+    return pickle.loads(run.stdout)
+
+
 def _same(a, b) -> None:
     assert a.spec == b.spec and a.terminated == b.terminated and a.faults == b.faults
     assert (a.policy_start_s, a.robot_mass_kg, a.sim_s, a.dt_s) == (b.policy_start_s, b.robot_mass_kg, b.sim_s, b.dt_s)
@@ -81,13 +113,11 @@ def _same(a, b) -> None:
 
 
 @needs_ray
-def test_rollouts_on_a_ray_cluster_are_the_pools_bit_for_bit(head):
+def test_rollouts_on_a_ray_cluster_are_the_pools_bit_for_bit(on_the_head):
     specs = _specs()
     pool = eval_cli.run_all(specs, workers=2, label="pool")
-    with ray_session(head) as session:
-        assert session.cpus == 2
-        on_ray = eval_cli.run_all(specs, workers=None, label="ray", ray=session)
-        capped = session.run(specs[:2], max_in_flight=1)
+    cpus, on_ray, capped, _ = on_the_head
+    assert cpus == 2
     assert [r.spec.label for r in on_ray] == [s.label for s in specs]
     assert len(pool[0].series) == 50 and len(pool[-1].series) == 50
     for a, b in zip(pool, on_ray):
@@ -97,14 +127,9 @@ def test_rollouts_on_a_ray_cluster_are_the_pools_bit_for_bit(head):
 
 
 @needs_ray
-def test_a_failed_rollout_fails_the_run_in_one_line_naming_it(head):
-    good = _specs()[0]
-    broken = dataclasses.replace(good, policy="/nonexistent/policy.onnx", label="random/broken")
-    with ray_session(head) as session, pytest.raises(RolloutFailed) as failed:
-        session.run([good, broken, good], max_in_flight=2)
-    message = str(failed.value)
-    assert message == ("rollout 'random/broken' failed on Ray: PolicyError: "
-                       "policy file '/nonexistent/policy.onnx' does not exist")
+def test_a_failed_rollout_fails_the_run_in_one_line_naming_it(on_the_head):
+    assert on_the_head[3] == ("rollout 'random/broken' failed on Ray: PolicyError: "
+                              "policy file '/nonexistent/policy.onnx' does not exist")
 
 
 def _listening(pids) -> set[tuple[str, int, str]]:
