@@ -211,7 +211,8 @@ def test_without_ray_installed_it_is_one_line_and_status_2(tmp_path, monkeypatch
 
 def test_ray_is_imported_only_when_asked_for():
     code = "import sys, g1runtime.cli.eval, g1runtime.eval.ray_backend; print('ray' in sys.modules)"
-    assert subprocess.run([PY, "-c", code], capture_output=True, text=True, env=ENV, check=True).stdout.strip() == "False"
+    run = subprocess.run([PY, "-c", code], capture_output=True, text=True, env=ENV, check=True)
+    assert run.stdout.strip() == "False"
 
 
 def test_workers_with_ray_caps_the_rollouts_in_flight():

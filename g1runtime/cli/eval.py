@@ -48,21 +48,18 @@ def run_all(specs: list[RolloutSpec], *, workers: int | None, label: str,
     `ray` with at most `workers` in flight (None: no cap); with progress (see cli.common), in the
     order of `specs`."""
     results: list[RolloutResult] = []
+    processes = workers if workers is not None else os.cpu_count() or 1
     with progress(len(specs), label, unit="rollouts") as bar:
         if ray is not None:
             results = ray.run(specs, max_in_flight=workers, on_result=lambda _: bar.advance())
-            workers = 0
-        elif workers is None:
-            workers = os.cpu_count() or 1
-        if workers == 1:
+        elif processes <= 1:
             for spec in specs:
                 results.append(run_rollout(spec))
                 bar.advance()
-            return results
-        if workers > 1:
+        else:
             ctx = multiprocessing.get_context("spawn")
             # Workers are forked by this (main) thread: PDEATHSIG ends them when g1eval dies, whatever kills it.
-            with ctx.Pool(workers, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
+            with ctx.Pool(processes, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
                 for result in pool.imap_unordered(run_rollout, specs):
                     results.append(result)
                     bar.advance()
@@ -180,9 +177,11 @@ def run(cfg: EvalConfig) -> int:
 
 def _evaluate(cfg: EvalConfig, ray: RaySession | None, lower: np.ndarray, upper: np.ndarray) -> dict:
     """The protocols `cfg` asks for, on the pool or on `ray`: the summary eval.json holds."""
-    policy, spec_path = str(cfg.policy), str(cfg.spec) if cfg.spec else None
+    # Absolute paths in the specs: a Ray worker need not start in this directory (on a cluster, the
+    # files must be at the same path on every node).
+    policy, spec_path = str(cfg.policy.resolve()), str(cfg.spec.resolve()) if cfg.spec else None
     wanted = PROTOCOLS[:-1] if cfg.protocol == "all" else (cfg.protocol,)
-    summary: dict = {"policy": policy, "ranges": {"lower": lower.tolist(), "upper": upper.tolist()},
+    summary: dict = {"policy": str(cfg.policy), "ranges": {"lower": lower.tolist(), "upper": upper.tolist()},
                      "conditions": cfg.conditions, "randomize_chair": cfg.randomize_chair}
     scene = {"randomize_chair": cfg.randomize_chair, "conditions": cfg.conditions}
     sim_s, wall_s = 0.0, 0.0

@@ -16,9 +16,10 @@ still came up on another address (a `ray` imported earlier in this process, befo
 That local Ray shares its fate with this process: `ray.shutdown()` runs in a `finally` (Ctrl-C,
 SIGTERM as KeyboardInterrupt: ray.init's own SIGTERM handler, an exit(1), is put back to the
 caller's), Ray starts GCS and raylet with PR_SET_PDEATHSIG, and a reaper (g1runtime.system.reaper)
-ends the raylet's agents, which a SIGKILL would otherwise leave running for a minute. With an address, the session
-connects (`ray.init(address=...)`) and leaves the cluster running when it disconnects; an
-address on loopback gets the same driver confinement, any other is the user asking for a network.
+ends the raylet's agents, which a SIGKILL would otherwise leave running for a minute. With an
+address, the session connects (`ray.init(address=...)`) and leaves the cluster running when it
+disconnects; an address on loopback gets the same driver confinement, any other is the user
+asking for a network.
 
 A failed rollout fails the run with one line naming its label (`RolloutFailed`); the tasks still
 pending are cancelled. Ray retries a task whose worker died (its default), never one that raised.
@@ -83,17 +84,18 @@ def is_loopback(address: str) -> bool:
     return (mapped or ip).is_loopback
 
 
-def _one_line(text: str) -> str:
-    lines = [ln.strip() for ln in str(text).strip().splitlines() if ln.strip()]
-    return lines[-1] if lines else ""
+def _one_line(text: str, *, last: bool = False) -> str:
+    lines = [ln.strip() for ln in str(text).splitlines() if ln.strip()]
+    return (lines[-1] if last else lines[0]) if lines else ""
 
 
 def _reason(ray: Any, exc: BaseException) -> str:
-    """The cause of a failed task in one line: the rollout's own exception, not Ray's traceback."""
+    """The cause of a failed task in one line: the rollout's own exception, not Ray's traceback
+    (whose last line is the message when there is no cause object)."""
     cause = getattr(exc, "cause", None)
     if isinstance(exc, ray.exceptions.RayTaskError) and isinstance(cause, BaseException):
         return f"{type(cause).__name__}: {_one_line(str(cause)) or '(no message)'}"
-    return f"{type(exc).__name__}: {_one_line(str(exc))}"
+    return f"{type(exc).__name__}: {_one_line(str(exc), last=True)}"
 
 
 class RaySession:
