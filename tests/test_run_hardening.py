@@ -76,8 +76,7 @@ def test_sigint_during_preflight_exits_cleanly_with_nothing_sent():
             if "dds[lo/" in line:
                 break
         proc.send_signal(signal.SIGINT)
-        err = proc.stderr.read()
-        proc.wait(timeout=30)
+        err = proc.communicate(timeout=30)[1]  # not stderr.read(): a child holding the pipe would block it
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -127,8 +126,7 @@ def test_two_sigints_1ms_apart_still_put_a_quarter_second_of_damping_on_the_wire
         os.kill(proc.pid, signal.SIGINT)
         time.sleep(0.001)
         os.kill(proc.pid, signal.SIGINT)
-        proc.stderr.read()
-        proc.wait(timeout=30)
+        proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
