@@ -182,3 +182,42 @@ def test_a_run_moved_to_another_checkout_finds_its_contract_here():
     lost = dataclasses.replace(base, env=dataclasses.replace(base.env, spec_path=Path("/elsewhere/other.toml")))
     with pytest.raises(FileNotFoundError, match="other.toml does not exist"):
         train_cli.portable(lost)
+
+
+@pytest.mark.parametrize("fixed", [True, False], ids=["mirrored-old-log-prob", "rsl_rl-repeat"])
+def test_mirrored_samples_start_the_update_at_ratio_one(tmp_path, fixed):
+    """SY: before any step, PPO's ratio is 1 for every sample, mirrored ones too — only when each
+    mirrored sample carries the old policy's probability of its own action (rsl_rl repeats the
+    original's, exact only for a perfectly symmetric policy)."""
+    import copy
+    import dataclasses
+
+    cfg = train_cli.TrainConfig()
+    cfg = dataclasses.replace(cfg, num_envs=8, num_threads=1, num_steps_per_env=4, run_checks=False,
+                              ppo=dataclasses.replace(cfg.ppo, symmetry=True, mirrored_old_log_prob=fixed))
+    trainer = train_cli.Trainer(cfg, tmp_path / "run")
+    try:
+        alg, env = trainer.alg, trainer.env
+        with torch.no_grad():  # make the actor clearly asymmetric, as a trained one is a little
+            for p in alg.actor.parameters():
+                p.add_(0.05 * torch.randn_like(p))
+        obs = env.get_observations()
+        with torch.inference_mode():
+            for _ in range(cfg.num_steps_per_env):
+                obs, rew, done, extras = env.step(alg.act(obs))
+                alg.process_env_step(obs, rew, done, extras)
+            alg.compute_returns(obs)
+        batch = next(alg.storage.mini_batch_generator(1, 1))
+        n = batch.observations.batch_size[0]
+        alg._old_actor = copy.deepcopy(alg.actor)
+        alg.symmetry.augment_batch(batch, n)
+        with torch.no_grad():
+            alg.actor(batch.observations, stochastic_output=True)
+            ratio = torch.exp(alg.actor.get_output_log_prob(batch.actions) - batch.old_actions_log_prob.squeeze(-1))
+        assert ratio.shape[0] == 2 * n
+        assert torch.allclose(ratio[:n], torch.ones(n), atol=1e-5)
+        mirrored_at_one = torch.allclose(ratio[n:], torch.ones(n), atol=1e-5)
+        assert mirrored_at_one is fixed, ratio[n:]
+    finally:
+        alg._old_actor = None
+        trainer.close()

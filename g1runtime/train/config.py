@@ -293,6 +293,12 @@ class PpoConfig:
     """SY: mirrored data augmentation + mirror loss."""
     mirror_loss_coeff: float = 1.0
     """Paper λ_mir."""
+    mirrored_old_log_prob: bool = True
+    """SY: give each mirrored sample the old policy's log-probability of *its* action at *its*
+    observation. rsl_rl repeats the original sample's, which is right only for an exactly symmetric
+    policy; with σ = 0.5 over 29 joints a mirror loss of 0.001 already puts many mirrored ratios
+    outside PPO's clip range before any step (the surrogate loss read +0.02 at a learning rate of
+    1e-9 here, −0.01 without SY). False: rsl_rl's behaviour."""
     freeze_normalizer: bool = False
     """Keep the observation normalizers' statistics fixed (staged training from a trained policy: new
     statistics re-scale the inputs the actor was trained on, which changes the policy faster than a

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+import functools
+
 import torch
 from rsl_rl.algorithms import PPO
 from rsl_rl.storage import RolloutStorage
@@ -22,14 +25,29 @@ class IterationKlPPO(PPO):
     """
 
     def __init__(self, *args, learning_rate_min: float, learning_rate_max: float, freeze_normalizer: bool = False,
-                 **kwargs) -> None:
+                 mirrored_old_log_prob: bool = False, **kwargs) -> None:
         kwargs["schedule"] = "fixed"
         super().__init__(*args, **kwargs)
         self.freeze_normalizer = freeze_normalizer
+        self._old_actor: torch.nn.Module | None = None
+        """The actor as it was when the update began (for the mirrored samples' old log-probabilities)."""
+        if self.symmetry is not None and mirrored_old_log_prob:
+            self.symmetry.augment_batch = functools.partial(self._augment, self.symmetry.augment_batch)
         self.learning_rate_min = learning_rate_min
         self.learning_rate_max = learning_rate_max
         self.adaptive = self.desired_kl is not None
         self.last_kl = float("nan")
+
+    def _augment(self, repeat_augment, batch, original_batch_size: int) -> None:
+        """rsl_rl's augmentation, then each mirrored sample's old log-probability from the old actor
+        (see `PpoConfig.mirrored_old_log_prob`)."""
+        repeat_augment(batch, original_batch_size)
+        if self._old_actor is None or batch.observations.batch_size[0] == original_batch_size:
+            return
+        with torch.no_grad():
+            self._old_actor(batch.observations[original_batch_size:], stochastic_output=True)
+            old = self._old_actor.get_output_log_prob(batch.actions[original_batch_size:])
+        batch.old_actions_log_prob = torch.cat((batch.old_actions_log_prob[:original_batch_size], old.unsqueeze(-1)))
 
     def _normalizers(self) -> list[torch.nn.Module]:
         return [m.obs_normalizer for m in (self.actor, self.critic) if m.obs_normalization]
@@ -52,9 +70,11 @@ class IterationKlPPO(PPO):
         norms = self._normalizers()
         for n in norms:
             n.train(False)
+        self._old_actor = copy.deepcopy(self.actor) if self.symmetry is not None else None
         try:
             losses = super().update()
         finally:
+            self._old_actor = None
             for n in norms:
                 n.train(True)
         self.last_kl = self.rollout_kl()
@@ -88,7 +108,7 @@ def build_algorithm(env, cfg: TrainConfig) -> IterationKlPPO:
         entropy_coef=ppo.entropy_coef, learning_rate=ppo.learning_rate, max_grad_norm=ppo.max_grad_norm,
         desired_kl=ppo.desired_kl, device="cpu", symmetry_cfg=symmetry_cfg,
         learning_rate_min=ppo.learning_rate_min, learning_rate_max=ppo.learning_rate_max,
-        freeze_normalizer=ppo.freeze_normalizer,
+        freeze_normalizer=ppo.freeze_normalizer, mirrored_old_log_prob=ppo.mirrored_old_log_prob,
     )
 
 
