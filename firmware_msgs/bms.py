@@ -43,14 +43,23 @@ NUM_TEMPERATURE_SLOTS = 12
 
 
 class BatteryLike(Protocol):
-    """What `bms_fields_from` reads (g1runtime.sim.battery.BatteryReading has it)."""
+    """What `bms_fields_from` reads (g1runtime.sim.battery.BatteryReading has it).
 
-    pack_voltage_v: float
-    current_a: float
-    soc_percent: float
-    cell_voltages_v: Sequence[float]
-    pack_temperature_c: float
-    bms_temperature_c: float
+    Read-only members (properties), so a frozen dataclass's fields satisfy them.
+    """
+
+    @property
+    def pack_voltage_v(self) -> float: ...
+    @property
+    def current_a(self) -> float: ...
+    @property
+    def soc_percent(self) -> float: ...
+    @property
+    def cell_voltages_v(self) -> Sequence[float]: ...
+    @property
+    def pack_temperature_c(self) -> float: ...
+    @property
+    def bms_temperature_c(self) -> float: ...
 
 
 def _clip_int(value: float, lo: int, hi: int) -> int:

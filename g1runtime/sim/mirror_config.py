@@ -143,16 +143,27 @@ class MirrorStats:
     """Most distinct controllers heard writing rt/lowcmd at once (more than 1: commands interleaved)."""
 
 
+@dataclass(slots=True)
 class MirrorCounts:
     """The mirror's running counters (what `MirrorStats` snapshots), shared with its command filter."""
 
-    __slots__ = ("received", "applied", "malformed", "bad_crc", "ab_mode", "wrong_mode_machine",
-                 "builtin_mode", "rejected", "states", "imu", "bms", "truth", "missed", "stalls",
-                 "catchup", "divergences", "steps")
-
-    def __init__(self) -> None:
-        for name in self.__slots__:
-            setattr(self, name, 0)
+    received: int = 0
+    applied: int = 0
+    malformed: int = 0
+    bad_crc: int = 0
+    ab_mode: int = 0
+    wrong_mode_machine: int = 0
+    builtin_mode: int = 0
+    rejected: int = 0
+    states: int = 0
+    imu: int = 0
+    bms: int = 0
+    truth: int = 0
+    missed: int = 0
+    stalls: int = 0
+    catchup: int = 0
+    divergences: int = 0
+    steps: int = 0
 
 
 class StatusLog:
