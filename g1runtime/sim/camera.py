@@ -26,7 +26,7 @@ class ChaseCamera:
     elevation_deg: float = -20.0
     """Negative looks down."""
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not self.distance_m > 0:
             raise ValueError(f"ChaseCamera.distance_m={self.distance_m}; expected > 0")
         if not -90.0 <= self.elevation_deg <= 90.0:

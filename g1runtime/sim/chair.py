@@ -57,7 +57,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -219,9 +221,10 @@ def with_randomization(cfg: ChairConfig, rng: np.random.Generator) -> ChairConfi
     ±0.02 m, caster position ±0.015 m (each axis), base friction U(0.8, 1.4), caster damping
     ×U(0.6, 1.4) of `cfg`'s value, hinge damping U(1.4, 2.2) N·m·s/rad.
     """
+    com_x, com_y, com_z = (float(v) for v in rng.uniform(-1, 1, 3) * np.array([0.02, 0.02, 0.01]))
     return dataclasses.replace(
         cfg,
-        base_com_offset_m=tuple(float(v) for v in rng.uniform(-1, 1, 3) * np.array([0.02, 0.02, 0.01])),
+        base_com_offset_m=(com_x, com_y, com_z),
         base_height_offset_m=float(rng.uniform(-0.02, 0.02)),
         caster_offsets_m=tuple((float(a), float(b)) for a, b in rng.uniform(-0.015, 0.015, (NUM_CASTERS, 2))),
         base_friction=float(rng.uniform(0.8, 1.4)),
@@ -242,8 +245,8 @@ def _cylinder_inertia(mass: float, radius: float, half_height: float) -> np.ndar
 
 def _combine(parts: list[tuple[float, np.ndarray, np.ndarray]]) -> tuple[float, np.ndarray, np.ndarray]:
     """Mass, centre of mass (3,) and inertia about it (3, 3) of rigid parts (mass, centre, inertia)."""
-    mass = sum(p[0] for p in parts)
-    com = sum(p[0] * p[1] for p in parts) / mass
+    mass = float(sum(p[0] for p in parts))
+    com = np.sum([p[0] * p[1] for p in parts], axis=0) / mass
     inertia = np.zeros((3, 3))
     for m, c, i in parts:
         r = c - com
@@ -259,8 +262,9 @@ def _set_inertial(body: mujoco.MjsBody, mass: float, com: np.ndarray, inertia: n
     body.fullinertia = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]
 
 
-def _add_geom(body: mujoco.MjsBody, *, name: str, kind: mujoco.mjtGeom, size, pos, friction: float,
-              timeconst_s: float, rgba=_CHAIR_RGBA, quat=(1.0, 0.0, 0.0, 0.0),
+def _add_geom(body: mujoco.MjsBody, *, name: str, kind: mujoco.mjtGeom, size: Sequence[float],
+              pos: Sequence[float], friction: float, timeconst_s: float,
+              rgba: Sequence[float] = _CHAIR_RGBA, quat: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
               collide: bool = True) -> mujoco.MjsGeom:
     geom = body.add_geom(name=name, type=kind, pos=list(pos), quat=list(quat), rgba=list(rgba))
     geom.size = list(size) + [0.0] * (3 - len(size))
@@ -285,10 +289,10 @@ def add_chair(spec: mujoco.MjSpec, cfg: ChairConfig, *, pos_xy_m: tuple[float, f
     base = spec.worldbody.add_body(name=BASE_BODY, pos=[pos_xy_m[0], pos_xy_m[1], 0.0], quat=yaw_quat(yaw_rad).tolist())
     base.add_freejoint(name=BASE_FREEJOINT)
 
-    def base_geom(body: mujoco.MjsBody, **kwargs) -> mujoco.MjsGeom:
+    def base_geom(body: mujoco.MjsBody, **kwargs: Any) -> mujoco.MjsGeom:
         return _add_geom(body, friction=cfg.base_friction, timeconst_s=cfg.caster_contact_timeconst_s, **kwargs)
 
-    def seat_geom(body: mujoco.MjsBody, **kwargs) -> mujoco.MjsGeom:
+    def seat_geom(body: mujoco.MjsBody, **kwargs: Any) -> mujoco.MjsGeom:
         return _add_geom(body, friction=cfg.seat_friction, timeconst_s=cfg.seat_contact_timeconst_s, **kwargs)
 
     # ---- base: hub, lower column, five legs (mass split 15 / 25 / 60 %) ----

@@ -51,7 +51,7 @@ class CommandFilter:
         """Forget the running command's bytes (the sim was reset: the next command is validated again)."""
         self._last_block = None
 
-    def _warn(self, kind: str, message: str, *args) -> None:
+    def _warn(self, kind: str, message: str, *args: object) -> None:
         n = self._warned.get(kind, 0) + 1
         self._warned[kind] = n
         if n == 1 or n % 500 == 0:

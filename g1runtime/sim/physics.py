@@ -22,6 +22,7 @@ physics step, 5 ms, behind `data.time`). The physics itself runs with no lag.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -238,7 +239,8 @@ class SeatedG1Sim:
                 "and reset the data; call reset() before stepping again (check the command and the solver settings)"
             )
 
-    def set_external_wrench(self, body_id: int, force_n=(0.0, 0.0, 0.0), torque_nm=(0.0, 0.0, 0.0)) -> None:
+    def set_external_wrench(self, body_id: int, force_n: Sequence[float] = (0.0, 0.0, 0.0),
+                            torque_nm: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
         """Apply a world-frame force (at the body's centre of mass) and torque until changed."""
         self.data.xfrc_applied[body_id, :3] = force_n
         self.data.xfrc_applied[body_id, 3:] = torque_nm

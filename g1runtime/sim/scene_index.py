@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from numpy.typing import ArrayLike, DTypeLike
 
 from firmware_msgs.g1_joints import JOINT_NAMES
 from g1runtime.sim import chair as chair_mod
@@ -41,7 +42,7 @@ def _contiguous(ids: np.ndarray) -> slice | np.ndarray:
     return ids
 
 
-def _frozen(a, dtype=np.int64) -> np.ndarray:
+def _frozen(a: ArrayLike, dtype: DTypeLike = np.int64) -> np.ndarray:
     arr = np.array(a, dtype=dtype)
     arr.setflags(write=False)
     return arr
@@ -212,7 +213,7 @@ class SceneIndex:
             seat_hinge_sensor=sens[SEAT_HINGE_POS],
             robot_seat_contact=sens[ROBOT_SEAT_CONTACT],
             pelvis_seat_contact=sens[PELVIS_SEAT_CONTACT],
-            foot_contacts=tuple(sens[n] for n in FOOT_FLOOR_CONTACTS),
+            foot_contacts=(sens[FOOT_FLOOR_CONTACTS[0]], sens[FOOT_FLOOR_CONTACTS[1]]),
             caster_contacts=tuple(sens[n] for n in CASTER_FLOOR_CONTACTS),
         )
 

@@ -17,7 +17,7 @@ from g1runtime.transport.base import Sample
 class SeatStats:
     """Max pelvis displacement on the seat, max tilts, seat-contact fraction. Thread-safe."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self._lock = threading.Lock()
         self._origin: np.ndarray | None = None
         self.samples = 0

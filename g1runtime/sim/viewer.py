@@ -10,7 +10,10 @@ from __future__ import annotations
 import logging
 import os
 import threading
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
+
+if TYPE_CHECKING:
+    import mujoco  # imported only when a window opens
 
 logger = logging.getLogger(__name__)
 
@@ -23,7 +26,7 @@ class MirrorViewer:
         self._lock = lock
 
     @classmethod
-    def open(cls, model, data, *, headless: bool, key_callback: Callable[[int], None],
+    def open(cls, model: mujoco.MjModel, data: mujoco.MjData, *, headless: bool, key_callback: Callable[[int], None],
              lock: threading.RLock) -> MirrorViewer | None:
         if headless:
             return None

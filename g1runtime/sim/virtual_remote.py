@@ -79,7 +79,7 @@ class RemoteEvent:
 
 
 def _key_names() -> str:
-    return ", ".join(k.name for k in Key)
+    return ", ".join(Key.__members__)
 
 
 def parse_remote_script(text: str) -> tuple[RemoteEvent, ...]:

@@ -103,7 +103,7 @@ class StateWriter:
         self.bms = BMSSTATE.new()
 
     @staticmethod
-    def _imu_views(imu) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _imu_views(imu: np.void) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         return imu["quaternion"], imu["gyroscope"], imu["accelerometer"], imu["rpy"]
 
     @property
@@ -121,7 +121,8 @@ class StateWriter:
 
     # -- hot path ------------------------------------------------------------------------------
     @staticmethod
-    def _fill_imu(dst, src) -> None:
+    def _fill_imu(dst: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+                  src: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
         quat, gyro, acc = src
         d_quat, d_gyro, d_acc, d_rpy = dst
         d_quat[:] = quat
