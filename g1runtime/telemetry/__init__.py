@@ -130,10 +130,11 @@ def open_telemetry(spec: str | TelemetrySpec, *, monitor: Transport | None = Non
         raise TelemetryError(f"telemetry {parsed.mode!r} could not start: {exc}") from exc
     description = " + ".join(parts)
     telemetry = Telemetry(sink, config=config, scene=scene, live=live, description=description)
-    if bms:
-        monitor.add_listener(Topic.BMS, telemetry.on_bms)
-    if truth:
-        monitor.add_listener(Topic.SIM_TRUTH, telemetry.on_truth)
+    if monitor is not None:  # (bms and truth are False without one)
+        if bms:
+            monitor.add_listener(Topic.BMS, telemetry.on_bms)
+        if truth:
+            monitor.add_listener(Topic.SIM_TRUTH, telemetry.on_truth)
     log.info("telemetry: %s%s%s", description, ", BMS power" if bms else "", ", mirror truth" if truth else "")
     return telemetry
 

@@ -34,7 +34,7 @@ def build_blueprint(*, sim_scene: bool, window_s: float = 20.0) -> rrb.Blueprint
     window = rrb.VisibleTimeRange(LOOP_TIME, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s),
                                   end=rrb.TimeRangeBoundary.cursor_relative())
 
-    def plot(name: str, contents) -> rrb.TimeSeriesView:
+    def plot(name: str, contents: list[str]) -> rrb.TimeSeriesView:
         return rrb.TimeSeriesView(name=name, contents=contents, time_ranges=window)
 
     velocity = rrb.Vertical(*[plot(_AXIS_TITLES[a], [f"base/velocity/{a}/**"]) for a in AXES], name="velocity")

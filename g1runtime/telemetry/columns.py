@@ -11,7 +11,9 @@ entity). Rows arrive in time order, so a chunk is sorted on its timelines.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 import rerun as rr
@@ -20,23 +22,31 @@ LOOP_TIME = "loop_time"
 WALL_TIME = "wall_time"
 
 
+class Archetype(Protocol):
+    """A Rerun archetype class (rr.Scalars, rr.Transform3D, rr.TextLog, ...): what `_send` calls on it."""
+
+    def columns(self, *args: Any, **fields: Any) -> rr.ComponentColumnList:
+        """The archetype's component columns, one row per value (each archetype names its own fields)."""
+        ...
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
 class Rows:
     """Rows of one entity: their times and, per archetype field, one value (or `instances`) per row."""
 
     entity: str
-    archetype: type
-    """A Rerun archetype with `.columns(**fields)` (rr.Scalars, rr.Transform3D, rr.TextLog, ...)."""
+    archetype: Archetype
+    """A Rerun archetype class with `.columns(**fields)` (rr.Scalars, rr.Transform3D, rr.TextLog, ...)."""
     wall_ns: np.ndarray
     """(rows,) int64 UTC ns."""
     loop_s: np.ndarray | None
     """(rows,) float64 s on `loop_time`; None for rows logged before the loop's first tick."""
-    fields: dict
+    fields: Mapping[str, np.ndarray | Sequence[Any]]
     """field name → (rows, [instances,] ...) array, or a list of rows of str for text fields."""
     instances: int | None = None
     """Values per row of every field (a 29-wide joint vector: 29); None = one per row."""
-    mono: dict | None = None
-    """Fields with one value per row even when `instances` is set (e.g. a fill mode)."""
+    mono: dict[str, list[Any]] = field(default_factory=dict)
+    """Fields with one value per row even when `instances` is set (e.g. a fill mode); empty: none."""
 
     @property
     def key(self) -> tuple[str, bool]:
@@ -85,7 +95,7 @@ def _send(rec: rr.RecordingStream, parts: list[Rows]) -> None:
     indexes = [rr.TimeColumn(WALL_TIME, timestamp=wall.astype("datetime64[ns]"))]
     if first.loop_s is not None:
         indexes.insert(0, rr.TimeColumn(LOOP_TIME, duration=np.concatenate([p.loop_s for p in parts])))
-    fields = {}
+    fields: dict[str, np.ndarray | Sequence[Any]] = {}
     for name in first.fields:
         values = [p.fields[name] for p in parts]
         if isinstance(values[0], list):
@@ -95,9 +105,10 @@ def _send(rec: rr.RecordingStream, parts: list[Rows]) -> None:
         if first.instances is not None:
             joined = joined.reshape(-1, *joined.shape[2:])
         fields[name] = joined
-    columns = first.archetype.columns(**fields)
+    built = first.archetype.columns(**fields)
     if first.instances is not None:
-        columns = columns.partition(np.full(len(wall), first.instances))
+        built = built.partition(np.full(len(wall), first.instances))
+    columns: Iterable[rr.ComponentColumn] = built
     if first.mono:
         mono = {name: [v for p in parts for v in p.mono[name]] for name in first.mono}
         columns = [*columns, *first.archetype.columns(**mono)]

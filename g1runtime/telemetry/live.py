@@ -19,7 +19,7 @@ import time
 
 import rerun as rr
 
-from g1runtime.telemetry.columns import Output
+from g1runtime.telemetry.columns import Output, Rows
 from g1runtime.telemetry.viewer import ViewerError, ViewerProcess, has_display, start_viewer
 
 log = logging.getLogger(__name__)
@@ -88,7 +88,8 @@ def start_live_viewer(*, web: bool | None = None, native_grace_s: float = 1.5,
 class LiveOutput(Output):
     """An Output connected to a viewer we started; replaced by a web viewer if that one dies."""
 
-    def __init__(self, recording: rr.RecordingStream, viewer: ViewerProcess, *, blueprint=None):
+    def __init__(self, recording: rr.RecordingStream, viewer: ViewerProcess, *,
+                 blueprint: rr.blueprint.Blueprint | None = None):
         super().__init__(recording, chunk_s=0.0)
         self.viewer = viewer
         self.blueprint = blueprint
@@ -125,6 +126,6 @@ class LiveOutput(Output):
         self._connect()
         return True
 
-    def add(self, rows) -> None:
+    def add(self, rows: list[Rows]) -> None:
         if not self.failed:
             super().add(rows)

@@ -39,8 +39,10 @@ from g1runtime.runtime.loop import TickRecord
 from firmware_msgs.bms import power_from_bms
 from g1runtime.transport.base import Sample
 
-if TYPE_CHECKING:  # MuJoCo is loaded only by a process that draws the 3D scene
+if TYPE_CHECKING:  # MuJoCo and Rerun are loaded only by a process that draws the scene / logs telemetry
+    from g1runtime.telemetry.live import LiveOutput
     from g1runtime.telemetry.scene import SceneGeometry, ScenePose
+    from g1runtime.telemetry.viewer import ViewerProcess
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +65,7 @@ class TelemetryConfig:
     discharge_sign: int = 1
     """Battery current sign convention (see firmware_msgs.bms)."""
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.queue_size < 1:
             raise ValueError(f"TelemetryConfig.queue_size={self.queue_size}; expected >= 1")
         if not (math.isfinite(self.batch_interval_s) and 0.0 < self.batch_interval_s <= 1.0):
@@ -140,7 +142,7 @@ class Telemetry:
     """
 
     def __init__(self, sink: TelemetrySink | None, *, config: TelemetryConfig = TelemetryConfig(),
-                 scene: SceneGeometry | None = None, live=None, description: str = ""):
+                 scene: SceneGeometry | None = None, live: LiveOutput | None = None, description: str = ""):
         self.config = config
         self.description = description or ("off" if sink is None else type(sink).__name__)
         self._live = live
@@ -171,7 +173,7 @@ class Telemetry:
         self._next_scene_t = -math.inf
         self._thread: threading.Thread | None = None
         if sink is not None:
-            self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
+            self._thread = threading.Thread(target=self._run, args=(sink,), name="telemetry", daemon=True)
             self._thread.start()
 
     # ------------------------------------------------------------------ producers (never block)
@@ -213,7 +215,7 @@ class Telemetry:
         return self._sink is not None
 
     @property
-    def viewer(self):
+    def viewer(self) -> ViewerProcess | None:
         """The viewer process in use (live mode; a fallback may have replaced the first), or None."""
         return None if self._live is None else self._live.viewer
 
@@ -236,13 +238,13 @@ class Telemetry:
         }
 
     # ------------------------------------------------------------------------------ the worker
-    def _run(self) -> None:
+    def _run(self, sink: TelemetrySink) -> None:
         interval = self.config.batch_interval_s
         while True:
             stopping = self._stop.is_set()
             items = self._take()
             if items or (stopping and self._early):
-                self._handle(items)
+                self._handle(items, sink)
             if stopping and not self._items:
                 return
             if not stopping:  # one batch per interval, also when items keep coming (few, long sends)
@@ -260,7 +262,7 @@ class Telemetry:
             self.max_backlog = len(items)
         return items
 
-    def _handle(self, items: list) -> None:
+    def _handle(self, items: list, sink: TelemetrySink) -> None:
         if self._loop_offset_ns is None:
             # BMS and truth before the loop's first tick wait for it, so they get a loop time too
             # (negative: before the start) rather than a wall-time-only chunk of their own.
@@ -298,7 +300,7 @@ class Telemetry:
         batch = Batch(ticks=tuple(ticks), tick_wall_ns=np.array(tick_wall, dtype=np.int64), battery=tuple(battery),
                       truth=tuple(truth), scene=scene, scene_wall_ns=self._last_tick_wall_ns, dropped=self.dropped)
         try:
-            self._sink.write(batch)
+            sink.write(batch)
         except Exception:  # the sink's failure must never reach the control loop
             self.errors += 1
             if self.errors in (1, 10, 100) or self.errors % 1000 == 0:
@@ -338,7 +340,8 @@ class Telemetry:
     # ------------------------------------------------------------------------------- closing
     def close(self) -> None:
         """Stop taking items, let the worker log what is waiting, flush the sink. Idempotent."""
-        if self._thread is None or self._stop.is_set():
+        sink = self._sink
+        if self._thread is None or sink is None or self._stop.is_set():  # no worker: nothing to flush
             self._closed = True
             return
         self._closed = True
@@ -351,7 +354,7 @@ class Telemetry:
                             timeout, len(self._items))
             else:
                 try:
-                    self._sink.close(timeout)
+                    sink.close(timeout)
                 except Exception:
                     log.exception("telemetry sink did not close cleanly")
         finally:
@@ -364,5 +367,5 @@ class Telemetry:
     def __enter__(self) -> Telemetry:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()

@@ -25,13 +25,16 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
+from typing import TypeVar
 
 import numpy as np
 import rerun as rr
+from numpy.typing import ArrayLike
 
 from firmware_msgs.g1_joints import JOINT_NAMES
-from g1runtime.telemetry.columns import LOOP_TIME, WALL_TIME, Output, Rows
-from g1runtime.telemetry.pipeline import Batch
+from g1runtime.runtime.loop import TickRecord
+from g1runtime.telemetry.columns import LOOP_TIME, WALL_TIME, Archetype, Output, Rows
+from g1runtime.telemetry.pipeline import Batch, BatteryPoint, TruthPoint
 from g1runtime.telemetry.scene import SceneGeometry, ScenePose, capsule_base
 
 log = logging.getLogger(__name__)
@@ -53,6 +56,7 @@ FLOOR_TRIGGER_M = 2.0
 """The floor grows when the chair comes this close to its edge."""
 _SOLID = rr.components.FillMode.Solid
 _FLOOR_RGBA = np.array([[150, 150, 140, 255]], dtype=np.uint8)
+_Point = TypeVar("_Point", BatteryPoint, TruthPoint)
 
 
 def short_joint_name(name: str) -> str:
@@ -118,10 +122,11 @@ class RerunSink:
         ticks, wall = batch.ticks, batch.tick_wall_ns
         t = np.array([r.t for r in ticks], dtype=np.float64)
 
-        def rows(entity, archetype=rr.Scalars, instances=None, **fields) -> Rows:
+        def rows(entity: str, archetype: Archetype = rr.Scalars, instances: int | None = None,
+                 **fields: np.ndarray) -> Rows:
             return Rows(entity=entity, archetype=archetype, wall_ns=wall, loop_s=t, fields=fields, instances=instances)
 
-        out = []
+        out: list[Rows] = []
         for fld in GROUPED_FIELDS:
             full = np.stack([getattr(r, fld) for r in ticks]).astype(np.float64)
             for group, sl in JOINT_GROUPS.items():
@@ -141,25 +146,36 @@ class RerunSink:
         out += self._transitions(ticks, wall)
         return out
 
-    def _transitions(self, ticks, wall: np.ndarray) -> list[Rows]:
+    def _transitions(self, ticks: Sequence[TickRecord], wall: np.ndarray) -> list[Rows]:
         """State and fault-count changes: StateChange rows for the timeline, TextLog rows for the log."""
-        at, states, faults, texts, levels = [], [], [], [], []
+        at: list[int] = []
+        states: list[str | None] = []
+        faults: list[str | None] = []
+        texts: list[str | None] = []
+        levels: list[str | None] = []
+
+        def change(k: int, state: str | None, fault: str | None, text: str | None, level: str | None) -> None:
+            at.append(k)
+            states.append(state)
+            faults.append(fault)
+            texts.append(text)
+            levels.append(level)
+
         for k, r in enumerate(ticks):
             if r.state != self._last_state:
-                at.append(k), states.append(r.state), faults.append(None)
-                texts.append(f"{self._last_state or 'start'} → {r.state}"), levels.append("INFO")
+                change(k, r.state, None, f"{self._last_state or 'start'} → {r.state}", "INFO")
             if r.faults != self._last_faults or self._last_state is None:
-                at.append(k), states.append(None), faults.append(_fault_label(r.faults))
                 if r.faults != self._last_faults:
-                    texts.append(f"fault count {self._last_faults} → {r.faults}"), levels.append("WARN")
+                    change(k, None, _fault_label(r.faults), f"fault count {self._last_faults} → {r.faults}", "WARN")
                 else:
-                    texts.append(None), levels.append(None)
+                    change(k, None, _fault_label(r.faults), None, None)
             self._last_state, self._last_faults = r.state, r.faults
         if not at:
             return []
         idx = np.array(at)
         t = np.array([ticks[k].t for k in at], dtype=np.float64)
-        out = []
+        out: list[Rows] = []
+        archetype: Archetype
         for entity, archetype, values, name in (("state/machine", rr.StateChange, states, "state"),
                                                 ("state/faults", rr.StateChange, faults, "state"),
                                                 ("state/log", rr.TextLog, texts, "text")):
@@ -174,9 +190,9 @@ class RerunSink:
         return out
 
     @staticmethod
-    def _split(points) -> list[tuple[np.ndarray | None, np.ndarray, list]]:
+    def _split(points: Sequence[_Point]) -> list[tuple[np.ndarray | None, np.ndarray, list[_Point]]]:
         """Rows split into those with a loop time and those before the first tick (wall time only)."""
-        groups = []
+        groups: list[tuple[np.ndarray | None, np.ndarray, list[_Point]]] = []
         with_loop = [p for p in points if p.t_loop_s is not None]
         without = [p for p in points if p.t_loop_s is None]
         if with_loop:
@@ -187,7 +203,7 @@ class RerunSink:
         return groups
 
     def _battery_rows(self, batch: Batch) -> list[Rows]:
-        out = []
+        out: list[Rows] = []
         for t, wall, pts in self._split(batch.battery):
             for fld in ("power_w", "soc_pct", "voltage_v", "current_a"):
                 out.append(Rows(entity=f"battery/{fld}", archetype=rr.Scalars, wall_ns=wall, loop_s=t,
@@ -195,7 +211,7 @@ class RerunSink:
         return out
 
     def _truth_rows(self, batch: Batch) -> list[Rows]:
-        out = []
+        out: list[Rows] = []
         for t, wall, pts in self._split(batch.truth):
             twist = np.stack([p.twist_heading for p in pts])
             for k, axis in enumerate(AXES):
@@ -205,15 +221,19 @@ class RerunSink:
 
     def _scene_rows(self, pose: ScenePose, wall_ns: int) -> list[Rows]:
         """One row per shape entity: poses, and the fixed sizes and colours with them (10 Hz, small)."""
+        if self._scene is None:
+            raise ValueError("telemetry batch carries a scene pose but this RerunSink has no scene geometry; "
+                             "construct it with scene=SceneGeometry() (telemetry.start(sim_scene=True) does)")
         shapes = self._scene.shapes
         wall, t = np.array([wall_ns], dtype=np.int64), np.array([pose.t_s])
 
-        def one(entity, archetype, instances=None, solid=False, **fields) -> Rows:
+        def one(entity: str, archetype: Archetype, instances: int | None = None, solid: bool = False,
+                **fields: ArrayLike) -> Rows:
             return Rows(entity=entity, archetype=archetype, wall_ns=wall, loop_s=t, instances=instances,
                         fields={k: np.asarray(v)[None] for k, v in fields.items()},
-                        mono={"fill_mode": [_SOLID]} if solid else None)
+                        mono={"fill_mode": [_SOLID]} if solid else {})
 
-        out = []
+        out: list[Rows] = []
         caps = shapes["capsules"]
         if caps.geom_ids.size:
             base = capsule_base(pose.centers_m["capsules"], pose.rotations["capsules"], caps.size[:, 1])
@@ -233,7 +253,7 @@ class RerunSink:
             out.append(one("world/cylinders", rr.Cylinders3D, cyl.geom_ids.size, True,
                            centers=pose.centers_m["cylinders"], quaternions=pose.quats_xyzw["cylinders"],
                            lengths=2.0 * cyl.size[:, 1], radii=cyl.size[:, 0], colors=cyl.rgba_u8))
-        if pose.chair_pos_m is not None:
+        if pose.chair_pos_m is not None and pose.chair_quat_xyzw is not None:  # set together
             # The chair's frame (what the 3D view follows) and, drawn in it, its heading.
             out.append(one("world/chair", rr.Transform3D, translation=pose.chair_pos_m,
                            quaternion=pose.chair_quat_xyzw))
@@ -256,10 +276,10 @@ class RerunSink:
                 and old[1] + FLOOR_TRIGGER_M <= y <= old[3] - FLOOR_TRIGGER_M:
             return None
 
-        def lo(v):
+        def lo(v: float) -> float:
             return FLOOR_STEP_M * math.floor((v - FLOOR_MARGIN_M) / FLOOR_STEP_M)
 
-        def hi(v):
+        def hi(v: float) -> float:
             return FLOOR_STEP_M * math.ceil((v + FLOOR_MARGIN_M) / FLOOR_STEP_M)
 
         new = (lo(x), lo(y), hi(x), hi(y))

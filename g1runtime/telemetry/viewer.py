@@ -33,6 +33,7 @@ import sys
 import tempfile
 import time
 import urllib.parse
+from collections.abc import Mapping
 from pathlib import Path
 
 from g1runtime.system.process import spawn, stop_process
@@ -46,12 +47,12 @@ class ViewerError(RuntimeError):
     """The viewer could not be started or did not come up."""
 
 
-def has_display(env: dict[str, str] | None = None, platform: str = sys.platform) -> bool:
-    """Whether a native viewer window can open here."""
-    env = os.environ if env is None else env
+def has_display(env: Mapping[str, str] | None = None, platform: str = sys.platform) -> bool:
+    """Whether a native viewer window can open here (`env`: the environment, default os.environ)."""
+    environ: Mapping[str, str] = os.environ if env is None else env
     if platform.startswith(("darwin", "win")):
         return True
-    return bool(env.get("DISPLAY") or env.get("WAYLAND_DISPLAY"))
+    return bool(environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"))
 
 
 def rerun_executable() -> str:
