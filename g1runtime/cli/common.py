@@ -28,7 +28,10 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, NoReturn, TextIO
+
+if TYPE_CHECKING:  # rich is loaded only when a bar is drawn on a terminal
+    from rich.progress import Progress as RichProgress, TaskID
 
 LOG_FORMAT = "%(asctime)s %(levelname).1s %(name)s: %(message)s"
 LOG_DATEFMT = "%H:%M:%S"
@@ -69,7 +72,7 @@ class CliParser(argparse.ArgumentParser):
             kwargs.setdefault("description", doc)
         super().__init__(prog=prog, **kwargs)
 
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         self.exit(EXIT_USAGE, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
 
 
@@ -81,7 +84,7 @@ def number(*, lo: float = -math.inf, hi: float = math.inf, integer: bool = False
     hi_text = "inf" if hi == math.inf else f"{hi:g}"
     valid = f"{'(' if lo_open else '['}{lo_text}, {hi_text}{')' if hi == math.inf else ']'}{' ' + unit if unit else ''}"
 
-    def parse(text: str):
+    def parse(text: str) -> float:
         try:
             value = int(text) if integer else float(text)
         except ValueError:
@@ -158,7 +161,7 @@ def add_wire_options(p: argparse.ArgumentParser, *, own_mirror: bool = False, li
         g.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer", help="zenoh session mode")
 
 
-def add_dds_options(g, *, own_mirror: bool = False, iface_default: str | None = DEFAULT_IFACE,
+def add_dds_options(g: argparse._ActionsContainer, *, own_mirror: bool = False, iface_default: str | None = DEFAULT_IFACE,
                     domain_help: str | None = None, iface_help: str | None = None) -> None:
     """--iface and --domain alone (a command that runs over both transports, e.g. g1bench)."""
     g.add_argument("--iface", default=iface_default, metavar="IFACE",
@@ -191,11 +194,12 @@ def configure_logging(verbose: bool = False, *, quiet: bool = False) -> None:
 class Progress:
     """`advance()` after each item; a live bar on a terminal, nothing until `close()` otherwise."""
 
-    def __init__(self, total: int, label: str, *, unit: str = "items", stream=None):
+    def __init__(self, total: int, label: str, *, unit: str = "items", stream: TextIO | None = None):
         self.total, self.label, self.unit, self.done = total, label, unit, 0
         self._stream = sys.stderr if stream is None else stream
         self._t0 = time.perf_counter()
-        self._bar = None
+        self._bar: RichProgress | None = None
+        self._task: TaskID | None = None
         if getattr(self._stream, "isatty", lambda: False)():
             from rich.console import Console
             from rich.progress import BarColumn, MofNCompleteColumn, Progress as RichProgress, TimeElapsedColumn
@@ -207,7 +211,7 @@ class Progress:
 
     def advance(self, n: int = 1) -> None:
         self.done += n
-        if self._bar is not None:
+        if self._bar is not None and self._task is not None:
             self._bar.update(self._task, completed=self.done)
 
     def close(self) -> str:
