@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -11,7 +13,7 @@ from hypothesis.extra.numpy import arrays
 from firmware_msgs import g1_joints as gj
 from g1runtime.policy.spec import MAX_KP
 from g1runtime.runtime.plausibility import PlausibilityLimits
-from g1runtime.runtime.safety import SafetyConfig, TargetBounds, all_finite, bound_gains, clamp_targets
+from g1runtime.runtime.safety import SafetyConfig, TargetBounds, bound_gains, clamp_targets, peak_abs
 
 CFG = SafetyConfig()
 KP = gj.KP_MJLAB
@@ -64,7 +66,10 @@ def test_gain_bounds_and_finite_checks():
     kp, kd = bound_gains(np.full(29, 1e3), np.full(29, -1.0), KP, gj.KD_MJLAB)
     np.testing.assert_array_equal(kp, KP)
     assert not kd.any()
-    assert all_finite(np.zeros(3), np.ones(2)) and not all_finite(np.zeros(3), np.array([np.inf]))
+    for dtype in (np.float32, np.float64):  # the native kernel and the numpy path
+        assert math.isfinite(peak_abs(np.array([0.0, -2.0], dtype=dtype)))
+        assert not math.isfinite(peak_abs(np.array([0.0, np.inf], dtype=dtype)))
+        assert not math.isfinite(peak_abs(np.array([np.nan, 1.0], dtype=dtype)))
 
 
 @pytest.mark.parametrize(

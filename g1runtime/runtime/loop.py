@@ -330,9 +330,10 @@ class ControlLoop(Pacing):
         if not all(map(math.isfinite, values)):
             self._path.set_command(np.zeros(3))
             return
-        command = self.spec.commands.clamp(np.array(values))
+        wanted_array = np.array(values)
+        command = self.spec.commands.clamp(wanted_array)
         self._path.set_command(command)
-        clamped = bool((command != np.array(values)).any())
+        clamped = bool((command != wanted_array).any())
         if clamped:
             self.commands_clamped += 1
             if not self._command_clamped:

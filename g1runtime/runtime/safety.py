@@ -77,10 +77,6 @@ class ClampReport:
         return bool(self.joint_limit or self.effort or self.step)
 
 
-def all_finite(*arrays: np.ndarray) -> bool:
-    return all(bool(np.isfinite(a).all()) for a in arrays)
-
-
 def peak_abs(a: np.ndarray) -> float:
     """max |a| of a 1-D array, NaN when any element is NaN: one `math.isfinite` then checks them all."""
     if _kernel is not None and a.dtype == np.float32 and a.ndim == 1:
