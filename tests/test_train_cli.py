@@ -184,33 +184,43 @@ def test_a_run_moved_to_another_checkout_finds_its_contract_here():
         train_cli.portable(lost)
 
 
+def _sy_trainer_with_rollout(tmp_path, *, mirrored_old_log_prob: bool = True):
+    """A tiny SY trainer whose actor is clearly asymmetric (as a trained one is a little), with one
+    rollout stored and its returns computed: (trainer, one whole-rollout minibatch, its size)."""
+    import dataclasses
+
+    cfg = train_cli.TrainConfig()
+    cfg = dataclasses.replace(cfg, num_envs=8, num_threads=1, num_steps_per_env=4, run_checks=False,
+                              ppo=dataclasses.replace(cfg.ppo, symmetry=True,
+                                                      mirrored_old_log_prob=mirrored_old_log_prob))
+    trainer = train_cli.Trainer(cfg, tmp_path / "run")
+    alg, env = trainer.alg, trainer.env
+    with torch.no_grad():
+        for p in alg.actor.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(cfg.num_steps_per_env):
+            obs, rew, done, extras = env.step(alg.act(obs))
+            alg.process_env_step(obs, rew, done, extras)
+        alg.compute_returns(obs)
+    batch = next(alg.storage.mini_batch_generator(1, 1))
+    return trainer, batch, batch.observations.batch_size[0]
+
+
 @pytest.mark.parametrize("fixed", [True, False], ids=["mirrored-old-log-prob", "rsl_rl-repeat"])
 def test_mirrored_samples_start_the_update_at_ratio_one(tmp_path, fixed):
     """SY: before any step, PPO's ratio is 1 for every sample, mirrored ones too — only when each
     mirrored sample carries the old policy's probability of its own action (rsl_rl repeats the
     original's, exact only for a perfectly symmetric policy)."""
-    import copy
-    import dataclasses
-
-    cfg = train_cli.TrainConfig()
-    cfg = dataclasses.replace(cfg, num_envs=8, num_threads=1, num_steps_per_env=4, run_checks=False,
-                              ppo=dataclasses.replace(cfg.ppo, symmetry=True, mirrored_old_log_prob=fixed))
-    trainer = train_cli.Trainer(cfg, tmp_path / "run")
+    trainer, _, _ = _sy_trainer_with_rollout(tmp_path, mirrored_old_log_prob=fixed)
+    alg = trainer.alg
     try:
-        alg, env = trainer.alg, trainer.env
-        with torch.no_grad():  # make the actor clearly asymmetric, as a trained one is a little
-            for p in alg.actor.parameters():
-                p.add_(0.05 * torch.randn_like(p))
-        obs = env.get_observations()
-        with torch.inference_mode():
-            for _ in range(cfg.num_steps_per_env):
-                obs, rew, done, extras = env.step(alg.act(obs))
-                alg.process_env_step(obs, rew, done, extras)
-            alg.compute_returns(obs)
-        batch = next(alg.storage.mini_batch_generator(1, 1))
+        saved = alg._carry_mirrored_old_log_prob() if fixed else None
+        batch = next(alg.storage.mini_batch_generator(2, 1))  # a shuffled half: the carried values follow
         n = batch.observations.batch_size[0]
-        alg._old_actor = copy.deepcopy(alg.actor)
         alg.symmetry.augment_batch(batch, n)
+        assert len(batch.old_distribution_params) == 2  # mean, std: the carried column is taken off again
         with torch.no_grad():
             alg.actor(batch.observations, stochastic_output=True)
             ratio = torch.exp(alg.actor.get_output_log_prob(batch.actions) - batch.old_actions_log_prob.squeeze(-1))
@@ -218,6 +228,45 @@ def test_mirrored_samples_start_the_update_at_ratio_one(tmp_path, fixed):
         assert torch.allclose(ratio[:n], torch.ones(n), atol=1e-5)
         mirrored_at_one = torch.allclose(ratio[n:], torch.ones(n), atol=1e-5)
         assert mirrored_at_one is fixed, ratio[n:]
+        if saved is not None:
+            alg.storage.distribution_params = saved
     finally:
-        alg._old_actor = None
+        trainer.close()
+
+
+def test_mirror_loss_from_the_update_forward_equals_rsl_rls_second_pass(tmp_path):
+    """The mirror loss read from the update's own forward (one actor pass fewer per minibatch) has
+    rsl_rl's value and gradient, and it fails loudly if that forward was not over the augmented batch."""
+    from rsl_rl.extensions.symmetry import Symmetry
+
+    trainer, batch, n = _sy_trainer_with_rollout(tmp_path)
+    alg = trainer.alg
+    try:
+        assert alg.symmetry.compute_loss == alg._mirror_loss
+        alg.symmetry.augment_batch(batch, n)
+        params = list(alg.actor.parameters())
+
+        def loss_and_grads(compute):
+            alg.actor(batch.observations, stochastic_output=True)
+            loss = compute(alg.actor, batch, n)
+            return loss.detach(), torch.autograd.grad(loss, params, allow_unused=True)
+
+        ours, ours_grads = loss_and_grads(alg.symmetry.compute_loss)
+        theirs, theirs_grads = loss_and_grads(lambda *a: Symmetry.compute_loss(alg.symmetry, *a))
+        assert ours > 1e-6  # the perturbed actor is asymmetric: the loss is not trivially zero
+        assert torch.allclose(ours, theirs, rtol=1e-6, atol=0)
+        graded = [(a, b) for a, b in zip(ours_grads, theirs_grads) if b is not None]
+        assert graded and all(a is not None for a, _ in graded)
+        for a, b in graded:
+            assert torch.allclose(a, b, rtol=1e-4, atol=1e-7)
+
+        alg.actor(batch.observations[:n], stochastic_output=True)
+        with pytest.raises(RuntimeError, match="augmented"):
+            alg.symmetry.compute_loss(alg.actor, batch, n)
+
+        # A whole update carries the mirrored old log-probabilities and gives the storage back as it was.
+        losses = alg.update()
+        assert len(alg.storage.distribution_params) == 2 and not alg._carrying
+        assert np.isfinite(losses["kl"]) and np.isfinite(losses["symmetry"]) and losses["symmetry"] > 0
+    finally:
         trainer.close()

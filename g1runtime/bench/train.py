@@ -1,6 +1,6 @@
 """The trainer's speed, reference stepping vs batched stepping side by side in one run; prints, never asserts.
 
-    g1bench train [--envs 256] [--threads 2] [--steps 24] [--repeats 3] [--iterations 2] [--json out.json]
+    g1bench train [--envs 256] [--threads 2] [--steps 24] [--repeats 3] [--iterations 3] [--json out.json]
 
 Two figures per stepping mode (g1runtime.train.sims), on the same machine in the same run, the
 modes interleaved repeat by repeat so that a noisy neighbour hits both alike:
@@ -10,9 +10,13 @@ modes interleaved repeat by repeat so that a noisy neighbour hits both alike:
 * trainer  — end-to-end control steps/s of whole PPO iterations (rollout with the actor, the update
              with symmetry augmentation), the median of `--iterations` iterations after a warm-up one.
 
-"reference" is the trainer as it was (the motor law in Python before each physics step, a thread
-pool over the simulators); "batched" is one `mujoco.rollout` call per control step with the law
-inside MuJoCo. The speed-up is batched / reference.
+"reference" is the trainer as it was when issue #19 was filed: the motor law in Python before each
+physics step on a thread pool over the simulators, and rsl_rl's update as it comes (a second actor
+pass for the mirror loss; mirrored samples repeat the original's old log-probability). "batched" is
+today's: one `mujoco.rollout` call per control step with the law inside MuJoCo, the mirror loss
+from the update's own forward and the mirrored old log-probabilities computed once per update. The
+speed-up is batched / reference; the trainer figure also splits each iteration into collect
+(rollout) and learn (update) seconds.
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ class TrainBenchConfig:
     """Control steps per timed env repeat (one rollout's worth)."""
     repeats: int = 3
     """Timed env repeats per mode."""
-    iterations: int = 2
+    iterations: int = 3
     """Timed PPO iterations per mode (after one warm-up iteration); 0 skips the trainer figure."""
     seed: int = 0
 
@@ -89,9 +93,16 @@ def env_rates(cfg: TrainBenchConfig) -> tuple[dict[str, list[float]], dict[str, 
     return rates, cpu_rates
 
 
-def trainer_rates(cfg: TrainBenchConfig) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
-    """({mode: [end-to-end control steps per wall second]}, {mode: [... per CPU second]}) per timed PPO
-    iteration (SY on, checks off)."""
+def _ppo_config(base, mode: str):
+    """SY on; the reference takes rsl_rl's update as it comes (see the module docstring)."""
+    if mode == "reference":
+        return dataclasses.replace(base, symmetry=True, mirrored_old_log_prob=False, single_pass_mirror_loss=False)
+    return dataclasses.replace(base, symmetry=True)
+
+
+def trainer_rates(cfg: TrainBenchConfig) -> tuple[dict[str, list[float]], dict[str, list[float]], dict[str, dict]]:
+    """({mode: [end-to-end control steps per wall second]}, {mode: [... per CPU second]},
+    {mode: {"collect_s": median, "learn_s": median}}) per timed PPO iteration (SY on, checks off)."""
     from g1runtime.train.config import TrainConfig
     from g1runtime.train.run_record import read_metrics
     from g1runtime.train.train import Trainer
@@ -99,11 +110,12 @@ def trainer_rates(cfg: TrainBenchConfig) -> tuple[dict[str, list[float]], dict[s
     base = TrainConfig()
     rates: dict[str, list[float]] = {}
     cpu_rates: dict[str, list[float]] = {}
+    split: dict[str, dict] = {}
     for mode in MODES:
         tc = dataclasses.replace(base, num_envs=cfg.envs, num_threads=cfg.threads, seed=cfg.seed,
                                  iterations=cfg.iterations + 1, checkpoint_interval_iterations=10_000,
                                  run_checks=False, env=_env_config(mode),
-                                 ppo=dataclasses.replace(base.ppo, symmetry=True))
+                                 ppo=_ppo_config(base.ppo, mode))
         with tempfile.TemporaryDirectory(prefix=f"g1bench-train-{mode}-") as run_dir:
             trainer = Trainer(tc, Path(run_dir))
             try:
@@ -113,7 +125,8 @@ def trainer_rates(cfg: TrainBenchConfig) -> tuple[dict[str, list[float]], dict[s
             records = read_metrics(Path(run_dir))[1:]
         rates[mode] = [r["steps_per_s"] for r in records]
         cpu_rates[mode] = [r["steps_per_cpu_s"] for r in records]
-    return rates, cpu_rates
+        split[mode] = {k: round(float(np.median([r[k] for r in records])), 3) for k in ("collect_s", "learn_s")}
+    return rates, cpu_rates, split
 
 
 def _summary(values: list[float]) -> dict:
@@ -133,7 +146,9 @@ def run(cfg: TrainBenchConfig | None = None) -> dict:
 
     record("env", *env_rates(cfg))
     if cfg.iterations:
-        record("trainer", *trainer_rates(cfg))
+        wall, cpu, split = trainer_rates(cfg)
+        record("trainer", wall, cpu)
+        out["trainer_iteration_split_s"] = split
     return out
 
 
@@ -149,6 +164,10 @@ def print_report(result: dict) -> None:
                 continue
             cells = "".join(f"{row[m]['median']:>10.0f} (best {row[m]['best']:>5.0f})" for m in MODES)
             print(f"{label + (' / CPU s' if unit == 'cpu_s' else ' / s'):34s}{cells}{result[f'{name}{suffix}_speedup']:>9.2f}x")
+    split = result.get("trainer_iteration_split_s")
+    if split:
+        cells = "".join(f"{split[m]['collect_s']:>9.2f} + {split[m]['learn_s']:<10.2f}  " for m in MODES)
+        print(f"{'iteration s, collect + learn':34s}{cells}")
 
 
 def main(argv: list[str] | None = None) -> int:

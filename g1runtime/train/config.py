@@ -299,6 +299,10 @@ class PpoConfig:
     policy; with σ = 0.5 over 29 joints a mirror loss of 0.001 already puts many mirrored ratios
     outside PPO's clip range before any step (the surrogate loss read +0.02 at a learning rate of
     1e-9 here, −0.01 without SY). False: rsl_rl's behaviour."""
+    single_pass_mirror_loss: bool = True
+    """SY: take the mirror loss from the means of the update's own forward over the augmented
+    minibatch instead of rsl_rl's second actor pass over it — the same loss and gradient (tested),
+    a third less arithmetic per update. False: rsl_rl's pass (the `g1bench train` reference)."""
     freeze_normalizer: bool = False
     """Keep the observation normalizers' statistics fixed (staged training from a trained policy: new
     statistics re-scale the inputs the actor was trained on, which changes the policy faster than a

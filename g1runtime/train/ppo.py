@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import functools
 
 import torch
@@ -25,29 +24,65 @@ class IterationKlPPO(PPO):
     """
 
     def __init__(self, *args, learning_rate_min: float, learning_rate_max: float, freeze_normalizer: bool = False,
-                 mirrored_old_log_prob: bool = False, **kwargs) -> None:
+                 mirrored_old_log_prob: bool = False, single_pass_mirror_loss: bool = False, **kwargs) -> None:
         kwargs["schedule"] = "fixed"
         super().__init__(*args, **kwargs)
         self.freeze_normalizer = freeze_normalizer
-        self._old_actor: torch.nn.Module | None = None
-        """The actor as it was when the update began (for the mirrored samples' old log-probabilities)."""
-        if self.symmetry is not None and mirrored_old_log_prob:
+        self.mirrored_old_log_prob = self.symmetry is not None and mirrored_old_log_prob
+        self._carrying = False
+        """True while the storage's distribution params carry the mirrored samples' old log-probabilities."""
+        if self.mirrored_old_log_prob:
             self.symmetry.augment_batch = functools.partial(self._augment, self.symmetry.augment_batch)
+        if self.symmetry is not None and self.symmetry.use_data_augmentation and single_pass_mirror_loss:
+            self.symmetry.compute_loss = self._mirror_loss
         self.learning_rate_min = learning_rate_min
         self.learning_rate_max = learning_rate_max
         self.adaptive = self.desired_kl is not None
         self.last_kl = float("nan")
 
     def _augment(self, repeat_augment, batch, original_batch_size: int) -> None:
-        """rsl_rl's augmentation, then each mirrored sample's old log-probability from the old actor
-        (see `PpoConfig.mirrored_old_log_prob`)."""
-        repeat_augment(batch, original_batch_size)
-        if self._old_actor is None or batch.observations.batch_size[0] == original_batch_size:
+        """rsl_rl's augmentation, then each mirrored sample's old log-probability (see
+        `PpoConfig.mirrored_old_log_prob`), computed once per update by `_carry_mirrored_old_log_prob`
+        and sliced into this minibatch by rsl_rl's own generator as an extra distribution parameter."""
+        if not self._carrying:
+            repeat_augment(batch, original_batch_size)
             return
+        *params, mirrored = batch.old_distribution_params
+        batch.old_distribution_params = tuple(params)
+        repeat_augment(batch, original_batch_size)
+        batch.old_actions_log_prob = torch.cat((batch.old_actions_log_prob[:original_batch_size], mirrored))
+
+    def _carry_mirrored_old_log_prob(self) -> tuple[torch.Tensor, ...]:
+        """Before the first step of an update the actor is the old actor: give every stored sample's
+        mirror image its log-probability under it (one forward over the rollout, instead of one per
+        minibatch and epoch), appended to the storage's distribution params so that the minibatch
+        generator slices it with the rest. Returns the params to restore."""
+        st = self.storage
+        saved = st.distribution_params
+        t, b = st.actions.shape[:2]
+        obs = st.observations.flatten(0, 1)
         with torch.no_grad():
-            self._old_actor(batch.observations[original_batch_size:], stochastic_output=True)
-            old = self._old_actor.get_output_log_prob(batch.actions[original_batch_size:])
-        batch.old_actions_log_prob = torch.cat((batch.old_actions_log_prob[:original_batch_size], old.unsqueeze(-1)))
+            m_obs, m_act = self.symmetry.data_augmentation_func(env=self.symmetry.env, obs=obs,
+                                                                actions=st.actions.flatten(0, 1))
+            n = t * b
+            self.actor(m_obs[n:], stochastic_output=True)
+            lp = self.actor.get_output_log_prob(m_act[n:])
+        st.distribution_params = (*saved, lp.reshape(t, b, 1))
+        self._carrying = True
+        return saved
+
+    def _mirror_loss(self, actor: torch.nn.Module, batch, original_batch_size: int) -> torch.Tensor:
+        """rsl_rl's mirror loss, MSE(μ(mirror(o)), mirror(μ(o)).detach()), from the means of the
+        update's own forward over the augmented batch instead of a second actor pass over it: the
+        same loss and gradient (the normalizers are frozen during the epochs), one actor forward and
+        backward of 2 × minibatch fewer — a third of the update's arithmetic."""
+        n = original_batch_size
+        mean = actor.output_mean
+        if mean.shape[0] != 2 * n:
+            raise RuntimeError(f"mirror loss: actor output holds {mean.shape[0]} rows, expected the augmented {2 * n}")
+        _, mirrored = self.symmetry.data_augmentation_func(env=self.symmetry.env, obs=None, actions=mean[:n])
+        loss = torch.nn.functional.mse_loss(mean[n:], mirrored.detach()[n:])
+        return loss if self.symmetry.use_mirror_loss else loss.detach()
 
     def _normalizers(self) -> list[torch.nn.Module]:
         return [m.obs_normalizer for m in (self.actor, self.critic) if m.obs_normalization]
@@ -70,11 +105,13 @@ class IterationKlPPO(PPO):
         norms = self._normalizers()
         for n in norms:
             n.train(False)
-        self._old_actor = copy.deepcopy(self.actor) if self.symmetry is not None else None
+        saved = self._carry_mirrored_old_log_prob() if self.mirrored_old_log_prob else None
         try:
             losses = super().update()
         finally:
-            self._old_actor = None
+            if saved is not None:
+                self.storage.distribution_params = saved
+                self._carrying = False
             for n in norms:
                 n.train(True)
         self.last_kl = self.rollout_kl()
@@ -109,6 +146,7 @@ def build_algorithm(env, cfg: TrainConfig) -> IterationKlPPO:
         desired_kl=ppo.desired_kl, device="cpu", symmetry_cfg=symmetry_cfg,
         learning_rate_min=ppo.learning_rate_min, learning_rate_max=ppo.learning_rate_max,
         freeze_normalizer=ppo.freeze_normalizer, mirrored_old_log_prob=ppo.mirrored_old_log_prob,
+        single_pass_mirror_loss=ppo.single_pass_mirror_loss,
     )
 
 
