@@ -62,6 +62,17 @@ def test_train_checkpoint_resume_export(tmp_path):
                            str(run / "checkpoint_latest.pt"), "--dr", *TINY]) == 0
     assert [r["iteration"] for r in read_metrics(staged)] == [1]
 
+    # The stage explores with its own --init-std, not the std its source ended with (the networks are
+    # the source's: the warm-up holds the actor).
+    staged_std = tmp_path / "staged_std"
+    assert train_cli.main(["--run-dir", str(staged_std), "--iterations", "1", "--init-from",
+                           str(run / "checkpoint_latest.pt"), "--init-std", "0.2", "--critic-warmup", "1", *TINY]) == 0
+    source = torch.load(run / "checkpoint_latest.pt", weights_only=False)["actor_state_dict"]
+    stage = torch.load(staged_std / "checkpoint_latest.pt", weights_only=False)["actor_state_dict"]
+    assert not torch.allclose(source["distribution.std_param"], torch.full((29,), 0.2))
+    assert torch.allclose(stage["distribution.std_param"], torch.full((29,), 0.2))
+    assert all(torch.equal(stage[k], source[k]) for k in source if k.startswith("mlp."))
+
     loaded = load_policy(onnx_path)
     assert loaded.actor.input_width == 96 and loaded.actor.output_width == 29
     assert loaded.spec.commands.vx_mps == (-0.6, 0.6), "the contract carries the trained command range"
