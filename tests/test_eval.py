@@ -24,6 +24,7 @@ def _series(n=100, dt=0.02, **over):
         positive_work_j=np.linspace(0.0, 50.0, n),
     )
     base.update(over)
+    base.setdefault("requested", base["command"].copy())
     return m.Series(**base)
 
 
@@ -61,6 +62,7 @@ def test_seated_hold_rollout_through_the_real_loop():
     assert len(result.series) == 200  # 4 s at 50 Hz, from the tick the policy took over
     np.testing.assert_allclose(result.series.command[:100], np.tile([0.3, 0, 0], (100, 1)))
     np.testing.assert_allclose(result.series.command[100:], np.tile([0, 0, 0.3], (100, 1)))
+    np.testing.assert_array_equal(result.series.requested, result.series.command)  # inside the contract
     rmse = m.tracking_rmse(result.series)
     # The hold policy does not move: its error is the command itself.
     assert rmse[0] == pytest.approx(0.3 / np.sqrt(2), abs=0.01) and rmse[2] == pytest.approx(0.3 / np.sqrt(2), abs=0.01)
@@ -170,3 +172,40 @@ def test_paper_conditions_rollout_through_the_real_loop():
     assert result.success and result.faults == () and len(result.series) == 250
     # Pushes and noise move the pelvis more than the undisturbed hold does.
     assert np.abs(result.series.measured).max() > np.abs(nominal.series.measured).max()
+
+
+def test_random_commands_are_scored_against_what_was_requested():
+    """A policy whose contract clamps a 0.9 request to 0.6 and tracks the 0.6 exactly still owes the
+    0.3 it did not deliver: the random protocol scores the request (the paper's full range is a fair
+    comparison for any policy); the sent-command score and the clamped share are reported beside it."""
+    from g1runtime.eval import report
+    from g1runtime.eval.rollout import RolloutResult
+
+    spec = RolloutSpec(policy="p.onnx", segments=((10.0, (0.9, 0.0, 0.0)),), label="random/0")
+    n = 500
+    requested = np.tile([0.9, 0.0, 0.0], (n, 1))
+    requested[:250, 0] = 0.5  # half the ticks inside the contract
+    sent = np.minimum(requested, 0.6)
+    series = _series(n=n, requested=requested, command=sent, measured=sent.copy())
+    result = RolloutResult(spec=spec, series=series, terminated=None, policy_start_s=0.0, faults=(),
+                           robot_mass_kg=33.0, wall_s=1.0, sim_s=10.0)
+    rc = report.random_command([result])
+    assert rc["tracking_rmse"]["vx"] == pytest.approx(np.sqrt(0.5 * 0.3 ** 2), abs=1e-4)
+    assert rc["tracking_rmse_sent"]["vx"] == pytest.approx(0.0)
+    assert rc["clamped_pct"] == pytest.approx(50.0)
+    assert "clamped 50.00 % of the ticks" in report.markdown({"policy": "p.onnx", "random_command": rc})
+
+
+def test_max_speed_beyond_the_contract_requests_the_full_range(tmp_path, capsys):
+    """--max-speed 1.0 on a ±0.6 policy draws from ±1.0 (the loop clamps what it sends): the report
+    shows the requested range, the clamped share and the warning."""
+    from g1runtime.policy import POLICIES_DIR
+
+    assert eval_cli.main(["--policy", str(POLICIES_DIR / "seated.onnx"), "--protocol", "random", "--n", "2", "--workers", "2",
+                          "--max-speed", "1.0", "--seed", "5", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "eval.json").read_text())
+    assert summary["ranges"]["upper"][:2] == [1.0, 1.0] and summary["ranges"]["lower"][:2] == [-1.0, -1.0]
+    rc = summary["random_command"]
+    assert rc["clamped_pct"] > 0.0
+    assert all(rc["tracking_rmse"][a] >= rc["tracking_rmse_sent"][a] - 0.02 for a in ("vx", "vy"))
+    assert "exceeds the policy's contract" in capsys.readouterr().err

@@ -114,7 +114,9 @@ def parse_args(argv: list[str] | None = None) -> EvalConfig:
     p.add_argument("--protocol", choices=PROTOCOLS, default="checks", help="what to run")
     p.add_argument("--n", type=number(lo=1, hi=100000, integer=True), default=20, help="random-command rollouts")
     p.add_argument("--max-speed", type=number(lo=0.0, lo_open=True, hi=5.0, unit="m/s"),
-                   help="limit |vx|,|vy| of random commands and grids (default: the policy's ranges)")
+                   help="|vx|,|vy| range of random commands and grids (default: the policy's ranges); beyond "
+                   "the policy's contract the loop clamps what it sends, and random commands are scored against "
+                   "what was requested (e.g. 1.0: the paper's full range for any policy)")
     p.add_argument("--check-magnitude", type=number(lo=0.0, lo_open=True, hi=5.0), default=0.3,
                    help="command of the directional checks (m/s, rad/s)")
     p.add_argument("--grid-step", type=number(lo=0.01, hi=5.0, unit="m/s"), default=0.25, help="grid spacing")
@@ -151,8 +153,11 @@ def run(cfg: EvalConfig) -> int:
         return EXIT_USAGE
     lower, upper = spec.commands.lower(), spec.commands.upper()
     if cfg.max_speed is not None:
-        lower[:2] = np.maximum(lower[:2], -cfg.max_speed)
-        upper[:2] = np.minimum(upper[:2], cfg.max_speed)
+        if cfg.max_speed > min(-lower[0], upper[0], -lower[1], upper[1]):
+            log.warning("--max-speed %.2f exceeds the policy's contract (vx %s, vy %s): the loop clamps what it "
+                        "sends; random commands are scored against what was requested", cfg.max_speed,
+                        spec.commands.vx_mps, spec.commands.vy_mps)
+        lower[:2], upper[:2] = -cfg.max_speed, cfg.max_speed
     cfg.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     backend = (ray_session(cfg.ray, num_cpus=cfg.workers if cfg.ray == LOCAL else None, verbose=cfg.verbose)

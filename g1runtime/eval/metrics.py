@@ -23,11 +23,14 @@ GRAVITY_M_S2 = 9.81
 class Series:
     """One rollout's samples at the control rate, from the moment the policy took over.
 
-    Shapes: t (T,), command/measured (T, 3), pelvis_xy (T, 2), seat_xy (T, 2), foot_* (T, 2).
+    Shapes: t (T,), requested/command/measured (T, 3), pelvis_xy (T, 2), seat_xy (T, 2), foot_* (T, 2).
     """
 
     t: np.ndarray
+    requested: np.ndarray
+    """The evaluation's command schedule at each tick (what the protocol asked for)."""
     command: np.ndarray
+    """The command the loop gave the policy (after the contract's clamp)."""
     measured: np.ndarray
     pelvis_xy: np.ndarray
     seat_xy: np.ndarray
@@ -64,11 +67,12 @@ def termination(series: Series, dt_s: float) -> str | None:
     return None
 
 
-def tracking_rmse(series: Series) -> np.ndarray:
-    """(3,) RMSE of [vx, vy, wz] against the command."""
+def tracking_rmse(series: Series, *, against: str = "command") -> np.ndarray:
+    """(3,) RMSE of [vx, vy, wz] against the command the loop sent ("command") or the one the
+    protocol asked for ("requested"; they differ where the policy's contract clamps)."""
     if len(series) == 0:
         return np.full(3, np.nan)
-    return np.sqrt(np.mean((series.measured - series.command) ** 2, axis=0))
+    return np.sqrt(np.mean((series.measured - getattr(series, against)) ** 2, axis=0))
 
 
 def seat_relative_rms(series: Series) -> float:

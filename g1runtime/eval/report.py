@@ -11,14 +11,21 @@ from g1runtime.eval.protocols import AXES
 from g1runtime.eval.rollout import RolloutResult
 
 
-def _pooled_rmse(results: list[RolloutResult], warmup_s: float = 0.0) -> np.ndarray:
+def _pooled_rmse(results: list[RolloutResult], warmup_s: float = 0.0, *, against: str = "command") -> np.ndarray:
     sq, n = np.zeros(3), 0
     for r in results:
         s = r.series.window(warmup_s)
         if len(s):
-            sq += np.sum((s.measured - s.command) ** 2, axis=0)
+            sq += np.sum((s.measured - getattr(s, against)) ** 2, axis=0)
             n += len(s)
     return np.sqrt(sq / n) if n else np.full(3, np.nan)
+
+
+def _clamped_pct(results: list[RolloutResult]) -> float:
+    """Share of ticks whose sent command differs from the requested one (the contract clamped it)."""
+    clamped = sum(int(np.any(np.abs(r.series.command - r.series.requested) > 1e-9, axis=1).sum()) for r in results)
+    total = sum(len(r.series) for r in results)
+    return round(100.0 * clamped / total, 2) if total else 0.0
 
 
 def _mean(values) -> float:
@@ -27,10 +34,15 @@ def _mean(values) -> float:
 
 
 def random_command(results: list[RolloutResult]) -> dict:
-    rmse = _pooled_rmse(results)
+    """Scored against the requested commands (the paper's): a policy whose contract clamps part of
+    the ranges pays for it. `tracking_rmse_sent` scores against what the loop sent instead."""
+    rmse = _pooled_rmse(results, against="requested")
+    sent = _pooled_rmse(results, against="command")
     return {
         "rollouts": len(results),
         "tracking_rmse": {a: round(float(v), 4) for a, v in zip(AXES, rmse)},
+        "tracking_rmse_sent": {a: round(float(v), 4) for a, v in zip(AXES, sent)},
+        "clamped_pct": _clamped_pct(results),
         "timeout_success_pct": round(100.0 * np.mean([r.success for r in results]), 2),
         "terminations": {k: sum(r.terminated == k for r in results) for k in {r.terminated for r in results} if k},
         "seat_relative_rms_m": round(_mean(m.seat_relative_rms(r.series) for r in results), 4),
@@ -120,6 +132,9 @@ def markdown(summary: dict) -> str:
             "|---|---|---|---|---|---|",
             f"| {rc['tracking_rmse']['vx']:.4f} | {rc['tracking_rmse']['vy']:.4f} | {rc['tracking_rmse']['wz']:.4f} | "
             f"{rc['timeout_success_pct']:.2f} | {rc['seat_relative_rms_m']:.4f} | {rc['torso_tilt_rms_rad']:.4f} |", "",
+            "RMSE against the requested commands; the policy's contract clamped "
+            f"{rc['clamped_pct']:.2f} % of the ticks (against what was sent: vx {rc['tracking_rmse_sent']['vx']:.4f}, "
+            f"vy {rc['tracking_rmse_sent']['vy']:.4f}, wz {rc['tracking_rmse_sent']['wz']:.4f}).", "",
         ]
     if "checks" in summary:
         lines += ["## Directional checks (RMSE over the last 8 s)", "",

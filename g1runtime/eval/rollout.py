@@ -96,7 +96,7 @@ class ScheduledCommand:
 class _Recorder:
     """Loop hook: samples truth while the policy drives; stops the loop on a termination."""
 
-    _FIELDS = ("t", "command", "measured", "pelvis_xy", "seat_xy", "torso_tilt", "chair_tilt", "seat_contact",
+    _FIELDS = ("t", "requested", "command", "measured", "pelvis_xy", "seat_xy", "torso_tilt", "chair_tilt", "seat_contact",
                "foot_contact", "foot_normal_n", "foot_tangential_n", "positive_work_j")
 
     def __init__(self, monitor, loop: ControlLoop, schedule: ScheduledCommand, dt_s: float):
@@ -115,6 +115,7 @@ class _Recorder:
         truth = TRUTH.decode(sample.data)
         r = self.rows
         r["t"].append(round(record.t - self._schedule.policy_start(), 9))  # lockstep ticks: exact grid
+        r["requested"].append(self._schedule.command(record.t, None).copy())
         r["command"].append(record.command.copy())
         r["measured"].append(truth["pelvis_twist_heading"].astype(np.float64))
         r["pelvis_xy"].append(truth["pelvis_pos_m"][:2].astype(np.float64))
@@ -138,7 +139,7 @@ class _Recorder:
             self._loop.events.put((Event.EXIT, "eval termination"))
 
     def series(self) -> Series:
-        empty = {"command": (0, 3), "measured": (0, 3), "pelvis_xy": (0, 2), "seat_xy": (0, 2),
+        empty = {"requested": (0, 3), "command": (0, 3), "measured": (0, 3), "pelvis_xy": (0, 2), "seat_xy": (0, 2),
                  "foot_contact": (0, 2), "foot_normal_n": (0, 2), "foot_tangential_n": (0, 2)}
         return Series(**{
             k: np.array(v) if v else np.zeros(empty.get(k, (0,))) for k, v in self.rows.items()
