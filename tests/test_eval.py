@@ -76,15 +76,18 @@ def test_random_protocol_is_reproducible_and_in_range():
     assert a == b
     cmds = np.array([c for r in a for _, c in r.segments])
     assert cmds.shape == (10, 3) and np.all(np.abs(cmds) <= 0.5)
-    assert len(checks("p.onnx", None)) == 6
+    specs = checks("p.onnx", None)
+    assert len(specs) == 7 and specs[-1].label == "check/zero" and specs[-1].segments == ((10.0, (0.0, 0.0, 0.0)),)
 
 
 def test_cli_checks_writes_json_and_markdown(tmp_path, capsys):
     assert eval_cli.main(["--protocol", "checks", "--workers", "2", "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "eval.json").read_text())
-    assert set(summary["checks"]) == {"+vx", "-vx", "+vy", "-vy", "+wz", "-wz"}
+    assert set(summary["checks"]) == {"+vx", "-vx", "+vy", "-vy", "+wz", "-wz", "zero"}
+    zero = summary["checks"].pop("zero")
     for c in summary["checks"].values():  # the posture hold never moves the chair
         assert not c["right_direction"] and c["success"] and c["rmse_axis"] == pytest.approx(0.3, abs=0.02)
+    assert zero["right_direction"] and zero["success"] and zero["rmse_axis"] < 0.02  # ... and keeps still
     assert "Directional checks" in (tmp_path / "eval.md").read_text()
 
 
@@ -209,3 +212,24 @@ def test_max_speed_beyond_the_contract_requests_the_full_range(tmp_path, capsys)
     assert rc["clamped_pct"] > 0.0
     assert all(rc["tracking_rmse"][a] >= rc["tracking_rmse_sent"][a] - 0.02 for a in ("vx", "vy"))
     assert "exceeds the policy's contract" in capsys.readouterr().err
+
+
+def test_a_zero_hold_that_turns_is_not_still():
+    """The zero check scores the worst axis: a slow 0.1 rad/s turn fails it, a 0.01 creep does not."""
+    from g1runtime.eval import report
+    from g1runtime.eval.rollout import RolloutResult
+
+    spec = RolloutSpec(policy="p.onnx", segments=((10.0, (0.0, 0.0, 0.0)),), label="check/zero")
+    zero = np.zeros((500, 3))
+
+    def check(measured):
+        series = _series(n=500, command=zero, measured=measured)
+        result = RolloutResult(spec=spec, series=series, terminated=None, policy_start_s=0.0, faults=(),
+                               robot_mass_kg=33.0, wall_s=1.0, sim_s=10.0)
+        return report.checks([result])["zero"]
+
+    turning = check(np.tile([0.01, 0.0, 0.1], (500, 1)))
+    assert turning["axis"] == "wz" and turning["rmse_axis"] == pytest.approx(0.1) and not turning["right_direction"]
+    creeping = check(np.tile([0.01, -0.01, 0.0], (500, 1)))
+    assert creeping["right_direction"] and creeping["rmse_axis"] == pytest.approx(0.01)
+    assert "zero (worst axis wz)" in report.markdown({"policy": "p.onnx", "checks": {"zero": turning}})

@@ -5,7 +5,8 @@
 - direction/speed: forward, backward, left, right at given speeds (paper: 0.5 and 1.0 m/s),
   20 s each, the first 5 s a warm-up;
 - checks: ±`magnitude` on each axis alone for 10 s (issue #8's acceptance test: does the chair
-  move where it is told to?), scored over the last 8 s.
+  move where it is told to?) and a 10 s zero-command hold (does it keep still?), scored over the
+  last 8 s.
 """
 
 from __future__ import annotations
@@ -74,6 +75,8 @@ def direction_speed(
 
 def checks(policy: str, spec: str | None, *, magnitude: float = 0.3, hold_s: float = 10.0, seed: int = 0,
            randomize_chair: bool = False, conditions: str = "nominal") -> list[RolloutSpec]:
+    """±`magnitude` on each axis alone, then a zero-command hold (a policy that creeps or turns when
+    told to keep still is not better, however well it tracks)."""
     out = []
     for axis in range(3):
         for sign in (1.0, -1.0):
@@ -84,4 +87,6 @@ def checks(policy: str, spec: str | None, *, magnitude: float = 0.3, hold_s: flo
                 segments=((hold_s, tuple(cmd)),),
                 label=f"check/{'+' if sign > 0 else '-'}{AXES[axis]}",
             ))
+    out.append(RolloutSpec(policy=policy, spec=spec, seed=seed, randomize_chair=randomize_chair, conditions=conditions,
+                           segments=((hold_s, (0.0, 0.0, 0.0)),), label="check/zero"))
     return out

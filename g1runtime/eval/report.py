@@ -97,11 +97,34 @@ def direction_speed(results: list[RolloutResult], *, warmup_s: float = 5.0) -> d
     return table
 
 
+STILL_RMS = 0.05
+"""Zero-command hold: every axis's RMS (m/s, rad/s) must stay under this to count as keeping still."""
+
+
+def _zero_check(r: RolloutResult, w) -> dict:
+    rms = m.tracking_rmse(w)  # the command is zero: the RMS of the motion itself
+    worst = int(np.nanargmax(rms)) if len(w) else 0
+    return {
+        "requested": 0.0, "command": 0.0, "axis": AXES[worst],
+        "rmse_axis": round(float(rms[worst]), 4),
+        "rmse_all": [round(float(v), 4) for v in rms],
+        "mean_response": round(float(np.mean(w.measured[:, worst])) if len(w) else float("nan"), 4),
+        "right_direction": bool(len(w) and np.all(rms <= STILL_RMS)),
+        "success": r.success,
+    }
+
+
 def checks(results: list[RolloutResult], *, score_from_s: float = 2.0) -> dict:
-    """Per ±axis command: RMSE on that axis over the last part, mean response, right direction."""
+    """Per ±axis command: RMSE on that axis over the last part, mean response, right direction. The
+    zero hold ("zero"): the worst axis's RMS, and `right_direction` means it kept still (every axis
+    under STILL_RMS)."""
     out = {}
     for r in results:
-        axis = AXES.index(r.spec.label.split("/")[1][1:])
+        name = r.spec.label.split("/")[1]
+        if name == "zero":
+            out[name] = _zero_check(r, r.series.window(score_from_s))
+            continue
+        axis = AXES.index(name[1:])
         requested = r.spec.segments[0][1][axis]
         w = r.series.window(score_from_s)
         rmse = m.tracking_rmse(w)  # against the command the loop sent (after the contract's clamp)
@@ -138,9 +161,11 @@ def markdown(summary: dict) -> str:
         ]
     if "checks" in summary:
         lines += ["## Directional checks (RMSE over the last 8 s)", "",
-                  "| command | RMSE on axis | mean response | right direction | seated |", "|---|---|---|---|---|"]
+                  "| command | RMSE on axis | mean response | right direction (zero: kept still) | seated |",
+                  "|---|---|---|---|---|"]
         for name, c in summary["checks"].items():
-            lines.append(f"| {name} = {c['command']:+.2f} | {c['rmse_axis']:.3f} | {c['mean_response']:+.3f} | "
+            label = f"zero (worst axis {c['axis']})" if name == "zero" else f"{name} = {c['command']:+.2f}"
+            lines.append(f"| {label} | {c['rmse_axis']:.3f} | {c['mean_response']:+.3f} | "
                          f"{'yes' if c['right_direction'] else 'NO'} | {'yes' if c['success'] else 'NO'} |")
         lines.append("")
     if "direction_speed" in summary:
