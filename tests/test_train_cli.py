@@ -281,3 +281,25 @@ def test_mirror_loss_from_the_update_forward_equals_rsl_rls_second_pass(tmp_path
         assert np.isfinite(losses["kl"]) and np.isfinite(losses["symmetry"]) and losses["symmetry"] > 0
     finally:
         trainer.close()
+
+
+def test_probe_scores_sitting_still_and_an_actor_at_chosen_stds(tmp_path):
+    """`train.probe`: the zero-action baseline, the actor's mean and its stochastic version per std,
+    on the same seeded episode (so the zero baseline repeats exactly); bad input is refused."""
+    from g1runtime.train import probe
+
+    from g1runtime.policy import POLICIES_DIR
+
+    cfg = probe.ProbeConfig(actor=POLICIES_DIR / "seated.onnx", stds=(0.5, 0.05), envs=2, seconds=1.0,
+                            score_from_s=0.2)
+    result = probe.run(cfg)
+    assert set(result) == {"zero", "mean", "std 0.5", "std 0.05"}
+    assert all(np.isfinite(v) for v in result.values())
+    assert result["std 0.5"] != result["std 0.05"]  # the std really is applied
+    assert probe.run(probe.ProbeConfig(envs=2, seconds=1.0, score_from_s=0.2)) == {"zero": result["zero"]}
+    for bad in ({"stds": (0.2,)}, {"envs": 0}, {"seconds": 1.0, "score_from_s": 2.0}, {"range_fraction": 0.0}):
+        with pytest.raises(ValueError, match="ProbeConfig"):
+            probe.ProbeConfig(**bad)
+    out = tmp_path / "probe.json"
+    assert probe.main(["--envs", "1", "--seconds", "2.5", "--json", str(out)]) == 0
+    assert set(json.loads(out.read_text())) == {"zero"}

@@ -10,6 +10,7 @@ training checkpoint is gone.
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
 import numpy as np
@@ -88,3 +89,13 @@ def actor_state_from_onnx(path: Path, actor: MLPModel) -> dict[str, torch.Tensor
     state["obs_normalizer.count"] = torch.tensor(ONNX_NORMALIZER_COUNT, dtype=state["obs_normalizer.count"].dtype)
     log.info("actor imported from %s (%d MLP tensors and the normalizer)", path, sum(k.startswith("mlp.") for k in imported))
     return state
+
+
+def set_action_std(actor: MLPModel, std: float) -> None:
+    """Set a Gaussian actor's action std on every joint (scalar or log parameterisation)."""
+    dist = actor.distribution
+    with torch.no_grad():
+        if hasattr(dist, "std_param"):
+            dist.std_param.fill_(std)
+        else:
+            dist.log_std_param.fill_(math.log(std))

@@ -26,7 +26,6 @@ import argparse
 import dataclasses
 import json
 import logging
-import math
 import os
 import shutil
 import signal
@@ -43,6 +42,7 @@ from g1runtime.train.checkpoint import (
     LATEST_CHECKPOINT,
     actor_state_from_onnx,
     load_checkpoint_file,
+    set_action_std,
 )
 from g1runtime.train.checks import CHECK_COMMANDS, check_score, run_checks
 from g1runtime.train.compat import check_rsl_rl
@@ -156,20 +156,12 @@ class Trainer:
         state = load_checkpoint_file(path)
         self.alg.actor.load_state_dict(state["actor_state_dict"])
         self.alg.critic.load_state_dict(state["critic_state_dict"])
-        self._set_action_std(self.cfg.ppo.init_noise_std)
+        # A new stage explores with its own std, not the one its source ended with: the std decides what
+        # PPO optimises (the shipped actor earns less than sitting still at std 0.5; see train.probe).
+        set_action_std(self.alg.actor, self.cfg.ppo.init_noise_std)
         log.info("initialised the networks from %s (iteration %d of that run), action std %.3g (this run's "
                  "--init-std)", path, state["iteration"], self.cfg.ppo.init_noise_std)
 
-    def _set_action_std(self, std: float) -> None:
-        """A new stage explores with its own std, not the one its source ended with: the std decides
-        what PPO optimises (measured: the shipped actor earns 0.077 per step at std 0.5 — less than
-        sitting still, 0.086, so every stage started there drifted to stationary — and 0.105 at 0.2)."""
-        dist = self.alg.actor.distribution
-        with torch.no_grad():
-            if hasattr(dist, "std_param"):
-                dist.std_param.fill_(std)
-            else:
-                dist.log_std_param.fill_(math.log(std))
 
     def load(self, path: Path) -> None:
         state = load_checkpoint_file(path)
