@@ -39,7 +39,7 @@ def test_train_section_compares_the_issue_19_reference_with_todays_trainer(tmp_p
     ref, new = bench_train._ppo_config(PpoConfig(), "reference"), bench_train._ppo_config(PpoConfig(), "batched")
     assert ref.symmetry and new.symmetry
     assert (ref.single_pass_mirror_loss, ref.mirrored_old_log_prob) == (False, False)
-    assert (new.single_pass_mirror_loss, new.mirrored_old_log_prob) == (True, True)
+    assert (new.single_pass_mirror_loss, new.mirrored_old_log_prob) == (True, False)
 
     out = tmp_path / "train.json"
     assert bench_train.main(["--envs", "4", "--threads", "1", "--steps", "2", "--repeats", "1", "--iterations", "1",

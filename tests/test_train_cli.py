@@ -303,3 +303,25 @@ def test_probe_scores_sitting_still_and_an_actor_at_chosen_stds(tmp_path):
     out = tmp_path / "probe.json"
     assert probe.main(["--envs", "1", "--seconds", "2.5", "--json", str(out)]) == 0
     assert set(json.loads(out.read_text())) == {"zero"}
+
+
+def test_an_update_that_leaves_nan_weights_stops_the_run_without_saving(tmp_path, monkeypatch):
+    """A diverged update ends the run with what happened and where to resume; the last checkpoint
+    is not overwritten with NaN weights."""
+    run = tmp_path / "run"
+    assert train_cli.main(["--run-dir", str(run), "--iterations", "1", *TINY]) == 0
+    before = (run / "checkpoint_latest.pt").read_bytes()
+    from g1runtime.train.ppo import IterationKlPPO
+
+    real_update = IterationKlPPO.update
+
+    def diverging_update(self, **kwargs):
+        losses = real_update(self, **kwargs)
+        with torch.no_grad():
+            next(self.actor.parameters()).fill_(float("nan"))
+        return losses
+
+    monkeypatch.setattr(IterationKlPPO, "update", diverging_update)
+    with pytest.raises(FloatingPointError, match=r"update of iteration 2 left non-finite weights \(distribution\.std_param\); nothing was saved: resume from"):
+        train_cli.main(["--run-dir", str(run), "--resume", "--iterations", "3"])
+    assert (run / "checkpoint_latest.pt").read_bytes() == before

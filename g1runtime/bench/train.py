@@ -13,8 +13,8 @@ modes interleaved repeat by repeat so that a noisy neighbour hits both alike:
 "reference" is the trainer as it was when issue #19 was filed: the motor law in Python before each
 physics step on a thread pool over the simulators, and rsl_rl's update as it comes (a second actor
 pass for the mirror loss; mirrored samples repeat the original's old log-probability). "batched" is
-today's: one `mujoco.rollout` call per control step with the law inside MuJoCo, the mirror loss
-from the update's own forward and the mirrored old log-probabilities computed once per update. The
+today's: one `mujoco.rollout` call per control step with the law inside MuJoCo and the mirror loss
+from the update's own forward (the trainer's defaults otherwise). The
 speed-up is batched / reference; the trainer figure also splits each iteration into collect
 (rollout) and learn (update) seconds.
 """

@@ -293,12 +293,15 @@ class PpoConfig:
     """SY: mirrored data augmentation + mirror loss."""
     mirror_loss_coeff: float = 1.0
     """Paper λ_mir."""
-    mirrored_old_log_prob: bool = True
+    mirrored_old_log_prob: bool = False
     """SY: give each mirrored sample the old policy's log-probability of *its* action at *its*
-    observation. rsl_rl repeats the original sample's, which is right only for an exactly symmetric
-    policy; with σ = 0.5 over 29 joints a mirror loss of 0.001 already puts many mirrored ratios
-    outside PPO's clip range before any step (the surrogate loss read +0.02 at a learning rate of
-    1e-9 here, −0.01 without SY). False: rsl_rl's behaviour."""
+    observation instead of rsl_rl's (the original sample's, i.e. the probability with which the
+    mirrored pair was actually drawn). Off by default: while the mirror loss moves the mean at a
+    mirrored observation toward the mirrored action, this ratio grows without bound for exactly those
+    samples — at std 0.22 and a symmetry loss of 0.05 they start ~16 nats apart — and PPO's clip does
+    not bound it for negative advantages (stage F: surrogate 3257 at iteration 719, 6.2e6 at 722,
+    NaN weights at 731). At std 0.5 it read +0.02 vs −0.01 surrogate at lr 1e-9, the bias it was
+    added for; that bias turned out not to be why stages collapsed (the std was; see train.probe)."""
     single_pass_mirror_loss: bool = True
     """SY: take the mirror loss from the means of the update's own forward over the augmented
     minibatch instead of rsl_rl's second actor pass over it — the same loss and gradient (tested),

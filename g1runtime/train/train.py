@@ -199,7 +199,12 @@ class Trainer:
                 t1 = time.monotonic()
                 warming_up = self.iteration < cfg.critic_warmup_iterations
                 frozen = {k: v.clone() for k, v in alg.actor.state_dict().items()} if warming_up else None
-                losses = alg.update(adapt_lr=not warming_up)
+                try:
+                    losses = alg.update(adapt_lr=not warming_up)
+                except RuntimeError as exc:  # torch refuses to sample from NaN parameters mid-update
+                    self._require_finite_networks(exc)
+                    raise
+                self._require_finite_networks()
                 if frozen is not None:  # critic warm-up: the value function learns, the actor stays as it was
                     alg.actor.load_state_dict(frozen)
                 t2, c2 = time.monotonic(), time.process_time()
@@ -231,6 +236,17 @@ class Trainer:
                 if self.iteration % cfg.checkpoint_interval_iterations == 0:
                     self.save()
         self.save()
+
+    def _require_finite_networks(self, cause: BaseException | None = None) -> None:
+        """Stop with what happened, and without checkpointing, if the update left a non-finite weight."""
+        bad = [name for net in ("actor", "critic") for name, p in getattr(self.alg, net).named_parameters()
+               if not torch.isfinite(p).all()]
+        if bad:
+            raise FloatingPointError(
+                f"the PPO update of iteration {self.iteration + 1} left non-finite weights ({', '.join(bad[:4])}"
+                f"{', …' if len(bad) > 4 else ''}); nothing was saved: resume from "
+                f"{self.run_dir / LATEST_CHECKPOINT} (the last checkpoint) after changing what "
+                "diverged (metrics.jsonl's last surrogate losses show it)") from cause
 
     def close(self) -> None:
         self.env.close()
