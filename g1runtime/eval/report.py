@@ -121,12 +121,12 @@ def checks(results: list[RolloutResult], *, score_from_s: float = 2.0) -> dict:
     out = {}
     for r in results:
         name = r.spec.label.split("/")[1]
+        w = r.series.window(score_from_s)
         if name == "zero":
-            out[name] = _zero_check(r, r.series.window(score_from_s))
+            out[name] = _zero_check(r, w)
             continue
         axis = AXES.index(name[1:])
         requested = r.spec.segments[0][1][axis]
-        w = r.series.window(score_from_s)
         rmse = m.tracking_rmse(w)  # against the command the loop sent (after the contract's clamp)
         mean_v = float(np.mean(w.measured[:, axis])) if len(w) else float("nan")
         commanded = float(np.mean(w.command[:, axis])) if len(w) else requested

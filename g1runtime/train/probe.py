@@ -23,7 +23,13 @@ import numpy as np
 import torch
 
 from g1runtime.cli.common import CliParser, configure_logging, number
-from g1runtime.train.checkpoint import actor_state_from_onnx, build_models, load_checkpoint_file, set_action_std
+from g1runtime.train.checkpoint import (
+    actor_state_from_onnx,
+    build_models,
+    dummy_observations,
+    load_checkpoint_file,
+    set_action_std,
+)
 from g1runtime.train.config import TrainConfig
 from g1runtime.train.env import SeatedLocomotionEnv
 
@@ -67,9 +73,9 @@ def _env(cfg: ProbeConfig) -> SeatedLocomotionEnv:
     return SeatedLocomotionEnv(env_cfg, num_envs=cfg.envs, num_threads=1, seed=cfg.seed)
 
 
-def load_actor(path: Path, env: SeatedLocomotionEnv):
+def load_actor(path: Path):
     """An actor MLP (as the trainer builds it) with the weights of a policy .onnx or a checkpoint .pt."""
-    actor, _ = build_models(env.get_observations(), TrainConfig().ppo, env.num_actions)
+    actor, _ = build_models(dummy_observations(), TrainConfig().ppo, 29)
     if Path(path).suffix == ".onnx":
         actor.load_state_dict(actor_state_from_onnx(Path(path), actor))
     else:
@@ -100,9 +106,7 @@ def run(cfg: ProbeConfig) -> dict[str, float]:
     out = {ZERO: _episode(cfg, lambda obs, env: torch.zeros(env.num_envs, env.num_actions))}
     if cfg.actor is None:
         return out
-    probe_env = _env(dataclasses.replace(cfg, envs=1))
-    actor = load_actor(cfg.actor, probe_env)
-    probe_env.close()
+    actor = load_actor(cfg.actor)
     out[MEAN] = _episode(cfg, lambda obs, env: actor(obs))
     for std in cfg.stds:
         set_action_std(actor, std)

@@ -162,7 +162,6 @@ class Trainer:
         log.info("initialised the networks from %s (iteration %d of that run), action std %.3g (this run's "
                  "--init-std)", path, state["iteration"], self.cfg.ppo.init_noise_std)
 
-
     def load(self, path: Path) -> None:
         state = load_checkpoint_file(path)
         alg = self.alg
