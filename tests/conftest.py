@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import signal
+import tempfile
 
 import mujoco
 import pytest
@@ -11,6 +14,28 @@ import pytest
 from g1runtime.sim.model import SceneIndex, build_model
 from tests.support.loopback import fresh_domain
 from tests.support.vectors import VECTORS_DIR
+
+
+SESSION_ENV = ("HOME", "TMPDIR", "XDG_CACHE_HOME", "XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_STATE_HOME")
+"""Where programs keep state. The suite points each at a directory of its own for the session (and its
+children inherit it), so it needs nothing a home directory holds and leaves nothing in ~ or /tmp: a green
+run must not depend on what an earlier run left (Ray's token once lived in ~/.ray and hid a failure)."""
+_session_root: str | None = None
+
+
+def pytest_configure(config):
+    global _session_root
+    _session_root = tempfile.mkdtemp(prefix="g1-suite-")
+    for name in SESSION_ENV:
+        path = os.path.join(_session_root, name.lower())
+        os.makedirs(path)
+        os.environ[name] = path
+    tempfile.tempdir = None  # gettempdir() caches: read TMPDIR again
+
+
+def pytest_unconfigure(config):
+    if _session_root is not None:
+        shutil.rmtree(_session_root, ignore_errors=True)
 
 
 TEST_TIME_LIMIT_S = 300

@@ -15,6 +15,7 @@ import importlib.util
 import json
 import os
 import pickle
+import secrets
 import signal
 import socket
 import subprocess
@@ -51,10 +52,27 @@ def _specs(seed: int = 5) -> list:
 
 
 @pytest.fixture(scope="module")
-def head():
+def cluster_token(tmp_path_factory) -> dict[str, str]:
+    """The environment that authenticates with the test head: a token made for this session only.
+
+    Ray 2.61 requires token authentication on every cluster (RAY_AUTH_MODE=token is its default; Ray's
+    docs: "Token authentication", and a `ray start --head` with no token PANICs). A head started by
+    `ray start` does not make one: Ray's documented way is a token generated before the start, given to
+    the head and to every driver — here by RAY_AUTH_TOKEN_PATH, a file in this session's temporary
+    directory (never ~/.ray/auth_token, which would outlive the run and let a later run pass on it).
+    Turning authentication off would test a configuration users should not run, so it stays on.
+    """
+    path = tmp_path_factory.mktemp("ray-auth") / "token"
+    path.write_text(secrets.token_hex(32))
+    path.chmod(0o600)
+    return {"RAY_AUTH_TOKEN_PATH": str(path)}
+
+
+@pytest.fixture(scope="module")
+def head(cluster_token):
     """`ray start --head` on 127.0.0.1 (its own process group); stopped by signalling that group only."""
     port = free_port()
-    env = dict(ENV, **CONFINED_ENV, RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S="0")
+    env = dict(ENV, **CONFINED_ENV, **cluster_token, RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S="0")
     proc = spawn([str(Path(PY).parent / "ray"), "start", "--head", "--block", "--node-ip-address", "127.0.0.1",
                   "--port", str(port), "--include-dashboard=false", "--num-cpus", "2", "--disable-usage-stats"],
                  env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -95,11 +113,11 @@ pickle.dump((cpus, results, capped, failure), sys.stdout.buffer)
 
 
 @pytest.fixture(scope="module")
-def on_the_head(head):
+def on_the_head(head, cluster_token):
     """What a driver joining the head got: (its CPUs, the specs' results, 2 with one in flight, the
     message of a run with a broken rollout)."""
-    run = subprocess.run([PY, "-c", DRIVER], input=pickle.dumps((head, _specs())), capture_output=True, env=ENV,
-                         timeout=120)
+    run = subprocess.run([PY, "-c", DRIVER], input=pickle.dumps((head, _specs())), capture_output=True,
+                         env=dict(ENV, **cluster_token), timeout=120)
     assert run.returncode == 0, run.stderr.decode()
     return pickle.loads(run.stdout)
 
@@ -132,6 +150,22 @@ def test_a_failed_rollout_fails_the_run_in_one_line_naming_it(on_the_head):
                               "policy file '/nonexistent/policy.onnx' does not exist")
 
 
+@needs_ray
+def test_a_cluster_that_wants_a_token_we_lack_is_one_line_naming_the_fix_and_status_2(head, tmp_path):
+    home = tmp_path / "home"  # a machine that never held a token: no ~/.ray, no RAY_AUTH_TOKEN*
+    home.mkdir()
+    env = {k: v for k, v in ENV.items() if not k.startswith("RAY_AUTH_TOKEN")}
+    run = subprocess.run([PY, "-m", "g1runtime.cli.eval", "--protocol", "checks", "--ray", head, "--out",
+                          str(tmp_path / "out")], capture_output=True, text=True, env=dict(env, HOME=str(home)),
+                         timeout=120)
+    assert run.returncode == 2, run.stderr
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"could not connect to Ray at '{head}'" in lines[0], lines
+    assert "this machine has no token" in lines[0] and "ray get-auth-token" in lines[0]
+    assert "RAY_AUTH_TOKEN_PATH" in lines[0] and "Evaluation at scale" in lines[0]
+    assert not (tmp_path / "out" / "eval.json").exists()
+
+
 def _listening(pids) -> set[tuple[str, int, str]]:
     """(address, port, process: gcs_server, raylet, ray::run_rollout…) for each listening TCP or bound
     UDP socket of `pids`."""
@@ -147,14 +181,16 @@ def _listening(pids) -> set[tuple[str, int, str]]:
     return out
 
 
-def _g1eval(out: Path, *args: str) -> subprocess.Popen:
+def _g1eval(out: Path, *args: str, env: dict[str, str] = ENV) -> subprocess.Popen:
     return subprocess.Popen([PY, "-m", "g1runtime.cli.eval", "--protocol", "random", "--out", str(out), *args],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=ENV)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
 
 
 @needs_ray
 def test_g1eval_ray_listens_on_loopback_only_reports_as_the_pool_and_leaves_nothing(tmp_path):
-    proc = _g1eval(tmp_path / "ray", "--n", "2", "--ray", "--workers", "2")
+    home = tmp_path / "home"  # the local Ray's token lives in its processes' environment, not in ~/.ray
+    home.mkdir()
+    proc = _g1eval(tmp_path / "ray", "--n", "2", "--ray", "--workers", "2", env=dict(ENV, HOME=str(home)))
     seen: set[int] = set()
     sockets: set[tuple[str, int, str]] = set()
     try:
@@ -169,6 +205,7 @@ def test_g1eval_ray_listens_on_loopback_only_reports_as_the_pool_and_leaves_noth
     finally:
         proc.kill()
         kill_all(seen)
+    assert not (home / ".ray").exists()
     owners = {who for _, _, who in sockets}
     assert {"gcs_server", "raylet", "ray::run_rollout", "python"} <= owners, sockets  # python: g1eval, the driver
     assert [f"{ip}:{port} ({who})" for ip, port, who in sockets if not is_loopback(ip)] == []

@@ -242,7 +242,9 @@ def test_a_command_beyond_the_ranges_is_clamped_and_logged_once(caplog):
         loop.run()
     assert caplog.text.count("clamped to the policy's ranges") == 1
     assert "[5.0, 5.0, 5.0] clamped to the policy's ranges: [1.0, 1.0, 0.5]" in caplog.text
-    assert loop.summary()["commands_clamped_ticks"] == loop.ticks
+    # Every tick whose command came from the source was clamped; the settle at the end ramps its own.
+    settle_ticks = round(loop.stops[0]["settle_s"] / loop.spec.control_period_s)
+    assert settle_ticks > 10 and loop.summary()["commands_clamped_ticks"] == loop.ticks - settle_ticks
 
 
 # Remote e-stop keep-alive, real zenoh on loopback, the loop in real time.

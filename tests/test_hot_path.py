@@ -18,6 +18,7 @@ from g1runtime.runtime.commands import FixedCommand
 from g1runtime.runtime.hot_path import HOT_PATHS
 from g1runtime.runtime.loop import ControlLoop, LoopConfig
 from g1runtime.runtime.safety import SafetyConfig
+from g1runtime.runtime.settle import SettleConfig
 from g1runtime.runtime.state_machine import StateMachineConfig
 from g1runtime.sim.mirror import Mirror, MirrorConfig
 from g1runtime.sim.physics import SeatedG1Sim
@@ -26,7 +27,7 @@ from g1runtime.transport import InprocBus, Role, Topic
 from tests.support.fake_robot import FakeRobot
 
 PERIOD = 0.02
-MACHINE = StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.0, damping_exit_s=0.0)
+MACHINE = StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.1, damping_exit_s=0.0)
 
 
 TIGHT = SafetyConfig(velocity_limit_factor=0.05, joint_margin_rad=0.19)
@@ -54,8 +55,9 @@ def recorded(policy) -> list[tuple[bytes, bytes]]:
     monitor.add_listener(Topic.LOWSTATE, lambda s: frames.append((s.data, imu[0])))
     mirror = Mirror(SeatedG1Sim.from_config(), bus.endpoint(Role.ROBOT), MirrorConfig(lockstep=True))
     loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=policy,
-                       commands=FixedCommand((0.4, 0.0, 0.3)), config=_config(2.0, hot_path="reference"))
-    mirror.start()
+                       commands=FixedCommand((0.4, 0.0, 0.3)),
+                       config=_config(2.0, hot_path="reference", settle=SettleConfig(rest_s=0.0, timeout_s=0.0)))
+    mirror.start()  # (no settle at the end: 2 s of ramp, hold and policy is what the replay needs)
     loop.run()
     mirror.close()
     frames = [f for f in frames if f[1]]

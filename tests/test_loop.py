@@ -44,7 +44,7 @@ def test_autostart_session_goes_through_every_state_in_order():
     robot = FakeRobot(bus)
     loop = make_loop(bus, robot)
     loop.run()
-    assert states_of(loop) == ["RAMP", "HOLD", "POLICY", "HOLD", "DAMPING", "EXIT"]
+    assert states_of(loop) == ["RAMP", "HOLD", "POLICY", "SETTLE", "HOLD", "DAMPING", "EXIT"]
     s = loop.summary()
     assert s["final_state"] == "EXIT" and s["faults"] == [] and s["crc_rejected"] == 0
     # It held the seated default (the hold policy's action is zero) with the spec's gains.
@@ -245,7 +245,7 @@ def test_operator_events_from_another_thread():
 
     loop.hooks = (hook,)
     loop.run()
-    assert states_of(loop) == ["RAMP", "HOLD", "POLICY", "HOLD", "DAMPING", "EXIT"]
+    assert states_of(loop) == ["RAMP", "HOLD", "POLICY", "SETTLE", "HOLD", "DAMPING", "EXIT"]
 
 
 def test_lockstep_waits_for_the_answering_state_not_a_repeat():

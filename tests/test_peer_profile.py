@@ -102,7 +102,8 @@ def test_seated_policy_against_the_unitree_mujoco_peer_runs_clean_and_does_not_t
     assert result.returncode == 0, result.stderr[-3000:]
     s = json.loads(summary_path.read_text())
     path = [(tr["from"], tr["to"]) for tr in s["transitions"]]
-    assert path[:4] == [("PASSIVE", "RAMP"), ("RAMP", "HOLD"), ("HOLD", "POLICY"), ("POLICY", "HOLD")], path
+    assert path[:5] == [("PASSIVE", "RAMP"), ("RAMP", "HOLD"), ("HOLD", "POLICY"), ("POLICY", "SETTLE"),
+                        ("SETTLE", "HOLD")], path
     assert path[-2:] == [("HOLD", "DAMPING"), ("DAMPING", "EXIT")] and s["faults"] == []
     facts = s["preflight"]
     assert facts["robot_profile"] == "unitree_mujoco" and facts["mode_machine"] == 0

@@ -190,7 +190,12 @@ def test_a_killed_or_stopped_recorder_leaves_a_file_that_replays(tmp_path, sig):
         assert proc.returncode == 0
         assert rec.complete and rec.summary["ticks"] == len(rec.ticks)
         events = [e for tick in rec.ticks for e in tick["events"]]
-        assert events == [["estop", "SIGTERM"], ["exit", "SIGTERM"]]  # replayed at their ticks: bit-exact
+        assert events == [["exit", "SIGTERM"]]  # an orderly stop (the settle), replayed at its tick: bit-exact
+        assert "SETTLE" in {state["state"] for state in rec.channels["g1/state_machine"]}
+        began, ended = rec.channels["g1/stops"]  # which stop ran, and how long it took
+        assert began["reason"] == ended["reason"] == "SIGTERM" and began["kind"] == "settle"
+        assert began["outcome"] is None and ended["outcome"] == "at rest" and ended["tick"] > began["tick"]
+        assert ended["settle_s"] == pytest.approx((ended["tick"] - began["tick"] + 1) * 0.02)
 
 
 def _copy(src: Path, dst: Path, *, metadata=lambda name, data: data) -> None:

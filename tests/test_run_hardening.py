@@ -111,7 +111,7 @@ def test_preflight_refuses_a_tilted_or_implausible_robot_whatever_yes_says(strea
     assert robot.commands == []
 
 
-def test_two_sigints_1ms_apart_still_put_a_quarter_second_of_damping_on_the_wire(tmp_path):
+def test_three_sigints_1ms_apart_still_put_a_quarter_second_of_damping_on_the_wire(tmp_path):
     domain = fresh_domain()
     spy = LowCmdSpy(domain)
     summary_path = tmp_path / "s.json"
@@ -123,9 +123,9 @@ def test_two_sigints_1ms_apart_still_put_a_quarter_second_of_damping_on_the_wire
                 break
         time.sleep(0.3)
         t_signal = time.monotonic()
-        os.kill(proc.pid, signal.SIGINT)
-        time.sleep(0.001)
-        os.kill(proc.pid, signal.SIGINT)
+        for _ in range(3):  # settle, cut, end now: the third leaves the loop at once, after final damping
+            os.kill(proc.pid, signal.SIGINT)
+            time.sleep(0.001)
         proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
@@ -140,7 +140,7 @@ def test_two_sigints_1ms_apart_still_put_a_quarter_second_of_damping_on_the_wire
     assert damping[-1] - damping[0] >= 0.2
     assert all(not r["motor_cmd"]["kp"].any() for t, r in after if t > damping[0])  # nothing stiff after damping began
     s = json.loads(summary_path.read_text())
-    assert s["final_state"] == "EXIT" and s["transitions"][-1]["reason"] == "SIGINT twice"
+    assert s["final_state"] == "EXIT" and s["transitions"][-1]["reason"] == "SIGINT three times"
 
 
 def test_a_dry_run_ends_soon_after_a_fault_and_says_why_last(tmp_path):

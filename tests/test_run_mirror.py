@@ -44,7 +44,7 @@ def test_seated_hold_dry_run_stays_seated(tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     s = json.loads(summary_path.read_text())
     assert s["final_state"] == "EXIT" and s["faults"] == []
-    assert [t["to"] for t in s["transitions"]] == ["RAMP", "HOLD", "POLICY", "HOLD", "DAMPING", "EXIT"]
+    assert [t["to"] for t in s["transitions"]] == ["RAMP", "HOLD", "POLICY", "SETTLE", "HOLD", "DAMPING", "EXIT"]
     assert s["crc_rejected"] == 0 and s["ticks"] > 800
     sim = s["sim"]
     assert sim["pelvis_seat_dist_max_m"] < 0.03 and sim["seat_contact_fraction"] > 0.99
@@ -175,7 +175,7 @@ def test_real_backend_needs_an_interface_and_a_known_one():
     assert "interface 'eth9' not found; available:" in result.stderr
 
 
-def test_sigint_damps_then_exits_cleanly(tmp_path):
+def test_sigint_settles_holds_damps_then_exits_cleanly(tmp_path):
     summary_path = tmp_path / "s.json"
     proc = subprocess.Popen([PY, "-m", "g1runtime.cli.run", "--headless", "--autostart", "--stale-periods", "15",
                              "--domain", str(_domain()), "--summary", str(summary_path)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -193,9 +193,10 @@ def test_sigint_damps_then_exits_cleanly(tmp_path):
             proc.kill()
     assert proc.returncode == 0
     s = json.loads(summary_path.read_text())
-    damping = next(t for t in s["transitions"] if t["to"] == "DAMPING")
-    assert damping["from"] == "POLICY" and damping["reason"] == "SIGINT"
-    assert s["final_state"] == "EXIT" and s["faults"] == []
+    after = [(t["from"], t["to"], t["reason"]) for t in s["transitions"]][3:]
+    assert after[0] == ("POLICY", "SETTLE", "SIGINT") and after[1][:2] == ("SETTLE", "HOLD")
+    assert after[1][2].startswith("at rest after") and after[2] == ("HOLD", "DAMPING", "orderly stop")
+    assert s["final_state"] == "EXIT" and s["faults"] == [] and s["stops"][0]["outcome"] == "at rest"
 
 
 def test_zenoh_dry_run(tmp_path):

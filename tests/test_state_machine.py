@@ -17,11 +17,14 @@ def test_full_session():
     assert sm.update(2.0) and sm.state is State.HOLD
     assert not sm.handle(Event.ENGAGE, 2.1)  # the hold blend has not settled yet
     assert sm.handle(Event.ENGAGE, 2.6) and sm.state is State.POLICY
-    assert sm.handle(Event.STOP, 5.0) and sm.state is State.HOLD
-    assert not sm.handle(Event.ENGAGE, 5.6)  # stopping: no re-engage
-    assert sm.update(6.0) and sm.state is State.DAMPING
-    assert sm.update(7.0) and sm.state is State.EXIT
-    assert [t.target for t in sm.transitions] == [State.RAMP, State.HOLD, State.POLICY, State.HOLD, State.DAMPING, State.EXIT]
+    assert sm.handle(Event.EXIT, 5.0, "duration") and sm.state is State.SETTLE  # the policy drives on
+    assert not sm.update(100.0) and sm.state is State.SETTLE  # only the loop's judgement ends a settle
+    assert sm.settled(100.0, "at rest") and sm.state is State.HOLD
+    assert not sm.handle(Event.ENGAGE, 100.6)  # the run is ending: no re-engage
+    assert sm.update(101.0) and sm.state is State.DAMPING
+    assert sm.update(102.0) and sm.state is State.EXIT
+    assert [t.target for t in sm.transitions] == [State.RAMP, State.HOLD, State.POLICY, State.SETTLE, State.HOLD,
+                                                 State.DAMPING, State.EXIT]
 
 
 def test_fault_from_any_state_damps_and_waits_for_exit():
@@ -51,13 +54,58 @@ def test_exit_soon_after_a_fault_still_damps_for_the_minimum_time():
     assert sm.update(2.0) and sm.state is State.EXIT
 
 
-def test_disengage_returns_to_hold_and_can_reengage():
+def _driven(t: float = 3.0) -> StateMachine:
     sm = StateMachine(CFG)
     sm.handle(Event.START, 0.0)
     sm.update(2.0)
-    sm.handle(Event.ENGAGE, 3.0)
-    assert sm.handle(Event.DISENGAGE, 4.0) and sm.state is State.HOLD
-    assert sm.handle(Event.ENGAGE, 4.6) and sm.state is State.POLICY
+    sm.handle(Event.ENGAGE, t)
+    assert sm.state is State.POLICY
+    return sm
+
+
+def test_disengage_settles_then_holds_and_can_reengage():
+    sm = _driven()
+    assert sm.handle(Event.DISENGAGE, 4.0) and sm.state is State.SETTLE
+    assert sm.settled(5.0, "at rest") and sm.state is State.HOLD
+    assert not sm.update(50.0)  # no exit asked: the hold stays
+    assert sm.handle(Event.ENGAGE, 50.0) and sm.state is State.POLICY
+
+
+def test_a_second_stop_or_a_fault_during_a_settle_cuts_to_damping():
+    sm = _driven()
+    sm.handle(Event.DISENGAGE, 4.0, "remote B")
+    assert sm.handle(Event.DISENGAGE, 4.5, "remote B") and sm.state is State.DAMPING
+    assert sm.transitions[-1].reason == "remote B during the settle: cut"
+    for cut in (Event.FAULT, Event.ESTOP):
+        sm = _driven()
+        sm.handle(Event.EXIT, 4.0)
+        assert sm.handle(cut, 4.1) and sm.state is State.DAMPING
+        assert sm.update(5.1) and sm.state is State.EXIT  # the exit asked before the cut still ends the run
+
+
+def test_an_exit_in_a_fresh_hold_damps_only_once_the_hold_has_lasted_stop_hold_s():
+    sm = _driven()
+    sm.handle(Event.DISENGAGE, 4.0)
+    sm.settled(5.0, "at rest")
+    assert not sm.handle(Event.EXIT, 5.02, "key q") and sm.state is State.HOLD
+    assert not sm.update(5.9) and sm.update(6.0) and sm.state is State.DAMPING
+    with pytest.raises(ValueError, match="stop_hold_s .* must be >= blend_s"):
+        StateMachineConfig(blend_s=0.5, stop_hold_s=0.2)
+
+
+def test_an_exit_during_a_settle_lets_it_finish_and_ends_the_run():
+    sm = _driven()
+    sm.handle(Event.DISENGAGE, 4.0, "remote B")
+    assert not sm.handle(Event.EXIT, 4.2, "duration") and sm.state is State.SETTLE
+    assert sm.settled(5.0, "at rest") and sm.update(6.0) and sm.state is State.DAMPING
+
+
+def test_a_settle_carries_on_the_policy_blend_in():
+    sm = _driven(3.0)
+    sm.handle(Event.EXIT, 3.1)  # 0.1 s into a 0.5 s blend-in
+    assert sm.progress(3.1) == pytest.approx(smoothstep(0.2))
+    assert sm.progress(4.0) == 1.0
+    assert not StateMachine(CFG).settled(0.0, "not settling")
 
 
 def test_progress_is_a_smoothstep():

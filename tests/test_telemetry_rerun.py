@@ -16,6 +16,7 @@ from g1runtime.telemetry import TelemetryError, open_telemetry
 from g1runtime.telemetry.blueprint import TRACKED_ENTITY
 from g1runtime.transport.base import Role, Topic
 from g1runtime.transport.inproc import InprocBus
+from tests.support.loopback import unused_display
 from tests.support.telemetry_samples import bms_sample, listening_addresses_of, record, truth_bytes
 
 
@@ -121,8 +122,7 @@ def test_live_plus_save_feeds_a_loopback_viewer_and_a_file(tmp_path, monkeypatch
 
 
 def test_live_falls_back_to_the_web_viewer_when_the_native_one_cannot_start(monkeypatch, caplog):
-    monkeypatch.setenv("DISPLAY", ":97")  # a display that does not exist: the native viewer exits
-    assert not os.path.exists("/tmp/.X11-unix/X97")
+    monkeypatch.setenv("DISPLAY", unused_display())  # a display that does not exist: the native viewer exits
     caplog.set_level(logging.WARNING, logger="g1runtime.telemetry.live")
     tel = open_telemetry("live")
     try:

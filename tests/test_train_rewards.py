@@ -64,6 +64,21 @@ def test_regularization_penalties_grow_with_the_fault():
     assert rw.zero_command_deviation(np.array([[0.3, 0.0, 0.0]]), dev)[0] == 0.0
 
 
+def test_zero_command_still_pays_for_stillness_only_at_a_zero_command():
+    zero, moving = np.zeros((1, 3)), np.array([[0.3, 0.0, 0.0]])
+    turn = np.array([[0.0, 0.0, 0.05]])
+    assert rw.zero_command_still(zero, np.zeros((1, 3)), 0.1)[0] == 1.0
+    assert rw.zero_command_still(zero, turn, 0.1)[0] == pytest.approx(np.exp(-0.25))
+    assert rw.zero_command_still(moving, np.zeros((1, 3)), 0.1)[0] == 0.0
+    cfg = dataclasses.replace(RewardConfig(), zero_command_still=2.0)
+    filtered_turn = rw.weighted_terms(_inputs(twist_filtered=np.tile(turn, (2, 1))), cfg)["zero_command_still"]
+    raw_jitter = rw.weighted_terms(_inputs(twist=np.tile([0.0, 0.0, 0.3], (2, 1))), cfg)["zero_command_still"]
+    assert filtered_turn[1] < raw_jitter[1] == pytest.approx(2.0 * 0.02), "the filtered twist is what it reads"
+    assert filtered_turn[0] == raw_jitter[0] == 0.0, "a moving command earns nothing here"
+    # The slow turn the tracking kernel (σ 0.2) barely notices costs most of this one.
+    assert 1.0 - rw.track_yaw_rate(zero[:, 2], turn[:, 2], 0.2)[0] < 0.07
+
+
 def _inputs(**overrides) -> rw.RewardInputs:
     b, n = 2, 29
     base = {

@@ -72,7 +72,7 @@ def main() -> int:
 
         loop.hooks = (hook,)
         t0 = time.monotonic()
-        with loop_stop_signals(loop.events):  # SIGINT/SIGTERM: damping, then an orderly end
+        with loop_stop_signals(lambda: loop):  # SIGINT/SIGTERM: settle and an orderly end; twice: damping
             loop.run()
         wall = time.monotonic() - t0
         final_mirror_rss = rss_mb(mirror_pid)

@@ -8,12 +8,9 @@ it is stopped with the session. An evaluator can instead run the mirror in-proce
 from __future__ import annotations
 
 import logging
-import os
-import random
 import socket
 import subprocess
 import sys
-import time
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
@@ -22,6 +19,7 @@ from g1runtime.backends.supervisor import SupervisorConfig
 from g1runtime.backends.base import PreflightError, SessionExtras, WireBackend, WireConfig, check_start_state, check_torso_imu, wait_for_state
 from g1runtime.system.process import spawn, stop_process
 from g1runtime.transport import Topic, Transport
+from g1runtime.transport.dds_domains import private_domain
 
 log = logging.getLogger(__name__)
 
@@ -54,11 +52,6 @@ def _free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-def _private_domain() -> int:
-    """A DDS domain for this dry run only (0 is the robot's, 1 the sim convention; max is 232)."""
-    return random.Random(os.getpid() ^ time.monotonic_ns()).randint(100, 232)
-
-
 class MirrorBackend(WireBackend):
     name = "mujoco"
 
@@ -78,7 +71,7 @@ class MirrorBackend(WireBackend):
         cfg, wire = self.config, self.wire
         cmd = [sys.executable, "-m", "g1runtime.cli.sim", "--transport", wire.transport]
         if wire.transport == "dds":
-            domain = _private_domain() if wire.domain is None else wire.domain
+            domain = private_domain() if wire.domain is None else wire.domain
             iface = wire.iface or "lo"
             cmd += ["--iface", iface, "--domain", str(domain)]
             self._wire_kwargs = {"iface": iface, "domain": domain}

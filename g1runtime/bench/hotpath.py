@@ -73,7 +73,7 @@ def _loop_config(duration_s: float, **kw):
     from g1runtime.runtime.state_machine import StateMachineConfig
 
     return LoopConfig(autostart=True, duration_s=duration_s, **kw,
-                      state_machine=StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.0, damping_exit_s=0.0))
+                      state_machine=StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.1, damping_exit_s=0.0))
 
 
 class Replay:

@@ -82,7 +82,7 @@ def lockstep(seconds: float = 20.0, **loop_kw) -> dict:
     loop = ControlLoop(
         transport=ctrl, policy=load_policy(DEFAULT_POLICY), commands=FixedCommand((0.3, 0.0, 0.0)),
         config=LoopConfig(lockstep=True, autostart=True, duration_s=seconds, **loop_kw,
-                          state_machine=StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.0, damping_exit_s=0.0)),
+                          state_machine=StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.1, damping_exit_s=0.0)),
     )
     mirror.start()
     t0 = time.perf_counter()

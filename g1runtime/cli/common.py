@@ -22,13 +22,14 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import random
 import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NoReturn, TextIO
+
+from g1runtime.transport.dds_domains import PRIVATE_DOMAINS, private_domain
 
 if TYPE_CHECKING:  # rich is loaded only when a bar is drawn on a terminal
     from rich.progress import Progress as RichProgress, TaskID
@@ -42,8 +43,6 @@ DEFAULT_IFACE = "lo"
 SIM_DOMAIN = 1
 """DDS domain of Unitree's simulators and of g1sim; the real robot is on 0."""
 ROBOT_DOMAIN = 0
-PRIVATE_DOMAINS = (100, 199)
-"""Where a command that starts its own mirror picks a domain, so it never meets another run."""
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
@@ -121,10 +120,10 @@ class WireOptions:
             raise ValueError(f"--transport {self.transport!r}: expected one of {', '.join(TRANSPORTS)}")
 
     def resolved_domain(self) -> int:
-        """The domain to use: the given one, or a private one picked now."""
+        """The domain to use: the given one, or a free private one, claimed for this process's life."""
         if self.domain is not None:
             return self.domain
-        return random.SystemRandom().randint(*PRIVATE_DOMAINS)
+        return private_domain()
 
     def transport_options(self, *, domain: int | None = None) -> dict[str, Any]:
         """Keyword arguments for `open_transport(self.transport, role, **...)`."""

@@ -2,6 +2,7 @@
 
     g1eval --policy policies/seated.onnx --protocol checks
     g1eval --policy policies/seated.onnx --protocol random --n 100 --max-speed 0.5
+    g1eval --policy policies/seated.onnx --protocol stops   # every stop path from every direction: does it stay up?
     g1eval --policy policies/seated.onnx --protocol all --out runs/eval
     g1eval --protocol random --conditions paper --n 200      # DR, pushes and actor noise kept (Sec. IV)
     g1eval --protocol random --conditions paper --n 1000 --ray HEAD:6379   # on a Ray cluster
@@ -31,7 +32,7 @@ import numpy as np
 from g1runtime.cli.common import EXIT_ERROR, EXIT_OK, EXIT_USAGE, CliParser, add_verbose, configure_logging, number, progress
 from g1runtime.eval import protocols, report
 from g1runtime.eval.conditions import CONDITIONS
-from g1runtime.eval.ray_backend import LOCAL, RayBackendError, RayNotInstalled, RaySession, RolloutFailed, ray_session
+from g1runtime.eval.ray_backend import LOCAL, RayAuthError, RayBackendError, RayNotInstalled, RaySession, RolloutFailed, ray_session
 from g1runtime.eval.rollout import RolloutResult, RolloutSpec, run_rollout
 from g1runtime.policy import DEFAULT_POLICY, PolicyError, load_policy
 from g1runtime.cli.stop_signals import terminate_as_interrupt
@@ -39,7 +40,7 @@ from g1runtime.system.process import die_with_parent
 
 log = logging.getLogger("g1eval")
 
-PROTOCOLS = ("checks", "random", "grid", "direction", "all")
+PROTOCOLS = ("checks", "random", "grid", "direction", "stops", "all")
 
 
 def run_all(specs: list[RolloutSpec], *, workers: int | None, label: str,
@@ -165,7 +166,7 @@ def run(cfg: EvalConfig) -> int:
     try:
         with backend as session:
             summary = _evaluate(cfg, session, lower, upper)
-    except RayNotInstalled as exc:
+    except (RayNotInstalled, RayAuthError) as exc:
         log.error("%s", exc)
         return EXIT_USAGE
     except (RayBackendError, RolloutFailed) as exc:
@@ -195,7 +196,7 @@ def _evaluate(cfg: EvalConfig, ray: RaySession | None, lower: np.ndarray, upper:
         nonlocal sim_s, wall_s
         workers = cfg.workers if cfg.workers is None else min(cfg.workers, len(specs))
         results = run_all(specs, workers=workers, label=label, ray=ray)
-        sim_s += sum(r.series.t[-1] + r.dt_s if len(r.series) else 0.0 for r in results) + 0.6 * len(results)
+        sim_s += sum(r.sim_s for r in results)
         wall_s += sum(r.wall_s for r in results)
         return results
 
@@ -217,6 +218,11 @@ def _evaluate(cfg: EvalConfig, ray: RaySession | None, lower: np.ndarray, upper:
     if "direction" in wanted:
         summary["direction_speed"] = report.direction_speed(rollouts(
             protocols.direction_speed(policy, spec_path, speeds=cfg.speeds, seed=cfg.seed, **scene), "direction"))
+    if "stops" in wanted:
+        speed = min(0.5, -lower[0], upper[0], -lower[1], upper[1])
+        summary["stops"] = report.stops(rollouts(
+            protocols.stops(policy, spec_path, speed=speed, yaw_rate=min(0.5, -lower[2], upper[2]), seed=cfg.seed,
+                            **scene), "stops"))
     summary["speed"] = {
         "backend": "pool" if ray is None else f"ray {ray.address}",
         "workers": cfg.workers,

@@ -20,9 +20,7 @@ import argparse
 import json
 import logging
 import os
-import signal
 import sys
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,6 +28,7 @@ from g1runtime.backends import BackendConfig, MirrorConfig, PreflightError, Real
 from g1runtime.cli import peer_args, realtime_args
 from g1runtime.cli.common import PRIVATE_DOMAINS, CliParser, add_verbose, add_wire_options, configure_logging, number
 from g1runtime.cli.keyboard import KeyReader
+from g1runtime.cli.stop_signals import loop_stop_signals
 from g1runtime.runtime.commands import (
     DEFAULT_COMMAND_ENDPOINT,
     DEFAULT_COMMAND_KEY,
@@ -129,8 +128,8 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     p.add_argument("--release", action="store_true", help="real robot: release an active built-in controller")
     p.add_argument("--command", type=_command, help="fixed velocity command vx,vy,wz (m/s, m/s, rad/s); "
                    "clamped to the policy's ranges (logged)")
-    p.add_argument("--command-zenoh", metavar="KEY", help=f"take the command from a zenoh key (e.g. {DEFAULT_COMMAND_KEY}); "
-                   f"listens on {DEFAULT_COMMAND_ENDPOINT} unless --command-zenoh-listen is given")
+    p.add_argument("--command-zenoh", metavar="KEY", help=f"take the command from a zenoh key (e.g. {DEFAULT_COMMAND_KEY}; the payload "
+                   f"'stop' ends the run in order); listens on {DEFAULT_COMMAND_ENDPOINT} unless --command-zenoh-listen is given")
     p.add_argument("--command-zenoh-listen", action="append", default=[], help="endpoint for --command-zenoh")
     p.add_argument("--lockstep", action="store_true", help="mirror: one control period per command, faster than real time")
     p.add_argument("--ramp-s", type=number(lo=0.5, hi=60.0, unit="s"), default=3.0,
@@ -265,24 +264,11 @@ class _CombinedCommand:
         return sticks if sticks.any() else self.keyboard.command(t, remote_state)
 
 
-def _signal_handler(loop_ref: dict):
-    """First SIGINT/SIGTERM: damping, then exit. Second: end now, after `final_damping_s` of damping.
-    Third: KeyboardInterrupt (the loop itself is stuck; damping is still attempted on the way out)."""
-    count = {"n": 0}
-
-    def on_signal(signum, frame):
-        count["n"] += 1
-        name = signal.Signals(signum).name
-        loop = loop_ref.get("loop")
-        if loop is None or count["n"] > 2:
-            raise KeyboardInterrupt
-        if count["n"] == 1:
-            loop.events.put((Event.ESTOP, name))
-            loop.events.put((Event.EXIT, name))
-        else:
-            loop.abort(f"{name} twice")
-
-    return on_signal
+def _request_exit(loop_ref: dict, reason: str) -> None:
+    """An orderly stop from another thread (the command channel): settle, hold, damp, exit."""
+    loop = loop_ref.get("loop")
+    if loop is not None:
+        loop.events.put((Event.EXIT, reason))
 
 
 def _log_outcome(summary: dict) -> None:
@@ -298,7 +284,14 @@ def _log_outcome(summary: dict) -> None:
 
 
 def main_with(config: RunConfig) -> int:
-    """Run one session; returns the exit status."""
+    """Run one session; returns the exit status. SIGINT/SIGTERM stop it as an operator means each
+    press (`stop_signals.loop_stop_handler`: settle, then cut, then end now)."""
+    loop_ref: dict = {}
+    with loop_stop_signals(lambda: loop_ref.get("loop")):
+        return _session(config, loop_ref)
+
+
+def _session(config: RunConfig, loop_ref: dict) -> int:
     backend = make_backend(config.backend)
     summary: dict = {"backend": backend.name, "policy": str(config.policy)}
 
@@ -326,15 +319,12 @@ def main_with(config: RunConfig) -> int:
     loop: ControlLoop | None = None
     extras = None
     telemetry = None
-    previous_handlers = {}
-    loop_ref: dict = {}
     try:
         try:
-            if threading.current_thread() is threading.main_thread():
-                for sig in (signal.SIGINT, signal.SIGTERM):
-                    previous_handlers[sig] = signal.signal(sig, _signal_handler(loop_ref))
             if config.command_zenoh_key:
-                zenoh_command = ZenohCommand(config.command_zenoh_key, listen=config.command_zenoh_listen)
+                zenoh_command = ZenohCommand(config.command_zenoh_key, listen=config.command_zenoh_listen,
+                                             on_stop=lambda: _request_exit(loop_ref, f"stop on zenoh key "
+                                                                           f"{config.command_zenoh_key}"))
                 log.info("command from zenoh key %s (%s)", config.command_zenoh_key, ", ".join(config.command_zenoh_listen))
             if config.estop_zenoh_key:
                 estop = ZenohEstop(config.estop_zenoh_key, listen=config.estop_zenoh_listen)
@@ -395,7 +385,7 @@ def main_with(config: RunConfig) -> int:
             _write_summary(config.summary_path, {**summary, **loop.summary(), "final_state": "REFUSED", "error": str(exc)})
             return EXIT_REFUSED
         except KeyboardInterrupt:
-            log.warning("interrupted three times: exiting at once (damping was sent)")
+            log.warning("interrupted four times: exiting at once (damping was sent)")
     finally:
         if keys is not None:
             keys.stop()
@@ -409,8 +399,6 @@ def main_with(config: RunConfig) -> int:
             if source is not None:
                 source.close()
         backend.close()
-        for sig, handler in previous_handlers.items():
-            signal.signal(sig, handler)
     summary.update(loop.summary())
     if extras is not None and extras.summary is not None:
         summary["sim"] = extras.summary()

@@ -2,9 +2,9 @@
 
 Python turns SIGINT into KeyboardInterrupt but lets SIGTERM kill the process on the spot, skipping
 every `finally` and `with` that would stop a child. `terminate_as_interrupt()` makes SIGTERM
-behave like Ctrl-C. `loop_stop_signals(events)` is for a tool running a `ControlLoop`: the first
-signal asks the loop for damping and an exit (the loop ends after its damping window, whatever
-state it is in), a second one interrupts at once.
+behave like Ctrl-C. `loop_stop_signals(get_loop)` is for a command running a `ControlLoop` (g1run,
+tools/soak.py): the first signal is an orderly stop (a driven robot settles first), the second a cut
+to damping, the third ends at once (`loop_stop_handler`).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import contextlib
 import queue
 import signal
 import threading
-from typing import Iterator
+from typing import Callable, Iterator, Protocol
 
 
 def _on_main_thread() -> bool:
@@ -37,28 +37,55 @@ def terminate_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
-@contextlib.contextmanager
-def loop_stop_signals(events: queue.SimpleQueue) -> Iterator[None]:
-    """Within the block, SIGINT/SIGTERM put (ESTOP, name) and (EXIT, name) on a loop's `events`;
-    a second signal raises KeyboardInterrupt (the loop damps once more on its way out)."""
+class StoppableLoop(Protocol):
+    """What the stop signals reach: a `ControlLoop`'s event queue and its abort."""
+
+    events: queue.SimpleQueue
+
+    def abort(self, reason: str) -> None: ...
+
+
+def loop_stop_handler(get_loop: Callable[[], StoppableLoop | None]) -> Callable[[int, object], None]:
+    """A SIGINT/SIGTERM handler that stops a robot the way an operator means each press:
+
+    1. an orderly stop: a driven robot settles (the policy brings the chair to rest at a zero
+       command), holds, damps and the run ends — the same path as the duration and remote B;
+    2. a cut: damping now (the settle is abandoned), and the run ends after its damping window;
+    3. end now, after `final_damping_s` of damping (the loop is not getting there);
+    4. KeyboardInterrupt (the loop itself is stuck; damping is still attempted on the way out).
+    Before a loop exists (pre-flight) the first signal is a KeyboardInterrupt: nothing was sent.
+    """
     from g1runtime.runtime.state_machine import Event
 
+    count = {"n": 0}
+
+    def on_signal(signum: int, frame: object) -> None:
+        count["n"] += 1
+        n, name = count["n"], signal.Signals(signum).name
+        loop = get_loop()
+        if loop is None or n > 3:
+            raise KeyboardInterrupt(name)
+        if n == 1:
+            loop.events.put((Event.EXIT, name))
+        elif n == 2:
+            loop.events.put((Event.ESTOP, f"{name} again: cut"))
+            loop.events.put((Event.EXIT, name))
+        else:
+            loop.abort(f"{name} three times")
+
+    return on_signal
+
+
+@contextlib.contextmanager
+def loop_stop_signals(get_loop: Callable[[], StoppableLoop | None]) -> Iterator[None]:
+    """Within the block, SIGINT/SIGTERM stop the loop `get_loop()` returns (`loop_stop_handler`)."""
     if not _on_main_thread():
         yield
         return
-    count = {"n": 0}
-
-    def on_signal(signum, frame) -> None:
-        count["n"] += 1
-        if count["n"] > 1:
-            _raise_interrupt(signum, frame)
-        name = signal.Signals(signum).name
-        events.put((Event.ESTOP, name))
-        events.put((Event.EXIT, name))
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    handler = loop_stop_handler(get_loop)
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        for s, previous_handler in previous.items():
+            signal.signal(s, previous_handler)

@@ -6,7 +6,9 @@
   20 s each, the first 5 s a warm-up;
 - checks: ±`magnitude` on each axis alone for 10 s (issue #8's acceptance test: does the chair
   move where it is told to?) and a 10 s zero-command hold (does it keep still?), scored over the
-  last 8 s.
+  last 8 s;
+- stops: each axis alone at speed, then an operator stop on each path (the run's end, remote B),
+  scored by the worst tilt until the run ended (does stopping a moving chair keep the robot up?).
 """
 
 from __future__ import annotations
@@ -89,4 +91,23 @@ def checks(policy: str, spec: str | None, *, magnitude: float = 0.3, hold_s: flo
             ))
     out.append(RolloutSpec(policy=policy, spec=spec, seed=seed, randomize_chair=randomize_chair, conditions=conditions,
                            segments=((hold_s, (0.0, 0.0, 0.0)),), label="check/zero"))
+    return out
+
+
+STOP_DIRECTIONS = {"+vx": (1.0, 0.0, 0.0), "-vx": (-1.0, 0.0, 0.0), "+vy": (0.0, 1.0, 0.0), "-vy": (0.0, -1.0, 0.0),
+                   "+wz": (0.0, 0.0, 1.0), "-wz": (0.0, 0.0, -1.0)}
+
+
+def stops(policy: str, spec: str | None, *, speed: float = 0.5, yaw_rate: float = 0.5, drive_s: float = 5.0,
+          paths: tuple[str, ...] = ("exit", "disengage"), seed: int = 0, randomize_chair: bool = False,
+          conditions: str = "nominal") -> list[RolloutSpec]:
+    """Drive `drive_s` along one axis (`speed` m/s or `yaw_rate` rad/s), then stop on each of `paths`
+    (rollout.STOP_PATHS): every stop path from every direction."""
+    out = []
+    for name, unit in STOP_DIRECTIONS.items():
+        cmd = (unit[0] * speed, unit[1] * speed, unit[2] * yaw_rate)
+        for path in paths:
+            out.append(RolloutSpec(policy=policy, spec=spec, seed=seed, randomize_chair=randomize_chair,
+                                   conditions=conditions, segments=((drive_s, cmd),), stop=path,
+                                   label=f"stop/{path}/{name}"))
     return out

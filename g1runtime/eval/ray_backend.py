@@ -11,7 +11,11 @@ user asks for it. `_node_ip_address="127.0.0.1"` alone does not do that: ray.ini
 node address into the machine's routable one unless `RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0` (the
 single-machine mode Ray uses on macOS and Windows), so that is set before ray is imported; with the
 node on 127.0.0.1 the GCS, the raylet, the runtime-env agent and every worker bind 127.0.0.1 only.
-No dashboard, no usage stats (`RAY_USAGE_STATS_ENABLED=0`). The session refuses to run if the node
+No dashboard, no usage stats (`RAY_USAGE_STATS_ENABLED=0`). Ray 2.61 authenticates every cluster
+with a token (RAY_AUTH_MODE=token, its default); a bare `ray.init()` would write a new token to
+~/.ray/auth_token, which outlives the run. Our local Ray lives and dies with g1eval, so it gets a
+token made for it alone, in the environment its processes inherit (RAY_AUTH_TOKEN), and nothing is
+left in the home directory; a token the user set (RAY_AUTH_TOKEN, RAY_AUTH_TOKEN_PATH) is kept. The session refuses to run if the node
 still came up on another address (a `ray` imported earlier in this process, before the setting).
 That local Ray shares its fate with this process: `ray.shutdown()` runs in a `finally` (Ctrl-C,
 SIGTERM as KeyboardInterrupt: ray.init's own SIGTERM handler, an exit(1), is put back to the
@@ -30,6 +34,7 @@ from __future__ import annotations
 import ipaddress
 import logging
 import os
+import secrets
 import signal
 import threading
 from collections.abc import Callable, Iterator, Sequence
@@ -57,6 +62,14 @@ class RayBackendError(RuntimeError):
 
 class RayNotInstalled(RayBackendError):
     """The optional `ray` extra is missing."""
+
+
+class RayAuthError(RayBackendError):
+    """The cluster wants a token this machine does not have (or another one)."""
+
+
+TOKEN_HINT = ("copy the head's token (`ray get-auth-token` on the head) to ~/.ray/auth_token here, or point "
+              "RAY_AUTH_TOKEN_PATH at a file holding it (README: Evaluation at scale)")
 
 
 class RolloutFailed(RuntimeError):
@@ -164,6 +177,14 @@ def _environment(values: dict[str, str]) -> Iterator[None]:
                 os.environ[key] = value
 
 
+def _local_token_env() -> dict[str, str]:
+    """RAY_AUTH_TOKEN for a Ray of our own: a fresh token unless the user gave one or turned auth off."""
+    given = any(os.environ.get(k) for k in ("RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH"))
+    if given or os.environ.get("RAY_AUTH_MODE", "").lower() == "disabled":
+        return {}
+    return {"RAY_AUTH_TOKEN": secrets.token_hex(32)}
+
+
 def _init(ray: Any, address: str, *, num_cpus: int | None, verbose: bool) -> None:
     quiet = {"logging_level": logging.DEBUG if verbose else logging.WARNING, "log_to_driver": verbose}
     main_thread = threading.current_thread() is threading.main_thread()
@@ -175,6 +196,10 @@ def _init(ray: Any, address: str, *, num_cpus: int | None, verbose: bool) -> Non
             ray.init(address=address, **quiet)
     except (ConnectionError, RuntimeError, ValueError) as exc:
         what = "could not start a local Ray" if address == LOCAL else f"could not connect to Ray at {address!r}"
+        if isinstance(exc, ray.exceptions.AuthenticationError):
+            invalid = "incorrect" in str(exc) or "invalid" in str(exc).lower()
+            raise RayAuthError(f"{what}: the cluster uses token authentication and this machine has "
+                               f"{'another' if invalid else 'no'} token; {TOKEN_HINT}") from None
         raise RayBackendError(f"{what}: {_one_line(str(exc))}") from None
     finally:
         if sigterm is not None:  # ray.init takes SIGTERM (an exit(1) handler): give it back to the caller's stop path
@@ -186,7 +211,8 @@ def ray_session(address: str = LOCAL, *, num_cpus: int | None = None, verbose: b
     """Open Ray — `LOCAL`: start one on this machine, on loopback, with `num_cpus` (None: one per
     core); else connect to the cluster at `address` — and shut it down (or disconnect) on exit."""
     confined = address == LOCAL or is_loopback(address)
-    with _environment(CONFINED_ENV if confined else {}):
+    env = {**(CONFINED_ENV if confined else {}), **(_local_token_env() if address == LOCAL else {})}
+    with _environment(env):
         ray = _import_ray()
         reaper = start_reaper() if address == LOCAL else None
         try:

@@ -142,6 +142,32 @@ def checks(results: list[RolloutResult], *, score_from_s: float = 2.0) -> dict:
     return out
 
 
+STOP_TILT_LIMIT_DEG = 20.0
+"""A stop from motion passes when the pelvis stays within this of upright until the run ends (issue #25)."""
+
+
+def stops(results: list[RolloutResult]) -> dict:
+    """Per stop: the worst pelvis and torso tilt from the stop request to the end, how fast the chair
+    went when the stop came, how far it rolled after, and how the loop's settle ended."""
+    rows = []
+    for r in results:
+        _, path, direction = r.spec.label.split("/")
+        stop = r.extra.get("stop", {})
+        loop = stop.get("loop") or {}
+        tilt = stop.get("max_pelvis_tilt_deg", float("nan"))
+        ok = (not r.faults and r.terminated is None and loop.get("outcome") == "at rest"
+              and tilt <= STOP_TILT_LIMIT_DEG)
+        rows.append({"direction": direction, "path": path, "command": list(r.spec.segments[-1][1]),
+                     "speed_at_stop_mps": stop.get("speed_at_stop_mps"),
+                     "yaw_rate_at_stop_radps": stop.get("yaw_rate_at_stop_radps"),
+                     "max_pelvis_tilt_deg": tilt, "max_torso_tilt_deg": stop.get("max_torso_tilt_deg"),
+                     "rolled_m": stop.get("rolled_m"), "outcome": loop.get("outcome"),
+                     "settle_s": loop.get("settle_s"), "faults": list(r.faults), "terminated": r.terminated, "ok": ok})
+    return {"tilt_limit_deg": STOP_TILT_LIMIT_DEG, "all_ok": all(row["ok"] for row in rows),
+            "worst_pelvis_tilt_deg": max((row["max_pelvis_tilt_deg"] for row in rows), default=float("nan")),
+            "rows": rows}
+
+
 def markdown(summary: dict) -> str:
     """The results as markdown tables."""
     lines = [f"# g1eval: {summary['policy']}", "",
@@ -174,6 +200,19 @@ def markdown(summary: dict) -> str:
         for name, d in summary["direction_speed"].items():
             lines.append(f"| {name} | {d['tracking_rmse_mps']:.3f} | {d['cot']:.3f} | {d['single_pct']:.1f} | "
                          f"{d['flight_pct']:.1f} | {d['tangential_n']:.1f} | {d['normal_n']:.1f} |")
+        lines.append("")
+    if "stops" in summary:
+        st = summary["stops"]
+        lines += [f"## Stops from motion (pass: settled at rest, no fault, pelvis tilt <= {st['tilt_limit_deg']:g}°)", "",
+                  "| direction | stop | speed at stop | settle | outcome | rolled after [m] | max pelvis tilt [°] | "
+                  "max torso tilt [°] | pass |", "|---|---|---|---|---|---|---|---|---|"]
+        for row in st["rows"]:
+            speed = (f"{row['yaw_rate_at_stop_radps']:+.2f} rad/s" if row["direction"].endswith("wz")
+                     else f"{row['speed_at_stop_mps']:.2f} m/s") if row["speed_at_stop_mps"] is not None else "-"
+            settle = "-" if row["settle_s"] is None else f"{row['settle_s']:.2f} s"
+            lines.append(f"| {row['direction']} | {row['path']} | {speed} | {settle} | {row['outcome'] or '-'} | "
+                         f"{row['rolled_m'] if row['rolled_m'] is not None else '-'} | {row['max_pelvis_tilt_deg']} | "
+                         f"{row['max_torso_tilt_deg']} | {'yes' if row['ok'] else 'NO'} |")
         lines.append("")
     for key in ("grid_vx-vy", "grid_vx-wz"):
         if key in summary:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from g1runtime.runtime.state_machine import State
 from g1runtime.transport.base import TOPIC_TYPES, Topic
 
 FORMAT_NAME = "g1runtime-record"
@@ -72,6 +73,7 @@ CH_COMMAND = "g1/command"
 CH_STATE = "g1/state_machine"
 CH_CLAMPS = "g1/clamps"
 CH_FAULTS = "g1/faults"
+CH_STOPS = "g1/stops"
 
 _NUM = {"type": ["number", "string"], "description": "a number; non-finite as \"nan\", \"inf\", \"-inf\""}
 _VEC = {"type": "array", "items": _NUM}
@@ -108,11 +110,16 @@ TICK_SCHEMAS: dict[str, dict] = {
     CH_COMMAND: _schema("g1runtime.Command", "Velocity command after clamping to the policy's ranges", {
         "command": {**_VEC, "description": "[vx m/s, vy m/s, wz rad/s]"}}),
     CH_STATE: _schema("g1runtime.StateMachine", "State-machine state after the tick", {
-        "state": {"type": "string", "enum": ["PASSIVE", "RAMP", "HOLD", "POLICY", "DAMPING", "EXIT"]}}),
+        "state": {"type": "string", "enum": [state.value for state in State]}}),
     CH_CLAMPS: _schema("g1runtime.Clamps", "Joints each safety clamp changed this tick (ticks with any)", {
         "joint_limit": {"type": "integer"}, "effort": {"type": "integer"}, "step": {"type": "integer"}}),
     CH_FAULTS: _schema("g1runtime.Fault", "A fault, in the tick that raised it", {
         "kind": {"type": "string"}, "detail": {"type": "string"}}),
+    CH_STOPS: _schema("g1runtime.Stop", "A stop of the driven robot, when it began and when it ended", {
+        "began_s": {"type": "number", "description": "loop time the stop began, s"},
+        "reason": {"type": "string"}, "kind": {"type": "string", "enum": ["settle", "cut"]},
+        "outcome": {"type": ["string", "null"], "description": "null while settling; at rest, timed out, cut: …, damping"},
+        "settle_s": {"type": ["number", "null"], "description": "how long the settle ran, s"}}),
 }
 
 

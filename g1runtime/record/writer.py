@@ -307,6 +307,9 @@ class Recorder:
             self._json(S.CH_CLAMPS, mono_ns, k, {**base, "joint_limit": joint_limit, "effort": effort, "step": step})
         for fault in r.new_faults:
             self._json(S.CH_FAULTS, mono_ns, k, {**base, "kind": fault.kind, "detail": fault.detail})
+        for stop in r.stops:
+            began_s, rest = stop["t"], {key: v for key, v in stop.items() if key != "t"}
+            self._json(S.CH_STOPS, mono_ns, k, {**base, "began_s": began_s, **rest})
 
     def _json(self, channel: str, mono_ns: int, tick: int, message: dict) -> None:
         self._add(channel, mono_ns, S.encode(message), tick)

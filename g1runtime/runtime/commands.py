@@ -11,7 +11,7 @@ import logging
 import struct
 import threading
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -99,6 +99,8 @@ class KeyboardCommand:
             return self._value.copy()
 
 
+STOP_PAYLOAD = b"stop"
+"""On the command key: an orderly stop of the run (not a command)."""
 DEFAULT_COMMAND_KEY = "g1/cmd_vel"
 DEFAULT_COMMAND_ENDPOINT = "tcp/127.0.0.1:7448"
 
@@ -106,9 +108,11 @@ DEFAULT_COMMAND_ENDPOINT = "tcp/127.0.0.1:7448"
 class ZenohCommand:
     """Latest command from a zenoh key (default `g1/cmd_vel`), on a session of its own.
 
-    Payload: JSON `[vx, vy, wz]` or `{"vx":…, "vy":…, "wz":…}`, or 3 little-endian float32.
-    A command older than `timeout_s` decays to zero, so a vanished publisher stops the chair. By
-    default the session listens on loopback only (`tcp/127.0.0.1:7448`); publishers connect to it.
+    Payload: JSON `[vx, vy, wz]` or `{"vx":…, "vy":…, "wz":…}`, or 3 little-endian float32; the
+    payload `stop` asks for an orderly stop of the run (`on_stop`: g1run settles a moving chair, holds,
+    damps and exits, as at the end of `--duration`) and zeroes the command. A command older than
+    `timeout_s` decays to zero, so a vanished publisher stops the chair. By default the session
+    listens on loopback only (`tcp/127.0.0.1:7448`); publishers connect to it.
     """
 
     def __init__(
@@ -119,6 +123,7 @@ class ZenohCommand:
         connect: tuple[str, ...] = (),
         timeout_s: float = 0.5,
         clock=None,
+        on_stop: Callable[[], None] = lambda: None,
     ):
         import time
 
@@ -129,6 +134,8 @@ class ZenohCommand:
 
         self._clock = clock or time.monotonic
         self._timeout_s = timeout_s
+        self._on_stop = on_stop
+        self.name = f"zenoh key '{key}'"
         self._value = np.zeros(3)
         self._stamp = -np.inf
         self._lock = threading.Lock()
@@ -150,8 +157,15 @@ class ZenohCommand:
         return value
 
     def _on_sample(self, sample) -> None:
+        payload = bytes(sample.payload.to_bytes())
+        if payload.strip().lower() == STOP_PAYLOAD:
+            with self._lock:
+                self._value, self._stamp = np.zeros(3), self._clock()
+            log.warning("stop requested on %s", self.name)
+            self._on_stop()
+            return
         try:
-            value = self.decode(bytes(sample.payload.to_bytes()))
+            value = self.decode(payload)
         except (ValueError, json.JSONDecodeError) as exc:
             log.warning("ignored zenoh command: %s", exc)
             return

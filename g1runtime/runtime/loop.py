@@ -58,7 +58,8 @@ from g1runtime.runtime.pacing import Pacing
 from g1runtime.runtime.plausibility import StateBounds
 from g1runtime.policy import LoadedPolicy
 from g1runtime.runtime.safety import peak_abs
-from g1runtime.runtime.state_machine import Event, State, StateMachine
+from g1runtime.runtime.settle import Settler
+from g1runtime.runtime.state_machine import DRIVEN, Event, State, StateMachine
 from g1runtime.system import rt
 from g1runtime.transport.base import Topic, Transport
 
@@ -72,7 +73,8 @@ REMOTE_EVENTS: dict[Key, Event] = {
     Key.B: Event.DISENGAGE,
     Key.SELECT: Event.ESTOP,
 }
-"""Unitree remote buttons (edge-triggered): start ramps in, A engages, B holds, select damps."""
+"""Unitree remote buttons (edge-triggered): start ramps in, A engages, B settles and holds (B again
+while settling: damping), select damps at once."""
 
 
 
@@ -132,6 +134,10 @@ class ControlLoop(Pacing):
         self._estop_quiet_ticks = 0
         self._estop_lapse_ticks = math.ceil(config.estop_timeout_s / spec.control_period_s - 1e-9)
         self._start_refused_logged = False
+        self._settler = Settler(config.settle, spec.control_period_s)
+        self._transitions_seen = 0
+        self.stops: list[dict] = []
+        """Every stop of a driven robot: a settle (how it ended, how long) or a cut to damping."""
         self._t0 = 0.0
         self._t_last = 0.0
         self._hold_since: float | None = None
@@ -275,12 +281,12 @@ class ControlLoop(Pacing):
             self._operator(event, t, reason)
             self._tick_inputs["events"] += ((event.value, reason),)
         cfg = self.config
-        if cfg.duration_s is not None and t >= cfg.duration_s and not self.sm.stopping:
+        if cfg.duration_s is not None and t >= cfg.duration_s and not self.sm.exit_requested:
             self.sm.handle(Event.EXIT, t, f"duration {cfg.duration_s:g} s reached")
         if cfg.autostart and not self.faults:  # autostart ends at the first fault: it never re-arms
-            if self.sm.state is State.PASSIVE and not self.sm.stopping and self._start_allowed(Event.START):
+            if self.sm.state is State.PASSIVE and not self.sm.exit_requested and self._start_allowed(Event.START):
                 self.sm.handle(Event.START, t, "autostart")
-            if self.sm.state is State.HOLD and not self.sm.stopping:
+            if self.sm.state is State.HOLD and not self.sm.exit_requested:
                 self._hold_since = self._hold_since if self._hold_since is not None else t
                 if t - self._hold_since >= cfg.autostart_hold_s and self._start_allowed(Event.ENGAGE):
                     self.sm.handle(Event.ENGAGE, t, "autostart")
@@ -322,6 +328,9 @@ class ControlLoop(Pacing):
         wanted = self.commands.command(t, self._measured.remote)
         if self.hooks:
             self._tick_inputs["wanted"] = np.array(wanted, dtype=np.float64)
+        if self.sm.state is State.SETTLE:  # the settle ramps the command to zero; what is wanted waits
+            self._wanted = ()
+            return
         values = tuple(np.asarray(wanted, dtype=np.float64).tolist())
         if values == self._wanted:  # the usual tick: the same command as the last one, clamped or not
             self.commands_clamped += self._command_clamped
@@ -346,26 +355,30 @@ class ControlLoop(Pacing):
 
         The hot path (`self._path`, `hot_path.py`) computes the numbers; this decides which.
         """
-        self._tick_inputs = {"events": (), "faults_before": len(self.faults), "clamps": (0, 0, 0)}
+        self._tick_inputs = {"events": (), "faults_before": len(self.faults), "clamps": (0, 0, 0), "stops": ()}
         fresh_imu = self._tick_inputs["imu_fresh"] = self.intake.take_torso_imu()
         entered_with = len(self.sm.transitions)
         self._safety_checks(t, fresh, fresh_imu)
         self._events(t, fresh)
         self.sm.update(t)
         self._take_command(t)
+        self._note_stops()
+        if self.sm.state is State.SETTLE:
+            self._settle(t)
         if len(self.sm.transitions) != entered_with and self.sm.state in (State.RAMP, State.HOLD, State.POLICY):
             self._on_enter(self.sm.state)
         path, state, progress = self._path, self.sm.state, self.sm.progress(t)
-        if state is State.POLICY:
+        if state in DRIVEN:
             action = self._policy_action(t)
             state = self.sm.state  # a fault above went to DAMPING
             if action is not None:
                 path.policy_targets(action, progress)
+                state = State.POLICY
         if state is State.RAMP:
             path.ramp_targets(progress)
         elif state is State.HOLD:
             path.hold_targets(progress)
-        elif state is not State.POLICY:  # PASSIVE, DAMPING, EXIT: a constant frame, no stiffness
+        elif state is not State.POLICY:  # PASSIVE, DAMPING, EXIT (or a fault above): a constant frame, no stiffness
             path.constant_frame(path.passive_kd if state is State.PASSIVE else path.damping_kd)
             return
         report = path.clamp(self._measured.q)
@@ -373,6 +386,40 @@ class ControlLoop(Pacing):
         self.clamp_counts["effort"] += report.effort
         self.clamp_counts["step"] += report.step
         self._tick_inputs["clamps"] = (report.joint_limit, report.effort, report.step)
+
+    def _settle(self, t: float) -> None:
+        """One settle tick: the ramped command for the policy, and the hold once the robot is at rest."""
+        settler, m = self._settler, self._measured
+        if not settler.active:
+            settler.begin(self._path.command)
+        outcome = settler.step(m.dq, m.pelvis_gyro)
+        self._path.set_command(settler.command)
+        if outcome is not None:
+            self._stop_changed(outcome="at rest" if outcome.at_rest else "timed out",
+                               settle_s=round(outcome.duration_s, 3))
+            (log.info if outcome.at_rest else log.warning)("settle: %s", outcome.reason)
+            self.sm.settled(t, outcome.reason)
+
+    def _note_stops(self) -> None:
+        """Record each stop of a driven robot as the state machine takes it (settle or cut)."""
+        transitions = self.sm.transitions
+        for tr in transitions[self._transitions_seen:]:
+            if tr.source is State.POLICY and tr.target is State.SETTLE:
+                self.stops.append({"t": round(tr.t, 4), "reason": tr.reason, "kind": "settle"})
+                self._stop_changed(outcome=None, settle_s=None)
+                log.info("stop (%s): settling — the policy brings the chair to rest at a zero command", tr.reason)
+            elif tr.source is State.SETTLE and tr.target is State.DAMPING:
+                ticks = self._settler.abandon()
+                self._stop_changed(outcome=f"cut: {tr.reason}", settle_s=round(ticks * self.spec.control_period_s, 3))
+            elif tr.source is State.POLICY and tr.target is State.DAMPING:
+                self.stops.append({"t": round(tr.t, 4), "reason": tr.reason, "kind": "cut"})
+                self._stop_changed(outcome="damping", settle_s=0.0)
+        self._transitions_seen = len(transitions)
+
+    def _stop_changed(self, **fields) -> None:
+        """Update the latest stop, and hand it to this tick's record (the recorder writes it)."""
+        self.stops[-1].update(fields)
+        self._tick_inputs["stops"] += (dict(self.stops[-1]),)
 
     def _encode(self) -> bytes:
         """The current command as LowCmd_ bytes: all 29 motors enabled, live mode_machine, CRC.
@@ -482,6 +529,7 @@ class ControlLoop(Pacing):
             kd=np.array(self._path.kd, dtype=np.float64),
             clamps=inputs.get("clamps", (0, 0, 0)),
             new_faults=tuple(self.faults[inputs.get("faults_before", len(self.faults)):]),
+            stops=inputs.get("stops", ()),
         )
         for hook in self.hooks:
             hook(record)
@@ -554,6 +602,7 @@ class ControlLoop(Pacing):
 
     def summary(self) -> dict:
         """The run summary (`--summary PATH.json`)."""
+        self._note_stops()  # an abort ends the run outside a tick
         period = self.period_err.summary_us()
         intake = self.intake
         return {
@@ -584,4 +633,5 @@ class ControlLoop(Pacing):
             "commands_clamped_ticks": self.commands_clamped,
             "max_abs_action": round(self.max_abs_action, 4),
             "max_tilt_deg": round(float(np.degrees(self.max_tilt_rad)), 2),
+            "stops": [dict(stop) for stop in self.stops],
         }

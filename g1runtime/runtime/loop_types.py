@@ -15,6 +15,7 @@ from g1runtime.runtime.hot_path import HOT_PATHS
 from g1runtime.runtime.plausibility import PlausibilityLimits
 from g1runtime.runtime.robot_profile import ROBOT, RobotProfile
 from g1runtime.runtime.safety import SafetyConfig
+from g1runtime.runtime.settle import SettleConfig
 from g1runtime.runtime.state_machine import StateMachineConfig
 from g1runtime.system import rt
 
@@ -51,6 +52,8 @@ class LoopConfig:
     """Which implementation computes a tick's numbers (`hot_path.HOT_PATHS`): "lean" (buffers
     allocated once) or "reference" (the earlier code, for comparison); the commands are the same."""
     state_machine: StateMachineConfig = field(default_factory=StateMachineConfig)
+    settle: SettleConfig = field(default_factory=SettleConfig)
+    """How an operator stop of a driven robot brings the chair to rest before the hold."""
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     plausibility: PlausibilityLimits = field(default_factory=PlausibilityLimits)
     robot_profile: RobotProfile = ROBOT
@@ -128,6 +131,8 @@ class TickRecord:
     """Joints changed this tick by the joint-limit, effort and step clamps."""
     new_faults: tuple[Fault, ...] = ()
     """Faults raised in this tick."""
+    stops: tuple[dict, ...] = ()
+    """Stops of a driven robot that began or ended in this tick (`ControlLoop.stops` entries, copied)."""
 
 
 class LoopError(RuntimeError):

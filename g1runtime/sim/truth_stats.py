@@ -15,7 +15,8 @@ from g1runtime.transport.base import Sample
 
 
 class SeatStats:
-    """Max pelvis displacement on the seat, max tilts, seat-contact fraction. Thread-safe."""
+    """Max pelvis displacement on the seat, max tilts (torso: `tilt_max_deg`; pelvis; chair), seat-contact
+    fraction. Thread-safe."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -24,6 +25,7 @@ class SeatStats:
         self.seat_contact_samples = 0
         self.pelvis_seat_dist_max_m = 0.0
         self.torso_tilt_max_rad = 0.0
+        self.pelvis_tilt_max_rad = 0.0
         self.chair_tilt_max_rad = 0.0
 
     def on_sample(self, sample: Sample) -> None:
@@ -40,6 +42,7 @@ class SeatStats:
             self.seat_contact_samples += int(rec["seat_contact"])
             self.pelvis_seat_dist_max_m = max(self.pelvis_seat_dist_max_m, float(np.linalg.norm(xy - self._origin)))
             self.torso_tilt_max_rad = max(self.torso_tilt_max_rad, float(rec["torso_tilt_rad"]))
+            self.pelvis_tilt_max_rad = max(self.pelvis_tilt_max_rad, float(rec["pelvis_tilt_rad"]))
             self.chair_tilt_max_rad = max(self.chair_tilt_max_rad, float(rec["chair_tilt_rad"]))
 
     def summary(self) -> dict:
@@ -48,6 +51,7 @@ class SeatStats:
                 "truth_samples": self.samples,
                 "pelvis_seat_dist_max_m": round(self.pelvis_seat_dist_max_m, 4),
                 "tilt_max_deg": round(float(np.degrees(self.torso_tilt_max_rad)), 2),
+                "pelvis_tilt_max_deg": round(float(np.degrees(self.pelvis_tilt_max_rad)), 2),
                 "chair_tilt_max_deg": round(float(np.degrees(self.chair_tilt_max_rad)), 2),
                 "seat_contact_fraction": round(self.seat_contact_samples / self.samples, 4) if self.samples else None,
             }

@@ -157,12 +157,17 @@ class RewardConfig:
     """−Σ distance beyond the soft limits (90 % of the range)."""
     zero_command_deviation: float = -0.5
     """−I(u = 0)·Σ Δq² (legs included): sit still in the default posture when told to."""
+    zero_command_still: float = 0.0
+    """I(u = 0)·exp(−|filtered twist|²/σ²): no slow turn at a zero command (the tracking kernels are too wide)."""
+    zero_command_still_std: float = 0.1
+    """σ of that kernel, on [vx m/s, vy m/s, wz rad/s] alike."""
     termination: float = 0.0
     """Added once (not per second) on a failure termination."""
 
     def __post_init__(self) -> None:
         for name in ("track_lin_fine_std_mps", "track_lin_coarse_std_mps", "track_yaw_fine_std_radps",
-                     "track_yaw_coarse_std_radps", "torso_upright_std", "chair_upright_std", "seat_pos_std_m"):
+                     "track_yaw_coarse_std_radps", "torso_upright_std", "chair_upright_std", "seat_pos_std_m",
+                     "zero_command_still_std"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"RewardConfig.{name}={getattr(self, name)}; expected > 0")
         if not self.tracking_filter_time_s >= 0.0:

@@ -139,6 +139,21 @@ def joint_limit_violation(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, s
     return np.sum(np.maximum(q - (mid + half), 0.0) + np.maximum((mid - half) - q, 0.0), axis=-1)
 
 
+def zero_command_still(command: np.ndarray, twist_filtered: np.ndarray, std: float,
+                       threshold: float = 1e-6) -> np.ndarray:
+    """I(u = 0)·exp(−|filtered twist|²/σ²), (B, 3) → (B,): no slow turn when told to keep still.
+
+    Why beside the tracking kernels: at a zero command they compare the filtered twist with 0 through
+    σ = 0.2 rad/s, so a slow 0.05 rad/s turn on the swivel seat costs 6 % of one kernel and survived
+    stage F (g1eval's zero hold: −0.056 rad/s). The filtered twist, not the raw one: under exploration
+    noise (std 0.25) the raw yaw rate at a zero command jitters by 0.3 rad/s RMS, which saturates a
+    narrow kernel on it (measured: it paid 5 % of its weight, no gradient); the 0.25 s filter removes
+    the jitter and keeps a sustained turn.
+    """
+    still = np.all(np.abs(command) < threshold, axis=-1)
+    return still * exp_kernel(np.sum(np.square(twist_filtered), axis=-1), std)
+
+
 def zero_command_deviation(command: np.ndarray, joint_dev_rad: np.ndarray, threshold: float = 1e-6) -> np.ndarray:
     """I(u = 0)·Σ_j Δq_j²: under a zero command, stay in the seated default. command (B, 3)."""
     still = np.all(np.abs(command) < threshold, axis=-1)
@@ -243,5 +258,6 @@ def weighted_terms(x: RewardInputs, cfg: RewardConfig) -> dict[str, np.ndarray]:
         "joint_acc": cfg.joint_acc * joint_acc_sq(x.dq, x.prev_dq, dt),
         "joint_limits": cfg.joint_limits * joint_limit_violation(x.q, x.q_lower, x.q_upper),
         "zero_command_deviation": cfg.zero_command_deviation * zero_command_deviation(x.command, x.joint_dev),
+        "zero_command_still": cfg.zero_command_still * zero_command_still(x.command, x.twist_filtered, cfg.zero_command_still_std),
     }
     return {name: value * dt for name, value in terms.items()}

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import random
 import socket
 import time
+from pathlib import Path
 
-_domains = iter(random.sample(range(1, 100), 99))
-"""Below the range a g1run or g1bench that starts its own mirror picks from (100 and up): never the same."""
+from g1runtime.transport.dds_domains import TEST_DOMAINS, private_domain
 
 
 def wait_for(predicate, timeout_s: float = 15.0, what: str = "condition"):
@@ -30,8 +29,23 @@ def publish_until(wire, topic, data, predicate, what, timeout_s: float = 15.0):
 
 
 def fresh_domain() -> int:
-    """A DDS domain id in 1..99 not used before in this test session (0 is the robot's)."""
-    return next(_domains)
+    """A free DDS domain id in TEST_DOMAINS, claimed until the suite ends: no other test, run or program on
+    this machine is on it (g1runtime.transport.dds_domains), and no later test of this session gets it."""
+    return private_domain(*TEST_DOMAINS)
+
+
+def unused_display() -> str:
+    """An X display name (":N") no X server on this machine has: no lock file, no socket file and nothing
+    listening on its abstract socket (where Xvfb and Xorg listen on Linux)."""
+    for n in range(90, 1000):
+        if Path(f"/tmp/.X{n}-lock").exists() or Path(f"/tmp/.X11-unix/X{n}").exists():
+            continue
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as probe:
+            try:
+                probe.connect(f"\0/tmp/.X11-unix/X{n}")
+            except OSError:
+                return f":{n}"
+    raise RuntimeError("every X display :90..:999 is in use")
 
 
 def free_port() -> int:
