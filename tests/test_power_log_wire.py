@@ -18,7 +18,7 @@ from firmware_msgs.bms import bms_fields_from
 from g1runtime.sim.battery import BatteryReading
 from g1runtime.transport import Role, Topic, open_transport
 from tests.support import ROOT
-from tests.support.loopback import free_port, fresh_domain
+from tests.support.loopback import free_port, fresh_domain, wait_for
 
 HEADER = "t_s,voltage_v,current_a,power_w,soc_pct,pack_temp_c,label"
 
@@ -127,3 +127,34 @@ def test_a_bad_label_or_duration_is_refused_before_anything_opens(tmp_path):
         LogConfig(output=tmp_path / "x.csv", label="a,b")
     with pytest.raises(ValueError, match=r"--duration -1: expected a positive number of seconds"):
         LogConfig(output=tmp_path / "x.csv", label="x", duration_s=-1)
+
+
+def test_two_sources_of_the_bms_state_are_refused_before_anything_is_written(tmp_path):
+    domain, out, err = fresh_domain(), tmp_path / "two.csv", io.StringIO()
+    with open_transport("dds", Role.ROBOT, iface="lo", domain=domain) as robot, \
+            open_transport("dds", Role.ROBOT, iface="lo", domain=domain) as copy, \
+            BmsPublisher(robot), BmsPublisher(copy, current_a=9.0):
+        status = run_log(LogConfig(output=out, label="x", duration_s=1.0, iface="lo", domain=domain,
+                                   first_sample_timeout_s=15.0), stderr=err)
+    assert status == 2 and not out.exists(), err.getvalue()
+    assert "more than one participant writes the robot's state (rt/lf/bmsstate: " in err.getvalue()
+    assert "nothing was written" in err.getvalue()
+
+
+def test_a_second_bms_source_mid_log_ends_the_file_there_and_says_so(tmp_path):
+    domain, out, err = fresh_domain(), tmp_path / "mid.csv", io.StringIO()
+    result: dict = {}
+    with open_transport("dds", Role.ROBOT, iface="lo", domain=domain) as robot, BmsPublisher(robot):
+        logging_thread = threading.Thread(target=lambda: result.setdefault("status", run_log(
+            LogConfig(output=out, label="x", duration_s=60.0, iface="lo", domain=domain, first_sample_timeout_s=15.0),
+            stderr=err)))
+        logging_thread.start()
+        rows = lambda: [ln for ln in out.read_text().splitlines() if ln and ln[0].isdigit()] if out.exists() else []
+        wait_for(lambda: len(rows()) >= 5, 30.0, "the first samples in the file")
+        with open_transport("dds", Role.ROBOT, iface="lo", domain=domain) as copy, BmsPublisher(copy, current_a=9.0):
+            logging_thread.join(timeout=30)
+    assert result["status"] == 1, err.getvalue()
+    assert "ANOTHER SOURCE OF rt/lf/bmsstate" in err.getvalue() and "the file ends where it appeared" in err.getvalue()
+    run = power.read_run(out)
+    assert set(run.current_a) == {2.5}  # nothing of the copy's made it in
+    assert "second_source" in out.read_text()

@@ -18,7 +18,8 @@ from firmware_msgs.codec import Record, decode_lowstate
 from firmware_msgs.g1_joints import NUM_JOINTS
 from g1runtime.geometry.rotations import tilt_scalar
 from g1runtime.runtime.plausibility import PlausibilityLimits, StateBounds, check_imu, check_joints, describe
-from g1runtime.backends.single_writer import ForeignWriterGuard, WriterSession, refuse_if_another_writer
+from g1runtime.backends.single_writer import (ForeignWriterGuard, Sources, StateSourceGuard, WriterSession,
+                                             refuse_if_another_writer, state_sources)
 from g1runtime.backends.supervisor import Supervisor, SupervisorConfig
 from g1runtime.runtime.robot_profile import ROBOT, RobotProfile, crc_acceptable
 from g1runtime.transport import Role, Topic, Transport, open_transport
@@ -109,6 +110,8 @@ class WireBackend:
         self._opened_at = 0.0
         self._monitors: list[Transport] = []
         self._supervisor: Supervisor | None = None
+        self._state_sources: Sources | None = None
+        """Who wrote each state topic at the pre-flight (`single_writer.state_sources`)."""
 
     def _open(self) -> Transport:
         self._transport = open_transport(self.wire.transport, Role.CONTROLLER, tag=self.session.tag("loop"),
@@ -128,9 +131,10 @@ class WireBackend:
         return monitor
 
     def check_single_writer(self, transport: Transport) -> None:
-        """PreflightError naming the other writer of rt/lowcmd, if there is one."""
+        """PreflightError naming the other writer of rt/lowcmd, or the second writer of a state topic."""
         try:
             refuse_if_another_writer(transport, self.session, opened_at=self._opened_at, settle_s=self.writer_settle_s)
+            self._state_sources = state_sources(transport, self.session)
         except RuntimeError as exc:
             raise PreflightError(str(exc)) from None
 
@@ -145,7 +149,9 @@ class WireBackend:
                 raise PreflightError(str(exc)) from exc
         if self._supervisor is not None:
             hooks = (self._supervisor.beat,)
-        return {"guards": (ForeignWriterGuard(transport, self.session),), "hooks": hooks}
+        sources = self._state_sources if self._state_sources is not None else state_sources(transport, self.session)
+        guards = (ForeignWriterGuard(transport, self.session), StateSourceGuard(transport, self.session, sources))
+        return {"guards": guards, "hooks": hooks}
 
     @property
     def supervisor_process(self):

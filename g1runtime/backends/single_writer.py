@@ -1,8 +1,15 @@
-"""One controller at a time on rt/lowcmd, like a lease (Spot's SDK allows one owner of the motors).
+"""One writer per topic: one controller on rt/lowcmd (a lease, as Spot's SDK allows one owner of the
+motors) and one source for each of the robot's state topics.
 
 Two writers on rt/lowcmd take turns sample by sample: the robot follows whichever spoke last, and
 damping from one is undone by the other. So g1run refuses to start while anyone else writes
 rt/lowcmd, and a writer that appears mid-run is a fault (DAMPING, a loud message naming it).
+
+The state has one source too, the robot (or the mirror). A second writer of rt/lowstate with a
+valid CRC and a robot tick one ahead — a process re-publishing the robot's state with a changed
+knee angle, say — passes every check on a sample: only its existence gives it away. So the state
+topics (`STATE_TOPICS`) must have one writer each at start (refused otherwise, naming them), that
+writer is the source for the run, and any other writer appearing is a fault (`StateSourceGuard`).
 
 "Anyone else" is decided by the endpoint tag (`Transport.writers`): every endpoint of one g1run
 session carries `<session token>:<part>` (`WriterSession`), the control loop's and the supervisor's
@@ -95,3 +102,63 @@ class ForeignWriterGuard:
                 log.warning("the other writer on %s is gone (the run stays damped)", Topic.LOWCMD.value)
             self._complaint = None
         return self._complaint
+
+
+STATE_TOPICS = (Topic.LOWSTATE, Topic.SECONDARY_IMU, Topic.BMS)
+"""The robot's state topics: one source each."""
+
+Sources = dict[Topic, tuple[WriterInfo, ...]]
+"""The writers of each state topic (empty: none yet)."""
+
+
+def state_sources(transport: Transport, session: WriterSession, topics: tuple[Topic, ...] = STATE_TOPICS) -> Sources:
+    """The one writer of each state topic now (discovery must have settled); RuntimeError naming them
+    where a topic has more than one."""
+    sources = {topic: session.foreign(transport.writers(topic)) for topic in topics}
+    crowded = {topic: writers for topic, writers in sources.items() if len(writers) > 1}
+    if crowded:
+        what = "; ".join(f"{topic.value}: {describe(writers)}" for topic, writers in crowded.items())
+        raise RuntimeError(
+            f"more than one participant writes the robot's state ({what}): the loop could not tell the robot's "
+            "state from a copy; stop the other writer (or pick another --domain) and start again; nothing was sent")
+    return sources
+
+
+class StateSourceGuard:
+    """Loop guard: a writer of a state topic other than its source at start → fault → DAMPING.
+
+    A topic with no writer at start takes the first one that appears as its source. Like
+    `ForeignWriterGuard`, a tick compares cached tuples and scans only when discovery changed them.
+    """
+
+    kind = "second_state_source"
+
+    def __init__(self, transport: Transport, session: WriterSession, sources: Sources):
+        self._transport, self._session = transport, session
+        self._sources = {topic: {w.writer_id for w in writers} for topic, writers in sources.items()}
+        self._seen: dict[Topic, tuple[WriterInfo, ...] | None] = dict.fromkeys(sources)
+        self._complaints: dict[Topic, str] = {}
+
+    def check(self) -> str | None:
+        for topic in self._sources:
+            writers = self._transport.writers(topic)
+            if writers is self._seen[topic] or writers == self._seen[topic]:
+                continue
+            self._seen[topic] = writers
+            self._judge(topic, self._session.foreign(writers))
+        return next(iter(self._complaints.values()), None)
+
+    def _judge(self, topic: Topic, writers: tuple[WriterInfo, ...]) -> None:
+        source = self._sources[topic]
+        if not source and len(writers) == 1:
+            source.add(writers[0].writer_id)
+            log.info("%s: its source is %s", topic.value, writers[0].describe())
+        others = tuple(w for w in writers if w.writer_id not in source)
+        if others:
+            complaint = (f"ANOTHER SOURCE OF {topic.value}: {describe(others)} beside the one the run started with — "
+                         "a state that cannot be trusted; stop the other writer")
+            if topic not in self._complaints:
+                log.critical("%s", complaint)
+            self._complaints[topic] = complaint
+        elif self._complaints.pop(topic, None) is not None:
+            log.warning("the other source of %s is gone (the run stays damped)", topic.value)

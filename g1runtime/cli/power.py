@@ -34,12 +34,15 @@ from g1runtime.cli.common import (
     number,
     wire_options,
 )
+from g1runtime.backends.single_writer import StateSourceGuard, WriterSession, state_sources
 from g1runtime.transport import Role, Topic, TransportError, open_transport
 from g1runtime.system.process import watch_lifeline
 
 log = logging.getLogger("g1power")
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
+SOURCE_SETTLE_S = 0.5
+"""Discovery time after the monitor opened before "one writer of the BMS state" is believed."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -140,6 +143,7 @@ def run_log(cfg: LogConfig, *, stderr: TextIO = sys.stderr) -> int:
     except TransportError as exc:
         print(f"g1power log: error: {exc}", file=stderr)
         return EXIT_ERROR
+    opened_at = time.monotonic()
     with wire:
         if cfg.time_source == "sim":
             wire.add_listener(Topic.SIM_TRUTH, recorder.on_truth)
@@ -151,6 +155,14 @@ def run_log(cfg: LogConfig, *, stderr: TextIO = sys.stderr) -> int:
                   f"({cfg.wire_description()}); check that the robot or the mirror runs and the --iface/--domain "
                   "(g1sim: lo, domain 1 by default; the G1: its NIC, domain 0); nothing was written", file=stderr)
             return EXIT_ERROR
+        session = WriterSession.new()  # nothing of ours writes: every writer is another participant
+        time.sleep(max(0.0, opened_at + SOURCE_SETTLE_S - time.monotonic()))  # discovery of every writer
+        try:
+            sources = state_sources(wire, session, (Topic.BMS,))
+        except RuntimeError as exc:
+            print(f"g1power log: error: {exc}".replace("nothing was sent", "nothing was written"), file=stderr)
+            return EXIT_USAGE
+        guard = StateSourceGuard(wire, session, sources)
         cfg.output.parent.mkdir(parents=True, exist_ok=True)
         progress = Progress(stderr, cfg.duration_s)
         t_note = ("receive time since the first sample, monotonic clock" if cfg.time_source == "wall" else
@@ -165,12 +177,13 @@ def run_log(cfg: LogConfig, *, stderr: TextIO = sys.stderr) -> int:
             })
             result = power.record_trial(
                 recorder, writer, first=first, duration_s=cfg.duration_s, max_samples=cfg.max_samples,
-                stall_timeout_s=cfg.first_sample_timeout_s,
+                stall_timeout_s=cfg.first_sample_timeout_s, check_source=guard.check,
                 on_progress=lambda elapsed, n, mean: progress.update(elapsed, n, mean))
             progress.update(min(result.elapsed_s, cfg.duration_s), writer.n, writer.mean_w, final=True)
             gaps, median = power.find_gaps([s.t_s for s in result.samples])
             writer.finish({"samples": str(writer.n), "mean_w": f"{writer.mean_w:.3f}", "gaps": str(len(gaps)),
-                           "interrupted": str(result.interrupted).lower(), "stalled": str(result.stalled).lower()})
+                           "interrupted": str(result.interrupted).lower(), "stalled": str(result.stalled).lower(),
+                           **({"second_source": result.source_problem} if result.source_problem else {})})
     verdict = "interrupted: " if result.interrupted else ""
     print(f"{verdict}{writer.n} samples over {result.elapsed_s:.1f} s ({cfg.time_source} time) → {cfg.output}; "
           f"mean {writer.mean_w:.2f} W (label {cfg.label})", file=stderr)
@@ -180,6 +193,9 @@ def run_log(cfg: LogConfig, *, stderr: TextIO = sys.stderr) -> int:
               "the file ends there", file=stderr)
     if recorder.malformed:
         print(f"warning: {recorder.malformed} malformed samples were dropped", file=stderr)
+    if result.source_problem:
+        print(f"g1power log: error: {result.source_problem}; the file ends where it appeared", file=stderr)
+        return EXIT_ERROR
     return EXIT_OK
 
 

@@ -31,7 +31,7 @@ import math
 import queue
 import time
 from dataclasses import dataclass
-from typing import Iterable, TextIO
+from typing import Callable, Iterable, TextIO
 
 from firmware_msgs.codec import BMSSTATE, TRUTH, WireFormatError
 from firmware_msgs.bms import PACK_TEMPERATURE_SLOTS, power_from_bms
@@ -208,26 +208,34 @@ class TrialResult:
     """Ctrl-C: the file holds what came before."""
     stalled: bool
     """The stream paused longer than the stall timeout: the file ends there."""
+    source_problem: str | None = None
+    """Why the samples could no longer be trusted (a second source appeared): the file ends there."""
 
 
 def record_trial(recorder: BmsRecorder, writer: PowerCsvWriter, *, first: list[PowerSample], duration_s: float,
                  max_samples: int | None = None, stall_timeout_s: float = 10.0,
-                 on_progress=None, clock=time.monotonic) -> TrialResult:
+                 on_progress=None, clock=time.monotonic,
+                 check_source: Callable[[], str | None] = lambda: None) -> TrialResult:
     """Write samples from `recorder` (starting with `first`) until `duration_s` has passed.
 
     Wall clock: `duration_s` after the first sample. Simulated clock: until a sample at or past
     `duration_s` arrives, keeping exactly those in [0, duration_s] (a lockstep mirror runs faster
     than real time). Stops early after `max_samples`, on Ctrl-C, or when no sample arrives for
-    `stall_timeout_s`. `on_progress(elapsed_s, n, mean_w)` is called after each batch.
+    `stall_timeout_s`, or when `check_source()` says the stream has another source now (the batch
+    that came with it is not written). `on_progress(elapsed_s, n, mean_w)` is called after each batch.
     """
     sim_clock = recorder.time_source == "sim"
     t0 = clock()
     samples: list[PowerSample] = []
     batch, last_arrival = first, clock()
     interrupted = stalled = False
+    problem: str | None = None
     elapsed = 0.0
     try:
         while True:
+            problem = check_source()
+            if problem is not None:
+                break
             reached = False
             if sim_clock:  # 1 µs of slack: float sums of a 0.1 s grid land just beside the bound
                 reached = bool(batch) and batch[-1].t_s >= duration_s - 1e-6
@@ -250,4 +258,5 @@ def record_trial(recorder: BmsRecorder, writer: PowerCsvWriter, *, first: list[P
                 break
     except KeyboardInterrupt:
         interrupted = True
-    return TrialResult(samples=tuple(samples), elapsed_s=elapsed, interrupted=interrupted, stalled=stalled)
+    return TrialResult(samples=tuple(samples), elapsed_s=elapsed, interrupted=interrupted, stalled=stalled,
+                       source_problem=problem)
