@@ -35,6 +35,7 @@ CLIS = {
     "g1replay": (lambda: importlib.import_module("g1runtime.cli.replay"), "g1replay", ["x.mcap"]),
     "g1train": (lambda: importlib.import_module("g1runtime.train.train"), "g1train", ["--run-dir", "r"]),
     "g1view": (lambda: importlib.import_module("g1runtime.cli.view"), "g1view", ["x.rrd"]),
+    "g1demo": (lambda: importlib.import_module("g1runtime.cli.demo"), "g1demo", []),
     "power_dry_run": (lambda: _tool("tools/power_dry_run.py"), "power_dry_run.py", []),
 }
 
@@ -50,11 +51,14 @@ BAD_VALUES = {
     "g1replay": (["--policy"], "--policy"),
     "g1train": (["--iterations", "lots"], "--iterations"),
     "g1view": (["--web-port", "80"], "--web-port"),
+    "g1demo": (["--policy"], "--policy"),
     "power_dry_run": (["--domain", "999"], "--domain"),
 }
 
 CASES = [(name, ["--no-such-flag"], "--no-such-flag") for name in CLIS] + \
-        [(name, argv, flag) for name, (argv, flag) in BAD_VALUES.items()]
+        [(name, argv, flag) for name, (argv, flag) in BAD_VALUES.items()] + \
+        [("g1run", ["--command", "0.1,0,0", "--command-schedule", "tour"], "--command-schedule"),
+         ("g1run", ["--command-schedule", "3@0.3"], "--command-schedule")]
 
 
 @pytest.mark.parametrize("name, argv, names", CASES, ids=[f"{c[0]}:{' '.join(c[1])}" for c in CASES])

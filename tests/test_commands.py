@@ -10,7 +10,7 @@ import time
 import pytest
 
 from firmware_msgs.remote import RemoteState
-from g1runtime.runtime.commands import FixedCommand, KeyboardCommand, RemoteSticks, ZenohCommand
+from g1runtime.runtime.commands import TOUR, CommandSchedule, FixedCommand, KeyboardCommand, RemoteSticks, ZenohCommand
 from g1runtime.policy.command_ranges import CommandRanges
 
 
@@ -80,3 +80,30 @@ def test_zenoh_payload_errors():
     with pytest.raises(ValueError, match="three finite numbers"):
         ZenohCommand.decode(b"[1, 2]")
     assert ZenohCommand.decode(b"[0.1, 0.2, 0.3]").tolist() == pytest.approx([0.1, 0.2, 0.3])
+
+
+class _Driven:
+    def __init__(self, since):
+        self.since = since
+
+    def policy_since(self):
+        return self.since
+
+
+def test_a_schedule_runs_from_the_moment_the_policy_drove_and_is_zero_before_and_after():
+    driven = _Driven(None)
+    schedule = CommandSchedule.parse("1@0.3,0,0 0.5@0,0,-0.2")
+    schedule.bind(driven)
+    assert not schedule.command(10.0, None).any() and not schedule.finished(10.0)  # not driving yet
+    driven.since = 4.0
+    assert schedule.command(4.0, None).tolist() == [0.3, 0.0, 0.0]
+    assert schedule.command(4.99, None).tolist() == [0.3, 0.0, 0.0]
+    assert schedule.command(5.0, None).tolist() == [0.0, 0.0, -0.2] and not schedule.finished(5.49)
+    assert not schedule.command(5.5, None).any() and schedule.finished(5.5) and schedule.duration_s == 1.5
+    assert CommandSchedule.parse("tour").segments == TOUR and TOUR[0][1] == (0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("text", ["", "3", "3@0.3,0", "0@0,0,0", "-1@0,0,0", "x@0,0,0", "3@nan,0,0", "tours"])
+def test_a_bad_schedule_is_refused_with_what_is_expected(text):
+    with pytest.raises(ValueError, match="SECONDS@vx,vy,wz"):
+        CommandSchedule.parse(text)

@@ -222,7 +222,7 @@ def refresh_lock() -> int:
 def main(argv: list[str]) -> int:
     commands = {
         "setup": None,
-        "demo": ["-m", "g1runtime.cli.run", "--backend", "mujoco", "--autostart", "--duration", "20"],
+        "demo": ["-m", "g1runtime.cli.demo"],
         "test": ["-m", "pytest", "-q"],
         "bench": ["-m", "g1runtime.bench.suite"],
         "lock": None,

@@ -100,13 +100,16 @@ class MirrorBackend(WireBackend):
         return {"mode_machine": int(state["mode_machine"]), "pelvis_tilt_deg": round(tilt, 1)}
 
     def extras(self, transport: Transport) -> SessionExtras:
-        from g1runtime.sim.truth_stats import SeatStats
+        from g1runtime.sim.truth_stats import LegStats, SeatStats
 
         seat_stats = SeatStats()
+        legs = LegStats(seat_stats)
         monitor = self.monitor()
         monitor.add_listener(Topic.SIM_TRUTH, seat_stats.on_sample)
-        return SessionExtras(telemetry_source=monitor, sim_scene=True, summary=seat_stats.summary,
-                             **self.session_parts(transport))
+        parts = self.session_parts(transport)
+        parts["hooks"] = (*parts["hooks"], legs.on_tick)
+        return SessionExtras(telemetry_source=monitor, sim_scene=True,
+                             summary=lambda: {**seat_stats.summary(), "legs": legs.summary()}, **parts)
 
     @property
     def mirror_process(self) -> subprocess.Popen | None:

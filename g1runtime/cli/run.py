@@ -32,10 +32,12 @@ from g1runtime.cli.stop_signals import loop_stop_signals
 from g1runtime.runtime.commands import (
     DEFAULT_COMMAND_ENDPOINT,
     DEFAULT_COMMAND_KEY,
+    CommandSchedule,
     CommandSource,
     FixedCommand,
     KeyboardCommand,
     RemoteSticks,
+    Segments,
     ZenohCommand,
 )
 from g1runtime.runtime.estop import DEFAULT_ESTOP_ENDPOINT, ZenohEstop
@@ -70,6 +72,8 @@ class RunConfig:
     loop: LoopConfig = field(default_factory=LoopConfig)
     command: FixedCommand | None = None
     """A fixed command; None takes the remote's sticks and the keyboard."""
+    schedule: Segments | None = None
+    """A command schedule timed from the moment the policy drives; the run stops in order at its end."""
     command_zenoh_key: str | None = None
     """Take the command from this zenoh key instead."""
     command_zenoh_listen: tuple[str, ...] = (DEFAULT_COMMAND_ENDPOINT,)
@@ -93,6 +97,13 @@ def _command(text: str) -> FixedCommand:
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"{text!r}: three values vx,vy,wz expected (m/s, m/s, rad/s), e.g. --command 0.3,0,0") from None
+
+
+def _schedule(text: str) -> Segments:
+    try:
+        return CommandSchedule.parse(text).segments
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--command-schedule: ")) from None
 
 
 def _check_rerun(spec: str) -> str | None:
@@ -128,6 +139,9 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     p.add_argument("--release", action="store_true", help="real robot: release an active built-in controller")
     p.add_argument("--command", type=_command, help="fixed velocity command vx,vy,wz (m/s, m/s, rad/s); "
                    "clamped to the policy's ranges (logged)")
+    p.add_argument("--command-schedule", type=_schedule, metavar="SPEC",
+                   help="commands in segments from the moment the policy drives, 'SECONDS@vx,vy,wz …' or 'tour' "
+                        "(the demo's); at its end the run stops in order (the chair settles first)")
     p.add_argument("--command-zenoh", metavar="KEY", help=f"take the command from a zenoh key (e.g. {DEFAULT_COMMAND_KEY}; the payload "
                    f"'stop' ends the run in order); listens on {DEFAULT_COMMAND_ENDPOINT} unless --command-zenoh-listen is given")
     p.add_argument("--command-zenoh-listen", action="append", default=[], help="endpoint for --command-zenoh")
@@ -186,6 +200,8 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     )
     if args.backend == "real" and args.lockstep:
         p.error("--lockstep is only for the MuJoCo mirror")
+    if sum(x is not None for x in (args.command, args.command_schedule, args.command_zenoh)) > 1:
+        p.error("--command, --command-schedule and --command-zenoh: choose one command source")
     peer = peer_args.settings(args, p)
     try:
         sup = SupervisorConfig(damping_s=args.supervisor_damping_s)
@@ -218,6 +234,7 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
         backend=backend,
         loop=loop,
         command=args.command,
+        schedule=args.command_schedule,
         command_zenoh_key=args.command_zenoh,
         command_zenoh_listen=tuple(args.command_zenoh_listen) or (DEFAULT_COMMAND_ENDPOINT,),
         imu_source=ImuSource(args.imu_source) if args.imu_source else None,
@@ -262,6 +279,18 @@ class _CombinedCommand:
     def command(self, t, remote_state):
         sticks = self.remote.command(t, remote_state)
         return sticks if sticks.any() else self.keyboard.command(t, remote_state)
+
+
+def _stop_at_the_end_of(schedule: CommandSchedule, loop: ControlLoop):
+    """A loop hook: the orderly stop (EXIT: the chair settles first) once the schedule is over."""
+    asked = []
+
+    def hook(record) -> None:
+        if not asked and schedule.finished(record.t):
+            asked.append(record.t)
+            loop.events.put((Event.EXIT, f"command schedule done ({schedule.duration_s:g} s)"))
+
+    return hook
 
 
 def _request_exit(loop_ref: dict, reason: str) -> None:
@@ -343,8 +372,9 @@ def _session(config: RunConfig, loop_ref: dict) -> int:
             return refuse(str(exc))
         except KeyboardInterrupt:
             return refuse("interrupted during pre-flight; nothing was sent")
+        schedule = CommandSchedule(config.schedule) if config.schedule is not None else None
         commands: CommandSource = (
-            config.command or zenoh_command or _CombinedCommand(RemoteSticks(ranges=spec.commands), keyboard)
+            config.command or schedule or zenoh_command or _CombinedCommand(RemoteSticks(ranges=spec.commands), keyboard)
         )
         if telemetry.viewer_url:
             log.info("Rerun viewer: %s", telemetry.viewer_url)
@@ -362,6 +392,9 @@ def _session(config: RunConfig, loop_ref: dict) -> int:
         loop = ControlLoop(transport=transport, policy=policy, commands=commands, config=config.loop, hooks=hooks,
                            estop=estop, guards=extras.guards)
         loop_ref["loop"] = loop
+        if schedule is not None:
+            schedule.bind(loop.sm)
+            loop.hooks = (*loop.hooks, _stop_at_the_end_of(schedule, loop))
 
         def on_key(ch: str) -> None:
             if ch in KEY_EVENTS:

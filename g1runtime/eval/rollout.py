@@ -24,11 +24,12 @@ import numpy as np
 from firmware_msgs.codec import TRUTH
 from g1runtime.eval.conditions import build_sim
 from g1runtime.eval.metrics import SEAT_LOSS_TERMINATION_S, TILT_TERMINATION_RAD, Series
+from g1runtime.runtime.commands import CommandSchedule
 from g1runtime.runtime.loop import ControlLoop, LoopConfig, TickRecord
 from g1runtime.policy import LoadedPolicy, load_policy
 from g1runtime.runtime.safety import SafetyConfig
 from g1runtime.runtime.settle import SettleConfig
-from g1runtime.runtime.state_machine import Event, State, StateMachine, StateMachineConfig
+from g1runtime.runtime.state_machine import Event, State, StateMachineConfig
 from g1runtime.transport import InprocBus, Role, Topic
 
 # Eval preamble: ramp (trivial: the mirror starts in the seated default), a short hold, then the policy.
@@ -95,34 +96,13 @@ class RolloutResult:
         return self.terminated is None and not self.faults
 
 
-class ScheduledCommand:
-    """The command schedule, timed from the tick the policy took over (read off the state machine)."""
-
-    def __init__(self, segments, sm: StateMachine):
-        self._ends = np.cumsum([d for d, _ in segments])
-        self._values = np.array([c for _, c in segments], dtype=np.float64)
-        self._sm = sm
-
-    def policy_start(self) -> float | None:
-        for tr in self._sm.transitions:
-            if tr.target is State.POLICY:
-                return tr.t
-        return None
-
-    def command(self, t: float, remote) -> np.ndarray:
-        start = self.policy_start()
-        since = 0.0 if start is None else t - start
-        k = int(np.searchsorted(self._ends, since, side="right"))
-        return self._values[min(k, len(self._values) - 1)]
-
-
 class _Recorder:
     """Loop hook: samples truth while the policy drives; stops the loop on a termination."""
 
     _FIELDS = ("t", "requested", "command", "measured", "pelvis_xy", "seat_xy", "torso_tilt", "chair_tilt", "seat_contact",
                "foot_contact", "foot_normal_n", "foot_tangential_n", "positive_work_j")
 
-    def __init__(self, monitor, loop: ControlLoop, schedule: ScheduledCommand, dt_s: float, *,
+    def __init__(self, monitor, loop: ControlLoop, schedule: CommandSchedule, dt_s: float, *,
                  duration_s: float, stop: str):
         self._monitor, self._loop, self._schedule = monitor, loop, schedule
         self.rows = {k: [] for k in self._FIELDS}
@@ -135,7 +115,7 @@ class _Recorder:
         """After the schedule: how the robot came to rest (max tilts, speed at the stop, distance rolled)."""
 
     def __call__(self, record: TickRecord) -> None:
-        start = self._schedule.policy_start()
+        start = self._loop.sm.policy_since()
         if start is None or self.terminated:
             return
         if self._stopped_at is None and record.t - start >= self._duration_s - 1e-9:
@@ -150,7 +130,7 @@ class _Recorder:
         if record.state != State.POLICY.value:
             return
         r = self.rows
-        r["t"].append(round(record.t - self._schedule.policy_start(), 9))  # lockstep ticks: exact grid
+        r["t"].append(round(record.t - self._loop.sm.policy_since(), 9))  # lockstep ticks: exact grid
         r["requested"].append(self._schedule.command(record.t, None).copy())
         r["command"].append(record.command.copy())
         r["measured"].append(truth["pelvis_twist_heading"].astype(np.float64))
@@ -190,10 +170,10 @@ class _Recorder:
         and how fast the chair went."""
         stop = self.stop
         xy = truth["pelvis_pos_m"][:2].astype(np.float64)
-        if not stop:
-            stop.update(speed_at_stop_mps=float(np.linalg.norm(truth["pelvis_twist_heading"][:2])),
-                        yaw_rate_at_stop_radps=float(truth["pelvis_twist_heading"][2]), xy0=xy,
-                        max_pelvis_tilt_rad=0.0, max_torso_tilt_rad=0.0)
+        if not stop:  # the twist over the last 0.5 s driven: a push-and-glide gait's rate swings within a stride
+            recent = np.mean(self.rows["measured"][-25:], axis=0) if self.rows["measured"] else np.zeros(3)
+            stop.update(speed_at_stop_mps=float(np.linalg.norm(recent[:2])), yaw_rate_at_stop_radps=float(recent[2]),
+                        xy0=xy, max_pelvis_tilt_rad=0.0, max_torso_tilt_rad=0.0)
         stop["max_pelvis_tilt_rad"] = max(stop["max_pelvis_tilt_rad"], float(truth["pelvis_tilt_rad"]))
         stop["max_torso_tilt_rad"] = max(stop["max_torso_tilt_rad"], float(truth["torso_tilt_rad"]))
         stop["rolled_m"] = float(np.linalg.norm(xy - stop["xy0"]))
@@ -296,7 +276,7 @@ def run_rollout(spec: RolloutSpec) -> RolloutResult:
         **({"settle": spec.settle} if spec.settle is not None else {}),
     )
     loop = ControlLoop(transport=controller, policy=policy, commands=None, config=config)  # type: ignore[arg-type]
-    schedule = ScheduledCommand(spec.segments, loop.sm)
+    schedule = CommandSchedule(spec.segments, loop.sm)
     loop.commands = schedule
     recorder = _Recorder(monitor, loop, schedule, policy.spec.control_period_s, duration_s=spec.duration_s,
                          stop=spec.stop)
@@ -315,7 +295,7 @@ def run_rollout(spec: RolloutSpec) -> RolloutResult:
         spec=spec,
         series=series,
         terminated=recorder.terminated,
-        policy_start_s=schedule.policy_start() or float("nan"),
+        policy_start_s=float("nan") if loop.sm.policy_since() is None else loop.sm.policy_since(),
         faults=tuple(f.kind for f in loop.faults),
         robot_mass_kg=robot_mass_kg(sim),
         wall_s=time.perf_counter() - t_wall,

@@ -1,4 +1,4 @@
-"""Velocity command sources: fixed, the Unitree remote's sticks, the keyboard, or a zenoh key.
+"""Velocity command sources: fixed, a schedule, the Unitree remote's sticks, the keyboard, or a zenoh key.
 
 Every source returns an unclamped [vx, vy, wz] (base frame, m/s and rad/s); the loop clamps it to
 the policy's command ranges. Sources are polled once per control tick and must not block.
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import struct
 import threading
 from dataclasses import dataclass
@@ -46,6 +47,87 @@ class FixedCommand:
         if len(values) != 3 or not all(np.isfinite(values)):
             raise ValueError(f"--command expects three numbers 'vx,vy,wz' (m/s, m/s, rad/s); got '{text}'")
         return cls(values)
+
+
+Segments = tuple[tuple[float, tuple[float, float, float]], ...]
+"""(duration_s, (vx, vy, wz)) pieces of a command schedule."""
+
+TOUR: Segments = (
+    (2.0, (0.0, 0.0, 0.0)), (3.0, (0.4, 0.0, 0.0)), (1.0, (0.0, 0.0, 0.0)), (3.0, (-0.4, 0.0, 0.0)),
+    (1.0, (0.0, 0.0, 0.0)), (3.0, (0.0, 0.4, 0.0)), (1.0, (0.0, 0.0, 0.0)), (3.0, (0.0, -0.4, 0.0)),
+    (1.0, (0.0, 0.0, 0.0)), (3.0, (0.0, 0.0, 0.4)), (1.0, (0.0, 0.0, 0.0)), (3.0, (0.0, 0.0, -0.4)),
+)
+"""The demo's tour, 25 s: forward, backward, left, right, turn left, turn right, each from a stop (then
+the run's own stop, which settles the chair)."""
+SCHEDULES: dict[str, Segments] = {"tour": TOUR}
+
+
+class DrivenSince(Protocol):
+    """When the policy first drove (None: not yet); the state machine answers it."""
+
+    def policy_since(self) -> float | None: ...
+
+
+class CommandSchedule:
+    """Commands in segments, timed from the moment the policy first drove (`--command-schedule`).
+
+    Before that, and after the last segment, the command is zero. The clock is the loop's (real or
+    simulated time), read off the state machine, so a schedule means the same in lockstep and on
+    the robot however long the ramp and the hold took.
+    """
+
+    def __init__(self, segments: Segments, driven: DrivenSince | None = None):
+        if not segments or any(not (math.isfinite(d) and d > 0) for d, _ in segments):
+            raise ValueError("a command schedule needs at least one segment, each lasting a positive, finite time")
+        if any(len(c) != 3 or not all(map(math.isfinite, c)) for _, c in segments):
+            raise ValueError("each segment's command must be three finite numbers (vx, vy, wz)")
+        self.segments = segments
+        self._ends = np.cumsum([d for d, _ in segments])
+        self._values = np.vstack([np.array([c for _, c in segments], dtype=np.float64), np.zeros(3)])
+        self._driven = driven
+
+    def bind(self, driven: DrivenSince) -> None:
+        """Time the schedule off `driven` (the loop's state machine, once the loop exists)."""
+        self._driven = driven
+
+    @property
+    def duration_s(self) -> float:
+        return float(self._ends[-1])
+
+    def since(self, t: float) -> float | None:
+        """Loop time `t` on the schedule's clock (s since the policy first drove), or None before."""
+        start = self._driven.policy_since() if self._driven is not None else None
+        return None if start is None else t - start
+
+    def finished(self, t: float) -> bool:
+        since = self.since(t)
+        return since is not None and since >= self.duration_s - 1e-9
+
+    def command(self, t: float, remote: RemoteState | None) -> np.ndarray:
+        since = self.since(t)
+        if since is None:
+            return self._values[-1]
+        return self._values[int(np.searchsorted(self._ends, since, side="right"))]
+
+    @classmethod
+    def parse(cls, text: str) -> CommandSchedule:
+        """A named schedule (`tour`) or segments "D@vx,vy,wz …" (seconds @ m/s, m/s, rad/s)."""
+        if text in SCHEDULES:
+            return cls(SCHEDULES[text])
+        segments = []
+        for piece in text.replace(";", " ").split():
+            duration, _, command = piece.partition("@")
+            try:
+                d, c = float(duration), tuple(float(v) for v in command.split(","))
+            except ValueError:
+                d, c = math.nan, ()
+            if not (math.isfinite(d) and d > 0) or len(c) != 3 or not all(map(math.isfinite, c)):
+                raise ValueError(f"--command-schedule: {piece!r} is not 'SECONDS@vx,vy,wz'; expected e.g. "
+                                 f"'3@0.3,0,0 3@0,0,0.4' or one of: {', '.join(SCHEDULES)}")
+            segments.append((d, (c[0], c[1], c[2])))
+        if not segments:
+            raise ValueError(f"--command-schedule: empty; expected 'SECONDS@vx,vy,wz …' or one of: {', '.join(SCHEDULES)}")
+        return cls(tuple(segments))
 
 
 def _deadzone(x: float, dz: float) -> float:

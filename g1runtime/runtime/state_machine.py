@@ -121,6 +121,7 @@ class StateMachine:
         self.transitions: list[Transition] = []
         self._exit_requested = False
         self._policy_since = 0.0
+        self._first_policy_at: float | None = None
         self._blend_s = {State.RAMP: config.ramp_s, State.POLICY: config.blend_s, State.HOLD: config.blend_s}
         """How long each state's ramp or blend lasts (the config is frozen: built once, read every tick)."""
 
@@ -130,6 +131,8 @@ class StateMachine:
         log.info("%.3f s  %s -> %s  (%s)", t, self.state.value, target.value, reason)
         if target is State.POLICY:
             self._policy_since = t
+            if self._first_policy_at is None:
+                self._first_policy_at = t
         self.state, self.entered_at = target, t
 
     def progress(self, t: float) -> float:
@@ -203,6 +206,10 @@ class StateMachine:
             self._go(State.DAMPING, t, reason)
         if self.state is not State.EXIT:
             self._go(State.EXIT, t, reason)
+
+    def policy_since(self) -> float | None:
+        """When the policy first drove in this run (None: not yet): command schedules are timed from it."""
+        return self._first_policy_at
 
     @property
     def exit_requested(self) -> bool:

@@ -27,6 +27,11 @@ class SeatStats:
         self.torso_tilt_max_rad = 0.0
         self.pelvis_tilt_max_rad = 0.0
         self.chair_tilt_max_rad = 0.0
+        self.twist = np.zeros(3)
+        """The latest pelvis twist [vx, vy m/s (heading frame), wz rad/s]."""
+        self.chair_path_m = 0.0
+        self._chair_start: np.ndarray | None = None
+        self._chair_xy: np.ndarray | None = None
 
     def on_sample(self, sample: Sample) -> None:
         """Transport listener for Topic.SIM_TRUTH."""
@@ -44,6 +49,13 @@ class SeatStats:
             self.torso_tilt_max_rad = max(self.torso_tilt_max_rad, float(rec["torso_tilt_rad"]))
             self.pelvis_tilt_max_rad = max(self.pelvis_tilt_max_rad, float(rec["pelvis_tilt_rad"]))
             self.chair_tilt_max_rad = max(self.chair_tilt_max_rad, float(rec["chair_tilt_rad"]))
+            self.twist = rec["pelvis_twist_heading"].astype(np.float64)
+            chair = rec["chair_pos_m"][:2].astype(np.float64)
+            if self._chair_xy is not None:
+                self.chair_path_m += float(np.linalg.norm(chair - self._chair_xy))
+            else:
+                self._chair_start = chair
+            self._chair_xy = chair
 
     def summary(self) -> dict:
         with self._lock:
@@ -54,4 +66,47 @@ class SeatStats:
                 "pelvis_tilt_max_deg": round(float(np.degrees(self.pelvis_tilt_max_rad)), 2),
                 "chair_tilt_max_deg": round(float(np.degrees(self.chair_tilt_max_rad)), 2),
                 "seat_contact_fraction": round(self.seat_contact_samples / self.samples, 4) if self.samples else None,
+                "chair_path_m": round(self.chair_path_m, 3),
+                "chair_net_m": round(float(np.linalg.norm(self._chair_xy - self._chair_start)), 3)
+                if self._chair_xy is not None and self._chair_start is not None else None,
             }
+
+    def latest_twist(self) -> np.ndarray:
+        with self._lock:
+            return self.twist
+
+
+class LegStats:
+    """How the chair followed each command leg: a loop hook (cheap: reads the latest truth twist).
+
+    A leg is a run of driven ticks with one command. Its mean twist and its RMSE per axis are taken
+    after `warmup_s` (the chair needs a moment to get going): what a dry run shows a newcomer.
+    """
+
+    def __init__(self, seat: SeatStats, *, warmup_s: float = 1.0):
+        self._seat, self._warmup_s = seat, warmup_s
+        self.legs: list[dict] = []
+        self._command: tuple[float, ...] | None = None
+
+    def on_tick(self, record) -> None:
+        """Loop hook (`TickRecord`)."""
+        if record.state != "POLICY":
+            self._command = None
+            return
+        command = tuple(float(v) for v in record.command)
+        if command != self._command:
+            self._command = command
+            self.legs.append({"command": command, "t0": record.t, "n": 0, "sum": np.zeros(3), "sq": np.zeros(3)})
+        leg = self.legs[-1]
+        if record.t - leg["t0"] >= self._warmup_s - 1e-9:
+            twist = self._seat.latest_twist()
+            leg["n"] += 1
+            leg["sum"] += twist
+            leg["sq"] += np.square(twist - np.asarray(command))
+        leg["t1"] = record.t
+
+    def summary(self) -> list[dict]:
+        return [{"command": list(leg["command"]), "duration_s": round(leg.get("t1", leg["t0"]) - leg["t0"], 2),
+                 "mean_twist": np.round(leg["sum"] / leg["n"], 3).tolist() if leg["n"] else None,
+                 "rmse": np.round(np.sqrt(leg["sq"] / leg["n"]), 3).tolist() if leg["n"] else None}
+                for leg in self.legs if leg.get("t1", leg["t0"]) > leg["t0"]]
