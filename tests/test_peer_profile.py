@@ -108,7 +108,9 @@ def test_seated_policy_against_the_unitree_mujoco_peer_runs_clean_and_does_not_t
     facts = s["preflight"]
     assert facts["robot_profile"] == "unitree_mujoco" and facts["mode_machine"] == 0
     assert facts["tick_advances"] is False and facts["content_changes"] is True and facts["state_rate_hz"] > 0
-    assert facts["motion_switcher"].startswith("no answer")
+    assert facts["motion_switcher"] == "none (profile unitree_mujoco)"  # not asked, not waited for
+    assert "motion_switcher did not answer" not in result.stderr and "no motion switcher" in result.stderr
+    assert "first_command_after_preflight_ms" in s and "preflight_after_stream_check_ms" in facts
     for relaxed in ("crc = 0 accepted", "by content, not by arrival", "mode_machine 0 accepted", "damping kd 1",
                     "stale watchdog 25 control periods"):
         assert relaxed in result.stderr
@@ -164,11 +166,29 @@ def fast_robot():
         yield domain, robot
 
 
+def test_a_silent_motion_switcher_refuses_the_robot_start_unless_debug_mode_is_stated(fast_robot, tmp_path):
+    domain, robot = fast_robot
+    robot.stream(1000.0)
+    result = g1run("--backend", "real", "--iface", "lo", "--domain", str(domain), "--yes", timeout=60)
+    assert result.returncode == 2, result.stderr[-2000:]
+    refusal = next(line for line in result.stderr.splitlines() if "refusing to start" in line)
+    assert "motion switcher did not answer" in refusal and "L2+R2" in refusal and "--debug-mode" in refusal
+    assert robot.commands == []
+    summary = tmp_path / "s.json"
+    result = g1run("--backend", "real", "--iface", "lo", "--domain", str(domain), "--yes", "--debug-mode",
+                   "--autostart", "--duration", "2", "--ramp-s", "1", "--summary", str(summary), timeout=60)
+    assert result.returncode == 0, result.stderr[-2000:]
+    facts = json.loads(summary.read_text())["preflight"]
+    assert facts["debug_mode"] == "stated by the operator (--debug-mode)"
+    assert facts["motion_switcher"] == "no answer (debug mode stated by the operator)"
+    assert "the operator stated debug mode (--debug-mode)" in result.stderr and robot.commands
+
+
 def test_a_robot_that_falls_between_preflight_and_the_first_command_is_refused(fast_robot):
     domain, robot = fast_robot
     robot.stream(1000.0)
     proc = subprocess.Popen([PY, "-m", "g1runtime.cli.run", "--backend", "real", "--iface", "lo", "--domain", str(domain),
-                             "--yes", "--autostart"], stderr=subprocess.PIPE, text=True)
+                             "--yes", "--autostart", "--debug-mode"], stderr=subprocess.PIPE, text=True)
     try:
         seen = []
         for line in proc.stderr:  # the stream was measured: the motion-switcher wait (3 s) begins

@@ -333,6 +333,8 @@ def test_real_backend_in_real_time_records_and_replays_bit_exact(tmp_path):
     summary = json.loads(summary_path.read_text())
     rec = read_recording(path)
     assert rec.metadata["g1runtime.session"]["backend"] == "real" and rec.metadata["g1runtime.session"]["lockstep"] == "false"
+    preflight = json.loads(rec.metadata["g1runtime.preflight"]["json"])  # what the pre-flight found is recorded
+    assert preflight == summary["preflight"] and preflight["motion_switcher"] == "released"
     assert len(rec.raw[Topic.LOWCMD]) == summary["sends"] > 2 * summary["ticks"]  # 500 Hz re-sends between ticks
     replayed = replay(rec)
     assert replayed.bit_exact and replayed.ticks_replayed == summary["ticks"], replayed.mismatch

@@ -114,9 +114,18 @@ class WireBackend:
         """Who wrote each state topic at the pre-flight (`single_writer.state_sources`)."""
 
     def _open(self) -> Transport:
+        """The controller's transport, and the supervisor started beside it: spawning a process takes a
+        good part of a second, which must not lie between the pre-flight and the first command (a
+        simulator's G1 slumps until then). Unarmed — no heartbeat yet — it sends nothing, ever."""
         self._transport = open_transport(self.wire.transport, Role.CONTROLLER, tag=self.session.tag("loop"),
                                          **self._wire_kwargs)
         self._opened_at = time.monotonic()
+        if self.supervisor_config.enabled and self._supervisor is None:
+            try:
+                self._supervisor = Supervisor.start(transport=self.wire.transport, wire=self._other_endpoint_kwargs(),
+                                                    tag=self.session.tag("supervisor"), config=self.supervisor_config)
+            except RuntimeError as exc:
+                raise PreflightError(str(exc)) from exc
         return self._transport
 
     def _other_endpoint_kwargs(self) -> dict:
@@ -139,14 +148,9 @@ class WireBackend:
             raise PreflightError(str(exc)) from None
 
     def session_parts(self, transport: Transport) -> dict:
-        """The guards and hooks every session gets (SessionExtras fields); starts the supervisor."""
+        """The guards and hooks every session gets (SessionExtras fields): the single-writer guards, the
+        supervisor's heartbeat."""
         hooks: tuple = ()
-        if self.supervisor_config.enabled and self._supervisor is None:
-            try:
-                self._supervisor = Supervisor.start(transport=self.wire.transport, wire=self._other_endpoint_kwargs(),
-                                                    tag=self.session.tag("supervisor"), config=self.supervisor_config)
-            except RuntimeError as exc:
-                raise PreflightError(str(exc)) from exc
         if self._supervisor is not None:
             hooks = (self._supervisor.beat,)
         sources = self._state_sources if self._state_sources is not None else state_sources(transport, self.session)

@@ -10,11 +10,14 @@ from typing import Callable
 
 from g1runtime.backends.supervisor import SupervisorConfig
 from g1runtime.backends.base import PreflightError, WireBackend, WireConfig, check_start_state, check_torso_imu, wait_for_state
-from g1runtime.backends.stream_check import judge_stream, measure_stream
-from g1runtime.runtime.robot_profile import ROBOT, RobotProfile, check_peer_wire
+from g1runtime.backends.stream_check import judge_stream, measure_stream, wait_for_life
+from g1runtime.runtime.robot_profile import ROBOT, Freshness, RobotProfile, check_peer_wire
 from g1runtime.transport import Transport
 
 log = logging.getLogger(__name__)
+
+LIFE_TIMEOUT_S = 10.0
+"""A peer judged fresh by content gets this long for its physics to start before the stream check."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -31,8 +34,10 @@ class RealConfig:
     """The controller-death supervisor."""
     profile: RobotProfile = ROBOT
     """The G1, or a named simulator peer (loopback only) whose stream differs: `robot_profile`."""
-    stream_window_s: float = 1.0
-    """Pre-flight measures the state rate and the tick over this long (a VM stall of 150 ms costs 15 %)."""
+    debug_mode: bool = False
+    """The operator states that the robot is in debug mode (L2+R2, yellow head LED): a motion switcher
+    that does not answer is then expected (debug mode disables Unitree's RPC services) instead of
+    refused. Logged, and recorded in the pre-flight facts."""
 
     def __post_init__(self):
         check_peer_wire(self.profile, transport=self.wire.transport, iface=self.wire.iface, domain=self.wire.domain)
@@ -71,7 +76,7 @@ class RealBackend(WireBackend):
         cfg, profile = self.config, self.config.profile
         for line in profile.relaxations():
             log.warning("robot profile %s: %s", profile.name, line)
-        state = wait_for_state(transport, cfg.state_timeout_s, profile)
+        state = wait_for_state(transport, max(cfg.state_timeout_s, profile.first_state_timeout_s), profile)
         self.check_single_writer(transport)
         tilt = check_start_state(state, max_tilt_rad=max_tilt_rad)
         mode_machine = int(state["mode_machine"])
@@ -83,15 +88,24 @@ class RealBackend(WireBackend):
         facts: dict[str, object] = {"mode_machine": mode_machine, "pelvis_tilt_deg": round(tilt, 1)}
         if not profile.is_robot:
             facts["robot_profile"] = profile.name
-        stream = measure_stream(transport, cfg.stream_window_s, profile)
+        if profile.freshness is Freshness.CONTENT:  # a simulator may publish before its physics runs
+            waited = wait_for_life(transport, LIFE_TIMEOUT_S, profile)
+            if waited > 0.1:
+                log.info("the state's content began to change %.1f s after the first state (the simulator's "
+                         "physics started)", waited)
+        stream = measure_stream(transport, profile.stream_window_s, profile)
         facts.update(stream.as_dict())
         log.info("state stream: %.0f Hz over %.1f s, tick %s, content %s; freshness judged by %s",
-                 stream.rate_hz, cfg.stream_window_s, "advancing" if stream.tick_advances else "not advancing",
+                 stream.rate_hz, profile.stream_window_s, "advancing" if stream.tick_advances else "not advancing",
                  "changing" if stream.content_changes else "frozen", profile.freshness.value)
         judge_stream(stream, profile)
+        stream_checked = time.monotonic()
         if needs_torso_imu:
             check_torso_imu(transport, cfg.state_timeout_s)
-        facts["motion_switcher"] = self._check_motion_switcher(transport)
+        facts["motion_switcher"] = (self._check_motion_switcher(transport) if profile.motion_switcher
+                                    else f"none (profile {profile.name})")
+        if cfg.debug_mode:
+            facts["debug_mode"] = "stated by the operator (--debug-mode)"
         if not cfg.assume_yes:
             prompt = (
                 f"Robot found: mode_machine={facts['mode_machine']}, pelvis tilt {tilt:.1f}°, "
@@ -109,6 +123,7 @@ class RealBackend(WireBackend):
             raise PreflightError(f"posture re-read before the first command (pre-flight read {tilt:.1f}°): "
                                  f"{exc}") from None
         facts["pelvis_tilt_deg_before_start"] = round(again, 1)
+        facts["preflight_after_stream_check_ms"] = round(1000.0 * (time.monotonic() - stream_checked), 1)
         return facts
 
     def _check_motion_switcher(self, transport: Transport) -> str:
@@ -123,9 +138,15 @@ class RealBackend(WireBackend):
             try:
                 mode = switcher.check_mode().get("name", "")
             except RpcTimeout:
-                log.warning("motion_switcher did not answer: assuming debug mode (L2+R2); no built-in "
-                            "controller may be running")
-                return "no answer (debug mode?)"
+                if not self.config.debug_mode:
+                    raise PreflightError(
+                        "the motion switcher did not answer within 3 s, so whether a built-in controller owns the "
+                        "motors is unknown: in debug mode (remote L2+R2 from zero-torque, yellow head LED) it is "
+                        "silent by design — then say so with --debug-mode; otherwise check --iface and the domain; "
+                        "nothing was sent") from None
+                log.warning("motion_switcher did not answer; the operator stated debug mode (--debug-mode): no "
+                            "built-in controller owns the motors")
+                return "no answer (debug mode stated by the operator)"
             if not mode:
                 return "released"
             if not self.config.release:

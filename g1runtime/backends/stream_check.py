@@ -38,6 +38,33 @@ class StreamFacts:
                 "content_changes": self.content_changes}
 
 
+def wait_for_life(transport: Transport, timeout_s: float, profile: RobotProfile) -> float:
+    """Wait (at most `timeout_s`) until a valid LowState_'s content differs from the first one's; the
+    seconds waited. unitree_mujoco starts publishing before its physics steps (it prints the scene
+    first): the first states are one snapshot, and a window that starts there sees a frozen stream."""
+    start = time.monotonic()
+    first: bytes | None = None
+    latest = transport.latest(Topic.LOWSTATE)
+    seq = latest.seq if latest is not None else 0
+    while (remaining := start + timeout_s - time.monotonic()) > 0:
+        sample = transport.wait_newer(Topic.LOWSTATE, seq, min(remaining, 0.1))
+        if sample is None:
+            continue
+        seq = sample.seq
+        try:
+            rec = decode_lowstate(sample.data)
+        except WireFormatError:
+            continue
+        if not crc_acceptable(rec, profile):
+            continue
+        key = content_key(rec)
+        if first is None:
+            first = key
+        elif key != first:
+            break
+    return time.monotonic() - start
+
+
 def measure_stream(transport: Transport, window_s: float, profile: RobotProfile) -> StreamFacts:
     """Count and compare the valid LowState_ samples arriving within `window_s` of wall time."""
     count = 0

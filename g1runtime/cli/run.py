@@ -21,6 +21,7 @@ import json
 import logging
 import os
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -137,6 +138,9 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     p.add_argument("--autostart", action="store_true", help="ramp in and engage the policy without operator input")
     p.add_argument("--yes", action="store_true", help="real robot: skip the typed confirmation")
     p.add_argument("--release", action="store_true", help="real robot: release an active built-in controller")
+    p.add_argument("--debug-mode", action="store_true",
+                   help="real robot: I put it in debug mode (L2+R2, yellow head LED), so a silent motion switcher is "
+                        "expected; without it a silent switcher refuses the start")
     p.add_argument("--command", type=_command, help="fixed velocity command vx,vy,wz (m/s, m/s, rad/s); "
                    "clamped to the policy's ranges (logged)")
     p.add_argument("--command-schedule", type=_schedule, metavar="SPEC",
@@ -206,6 +210,7 @@ def parse_args(argv: list[str] | None = None) -> RunConfig:
     try:
         sup = SupervisorConfig(damping_s=args.supervisor_damping_s)
         backend: BackendConfig = RealConfig(wire=wire, release=args.release, assume_yes=args.yes, supervisor=sup,
+                                            debug_mode=args.debug_mode,
                                             profile=peer.profile) if args.backend == "real" \
             else MirrorConfig(wire=wire, headless=args.headless, sim_args=tuple(args.sim_arg), lockstep=args.lockstep, supervisor=sup)
     except ValueError as exc:
@@ -279,6 +284,16 @@ class _CombinedCommand:
     def command(self, t, remote_state):
         sticks = self.remote.command(t, remote_state)
         return sticks if sticks.any() else self.keyboard.command(t, remote_state)
+
+
+def _first_command_after(preflight_done: float, summary: dict):
+    """A loop hook: how long after the pre-flight the first command went out (the robot waits unpowered)."""
+    def hook(record) -> None:
+        if "first_command_after_preflight_ms" not in summary:
+            summary["first_command_after_preflight_ms"] = ms = round(1000.0 * (time.monotonic() - preflight_done), 1)
+            log.info("first command %.0f ms after the pre-flight", ms)
+
+    return hook
 
 
 def _stop_at_the_end_of(schedule: CommandSchedule, loop: ControlLoop):
@@ -363,6 +378,7 @@ def _session(config: RunConfig, loop_ref: dict) -> int:
             facts = backend.preflight(transport, confirm=_confirm, needs_torso_imu=spec.needs_torso_imu,
                                       max_tilt_rad=config.loop.safety.max_tilt_rad)
             summary["preflight"] = facts
+            preflight_done = time.monotonic()
             extras = backend.extras(transport)
             try:
                 telemetry = open_telemetry(config.rerun, monitor=extras.telemetry_source, sim_scene=extras.sim_scene)
@@ -385,13 +401,14 @@ def _session(config: RunConfig, loop_ref: dict) -> int:
             try:
                 recorder = Recorder(config.record, session=SessionInfo(
                     backend=backend.name, policy_path=Path(config.policy), spec_path=config.spec, policy=policy,
-                    loop=config.loop, imu_source=config.imu_source))
+                    loop=config.loop, imu_source=config.imu_source, preflight=summary.get("preflight", {})))
             except (RecordError, OSError) as exc:
                 return refuse(str(exc))
             transport, hooks = recorder.wrap(transport), (*hooks, recorder.on_tick)
         loop = ControlLoop(transport=transport, policy=policy, commands=commands, config=config.loop, hooks=hooks,
                            estop=estop, guards=extras.guards)
         loop_ref["loop"] = loop
+        loop.hooks = (*loop.hooks, _first_command_after(preflight_done, summary))
         if schedule is not None:
             schedule.bind(loop.sm)
             loop.hooks = (*loop.hooks, _stop_at_the_end_of(schedule, loop))

@@ -26,8 +26,10 @@ from g1runtime.runtime.state_machine import State
 from g1runtime.transport.base import TOPIC_TYPES, Topic
 
 FORMAT_NAME = "g1runtime-record"
-FORMAT_VERSION = 1
-"""Bumped whenever a channel, field or metadata record changes meaning; replay refuses others."""
+FORMAT_VERSION = 2
+"""Bumped whenever a channel, field or metadata record changes meaning; replay refuses others.
+2: an orderly stop of a driven robot settles first (state SETTLE, channel g1/stops), so version 1's
+ticks after a stop would not replay as they ran; the pre-flight's facts are recorded."""
 PROFILE = ""
 LIBRARY = f"{FORMAT_NAME}/{FORMAT_VERSION}"
 
@@ -42,6 +44,8 @@ META_POLICY = "g1runtime.policy"
 META_POLICY_PROPS = "g1runtime.policy_metadata"
 """The ONNX file's metadata_props as they are (the mjlab contract)."""
 META_SUMMARY = "g1runtime.summary"
+META_PREFLIGHT = "g1runtime.preflight"
+"""What the pre-flight found and what the operator stated (e.g. `--debug-mode`), as JSON."""
 """Written at finish: messages written and dropped per channel (absent after kill -9)."""
 POLICY_ATTACHMENT = "policy.onnx"
 """The ONNX file itself, so a recording replays with the policy that ran."""

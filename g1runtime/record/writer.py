@@ -84,6 +84,8 @@ class SessionInfo:
     """The loop's config, all of it: replay rebuilds the loop from it."""
     imu_source: ImuSource | None = None
     """The `--imu-source` override the policy was loaded with (None: its contract's)."""
+    preflight: dict = dataclasses.field(default_factory=dict)
+    """The pre-flight's facts (the stream, the motion switcher, what the operator stated)."""
 
 
 def _sha256(path: Path) -> str:
@@ -203,6 +205,7 @@ class Recorder:
             "lockstep": str(session.loop.lockstep).lower(),
         })
         w.add_metadata(S.META_LOOP, {"json": json.dumps(dataclasses.asdict(session.loop))})
+        w.add_metadata(S.META_PREFLIGHT, {"json": json.dumps(session.preflight)})
         w.add_metadata(S.META_POLICY, _policy_metadata(session))
         w.add_metadata(S.META_POLICY_PROPS, dict(session.policy.actor.metadata_props))
         now = time.time_ns()

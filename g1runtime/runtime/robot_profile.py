@@ -52,10 +52,19 @@ class RobotProfile:
     """Default kd of the PASSIVE frame for this peer (None: `SafetyConfig.passive_kd`)."""
     stale_periods: tuple[int, int] | None = None
     """(default, maximum) of `--stale-periods` for this peer (None: the robot's, 3 and 10)."""
+    motion_switcher: bool = True
+    """Whether the peer runs Unitree's motion switcher (an RPC service): the G1 does, a simulator does not,
+    so pre-flight neither asks nor waits for one."""
+    stream_window_s: float = 1.0
+    """How long pre-flight measures the state stream (rate, tick, content)."""
+    first_state_timeout_s: float = 5.0
+    """How long pre-flight waits for the first valid LowState_ (a simulator started after g1run takes longer)."""
 
     def __post_init__(self):
         if not (math.isfinite(self.min_state_rate_hz) and 1.0 <= self.min_state_rate_hz <= 2000.0):
             raise ValueError(f"min_state_rate_hz {self.min_state_rate_hz} must be in [1, 2000] Hz")
+        if not (0.1 <= self.stream_window_s <= 5.0 and 1.0 <= self.first_state_timeout_s <= 120.0):
+            raise ValueError("stream_window_s must be in [0.1, 5] s and first_state_timeout_s in [1, 120] s")
         for name in ("damping_kd", "passive_kd"):
             value = getattr(self, name)
             if value is not None and not 0.0 < value <= 20.0:
@@ -82,6 +91,15 @@ class RobotProfile:
             out.append(f"damping kd {self.damping_kd:g} by default (the simulator holds each torque per command)")
         if self.passive_kd is not None:
             out.append(f"passive kd {self.passive_kd:g} by default")
+        if not self.motion_switcher:
+            out.append("no motion switcher (the simulator has none): not asked, not waited for")
+        if self.stream_window_s < ROBOT.stream_window_s:
+            out.append(f"state stream measured over {self.stream_window_s:g} s (robot: {ROBOT.stream_window_s:g} s), so "
+                       "the first command follows the stream check at once: the simulated G1 gets no torque before it "
+                       "and slumps")
+        if self.first_state_timeout_s > ROBOT.first_state_timeout_s:
+            out.append(f"the first state awaited for up to {self.first_state_timeout_s:g} s (robot: "
+                       f"{ROBOT.first_state_timeout_s:g} s): start g1run first, then the simulator")
         if self.stale_periods is not None:
             out.append(f"stale watchdog {self.stale_periods[0]} control periods by default, at most "
                        f"{self.stale_periods[1]} (robot: 3, at most 10): a simulator shares this machine's CPUs and "
@@ -101,9 +119,15 @@ UNITREE_MUJOCO = RobotProfile(
     damping_kd=1.0,
     passive_kd=1.0,
     stale_periods=(25, 50),
+    motion_switcher=False,
+    stream_window_s=0.3,
+    first_state_timeout_s=60.0,
 )
-"""unitree_mujoco's simulate_python (G1 29-DoF): crc, tick and mode_machine 0, ~200 Hz, and the PD
-torque computed once per LowCmd_ on state that updates every 5 ms and then held. Damping with a
+"""unitree_mujoco's simulate_python (G1 29-DoF): crc, tick and mode_machine 0, ~200 Hz, no motion
+switcher, and the PD torque computed once per LowCmd_ on state that updates every 5 ms and then held.
+Its physics starts with its first state and applies no torque until the first LowCmd_: a limp G1
+on the seated scene (sim/unitree_scene.py) tilts 16° in 0.5 s and falls off the chair within 2 s,
+so pre-flight is short (0.3 s of stream check, no switcher) and g1run is best started first. Damping with a
 held torque rings above kd ≈ 1.5 (the wrists, the lightest joints): kd 8 saturates 19 of 29
 motors at up to 31 rad/s, kd 2 still 8 motors at 21 rad/s, kd 1.5 / 1 / 0.5 none, under 1.5 rad/s
 (README, "Dry run with unitree_mujoco"). kd 1 leaves a margin."""

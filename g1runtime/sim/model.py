@@ -74,7 +74,8 @@ logger = logging.getLogger(__name__)
 
 __all__ = [  # the scene's one import point: its builder here, its names, index and poses re-exported
     "CONTROL_DECIMATION", "DEFAULT_ROBOT_XML", "FRAME_BODIES", "POSES", "SEATED", "STOOD_BESIDE", "Pose",
-    "SceneConfig", "SceneIndex", "SolverConfig", "build_model", "build_spec", "joint_vector", "lowest_point_z",
+    "ROBOT_ROOT_BODY", "SceneConfig", "SceneIndex", "SolverConfig", "apply_solver_options", "build_model", "build_spec",
+    "joint_vector", "lowest_point_z",
     "set_pose", "with_chair",
 ]
 
@@ -161,7 +162,8 @@ class SceneConfig:
 # --------------------------------------------------------------------------------------------
 
 
-def _apply_options(spec: mujoco.MjSpec, solver: SolverConfig) -> None:
+def apply_solver_options(spec: mujoco.MjSpec, solver: SolverConfig) -> None:
+    """The scene's integrator and contact-solver options on `spec` (also the unitree_mujoco scene's)."""
     opt = spec.option
     opt.timestep = solver.timestep_s
     opt.integrator = {
@@ -264,7 +266,7 @@ def build_spec(cfg: SceneConfig | None = None) -> mujoco.MjSpec:
     robot_xml = Path(cfg.robot_xml) if cfg.robot_xml is not None else DEFAULT_ROBOT_XML
     spec = mujoco.MjSpec.from_file(str(robot_xml))
     spec.modelname = "g1_seated_on_caster_chair"
-    _apply_options(spec, cfg.solver)
+    apply_solver_options(spec, cfg.solver)
     _prepare_robot(spec, cfg.robot_self_collision)
 
     world = spec.worldbody
