@@ -30,7 +30,7 @@ class LowCmdReader:
     """A separate robot-side reader on rt/lowcmd: (receive time, decoded record) of every sample."""
 
     def __init__(self, domain: int):
-        self.endpoint = open_transport("dds", Role.ROBOT, iface="lo", domain=domain)
+        self.endpoint = open_transport("dds", Role.TAP, iface="lo", domain=domain)
         self.samples: list[tuple[float, object]] = []
         self.endpoint.add_listener(Topic.LOWCMD, lambda s: self.samples.append((time.monotonic(), s.data)))
 

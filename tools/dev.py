@@ -196,14 +196,18 @@ def ensure_env() -> Path:
     return _venv_python()
 
 
-def refresh_lock() -> int:
-    """Re-resolve requirements.lock from pyproject.toml with pip's resolver, in a scratch venv."""
+def refresh_lock(*, keep: bool = False) -> int:
+    """Re-resolve requirements.lock from pyproject.toml with pip's resolver, in a scratch venv.
+
+    `keep` (`tools/dev.py lock --keep`): every distribution already locked stays at its version, so
+    a dependency added to pyproject comes in without moving anything else."""
     with tempfile.TemporaryDirectory() as tmp:
         venv = Path(tmp) / "venv"
         subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
         python = venv / "bin" / "python"
         constraints = Path(tmp) / "pins.txt"
-        constraints.write_text("".join(p + "\n" for p in lockfile.PINS))
+        kept = [f"{p.name}=={p.version}" for p in lockfile.load().pins] if keep and lockfile.LOCK_PATH.is_file() else []
+        constraints.write_text("".join(p + "\n" for p in (*lockfile.PINS, *kept)))
         report_path = Path(tmp) / "report.json"
         extras = ",".join(lockfile.LOCKED_EXTRAS)
         _log(f"resolving g1runtime[{extras}] + {', '.join(lockfile.BUILD_PACKAGES)} with {', '.join(lockfile.PINS)}")
@@ -233,7 +237,7 @@ def main(argv: list[str]) -> int:
     name, rest = argv[0], argv[1:]
     try:
         if name == "lock":
-            return refresh_lock()
+            return refresh_lock(keep="--keep" in rest)
         python = ensure_env()
     except (SetupError, lockfile.LockError, subprocess.CalledProcessError) as exc:
         print(f"[dev] setup failed: {exc}", file=sys.stderr)

@@ -63,6 +63,9 @@ class Role(enum.Enum):
     SUPERVISOR = "supervisor"
     """g1run's controller-death supervisor: a rt/lowcmd writer that stays silent until it takes
     over; reads nothing (the loop's heartbeat carries the live mode_machine)."""
+    TAP = "tap"
+    """A wire tap on the commands (tests, tools): reads rt/lowcmd, publishes nothing — unlike a
+    robot-side endpoint, it is no writer of the state topics, which have one source each."""
 
 
 PUBLISHES: dict[Role, tuple[Topic, ...]] = {
@@ -70,12 +73,14 @@ PUBLISHES: dict[Role, tuple[Topic, ...]] = {
     Role.ROBOT: (Topic.LOWSTATE, Topic.SECONDARY_IMU, Topic.BMS, Topic.SIM_TRUTH),
     Role.MONITOR: (),
     Role.SUPERVISOR: (Topic.LOWCMD,),
+    Role.TAP: (),
 }
 SUBSCRIBES: dict[Role, tuple[Topic, ...]] = {
     Role.CONTROLLER: (Topic.LOWSTATE, Topic.SECONDARY_IMU, Topic.BMS),
     Role.ROBOT: (Topic.LOWCMD,),
     Role.MONITOR: (Topic.LOWSTATE, Topic.SECONDARY_IMU, Topic.BMS, Topic.SIM_TRUTH),
     Role.SUPERVISOR: (),
+    Role.TAP: (Topic.LOWCMD,),
 }
 
 

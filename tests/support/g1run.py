@@ -21,10 +21,10 @@ def g1run(*args: str, timeout: float = 90.0) -> subprocess.CompletedProcess:
 
 
 class LowCmdSpy:
-    """A robot-side endpoint that records every LowCmd_ on the domain (a wire tap)."""
+    """A wire tap that records every LowCmd_ on the domain (no writer of the state topics)."""
 
     def __init__(self, domain: int):
-        self.endpoint = open_transport("dds", Role.ROBOT, iface="lo", domain=domain)
+        self.endpoint = open_transport("dds", Role.TAP, iface="lo", domain=domain)
         self.samples: list[tuple[float, bytes]] = []
         self.endpoint.add_listener(Topic.LOWCMD, lambda s: self.samples.append((time.monotonic(), s.data)))
 
