@@ -26,7 +26,8 @@ Power is always computed as volts × amperes here, never taken from another fiel
 from __future__ import annotations
 
 import math
-from typing import Protocol, Sequence
+from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 
@@ -75,8 +76,9 @@ def bms_fields_from(reading: BatteryLike, *, soh_percent: int = 100, cycle: int 
     rounded and clipped to the field's type; unused array slots are 0.
     """
     if len(reading.cell_voltages_v) > NUM_CELL_SLOTS:
-        raise ValueError(f"bms_fields_from: {len(reading.cell_voltages_v)} cells, BmsState_ has room "
-                         f"for {NUM_CELL_SLOTS}")
+        raise ValueError(
+            f"bms_fields_from: {len(reading.cell_voltages_v)} cells, BmsState_ has room for {NUM_CELL_SLOTS}"
+        )
     cells = np.zeros(NUM_CELL_SLOTS, dtype=np.uint16)
     for k, v in enumerate(reading.cell_voltages_v):
         cells[k] = _clip_int(v * MV_PER_V, 0, 0xFFFF)

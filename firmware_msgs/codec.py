@@ -13,15 +13,16 @@ the SDK-recorded vectors and on random samples).
 from __future__ import annotations
 
 import struct
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
 from firmware_msgs import unitree_hg as hg
-from firmware_msgs.sim_truth import Truth_
 from firmware_msgs.crc import _wire, crc_of_image
 from firmware_msgs.g1_joints import NUM_MOTOR_SLOTS
 from firmware_msgs.layout import CDR_HEADER, Layout, layout_of
+from firmware_msgs.sim_truth import Truth_
 
 _CRC_TYPES = (hg.LowCmd_, hg.LowState_)
 
@@ -218,8 +219,8 @@ def _motor_float_block() -> tuple[int, int]:
 def _motor_floats(record: Record) -> np.ndarray:
     """(35, 5) float32 view of q, dq, tau, kp, kd of every motor of a LowCmd_: one finiteness check."""
     start, itemsize = _motor_float_block()
-    words = record.buffer[start: start + NUM_MOTOR_SLOTS * itemsize].view(np.float32)
-    return words.reshape(NUM_MOTOR_SLOTS, itemsize // 4)[:, :len(_FLOAT_FIELDS)]
+    words = record.buffer[start : start + NUM_MOTOR_SLOTS * itemsize].view(np.float32)
+    return words.reshape(NUM_MOTOR_SLOTS, itemsize // 4)[:, : len(_FLOAT_FIELDS)]
 
 
 def _refuse_non_finite(floats: np.ndarray) -> None:

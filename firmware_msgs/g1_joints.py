@@ -125,7 +125,6 @@ JOINT_NAMES: tuple[str, ...] = tuple(j.name for j in G1_JOINTS)
 JOINT_INDEX: dict[str, int] = {j.name: j.index for j in G1_JOINTS}
 
 
-
 def _joint_enum() -> Any:
     """Built from the one joint table above (typed Any: a type checker cannot list computed members)."""
     return enum.IntEnum("J", {name.removesuffix("_joint").upper(): i for i, name in enumerate(JOINT_NAMES)})

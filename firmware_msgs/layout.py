@@ -145,5 +145,5 @@ def layout_of(cls: type) -> Layout:
     for c_off, cdr_off, nbytes in leaves:
         c_from_cdr[c_off : c_off + nbytes] = np.arange(hdr + cdr_off, hdr + cdr_off + nbytes)
         framed_from_c[hdr + cdr_off : hdr + cdr_off + nbytes] = np.arange(c_off, c_off + nbytes)
-    type_name = getattr(cls, "__idl__").idl_transformed_typename
+    type_name = cls.__idl__.idl_transformed_typename  # type: ignore[attr-defined]  # set by cyclonedds on IdlStructs
     return Layout(type_name, c_dtype, cdr_size, c_from_cdr, framed_from_c)

@@ -15,7 +15,6 @@ from g1runtime.sim.model import SceneIndex, build_model
 from tests.support.loopback import fresh_domain
 from tests.support.vectors import VECTORS_DIR
 
-
 SESSION_ENV = ("HOME", "TMPDIR", "XDG_CACHE_HOME", "XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_STATE_HOME")
 """Where programs keep state. The suite points each at a directory of its own for the session (and its
 children inherit it), so it needs nothing a home directory holds and leaves nothing in ~ or /tmp: a green

@@ -22,9 +22,11 @@ def test_an_unknown_section_is_named_with_the_known_ones(capsys):
     with pytest.raises(SystemExit) as done:
         main(["nonsense"])
     assert done.value.code == 2
-    assert ("unknown section 'nonsense'; expected one of codec, sim, mirror, transport, telemetry, train, hotpath, "
-            "or options "
-            "only for the default set") in capsys.readouterr().err
+    assert (
+        "unknown section 'nonsense'; expected one of codec, sim, mirror, transport, telemetry, train, hotpath, "
+        "or options "
+        "only for the default set"
+    ) in capsys.readouterr().err
 
 
 def test_train_section_compares_the_issue_19_reference_with_todays_trainer(tmp_path, capsys):
@@ -42,8 +44,12 @@ def test_train_section_compares_the_issue_19_reference_with_todays_trainer(tmp_p
     assert (new.single_pass_mirror_loss, new.mirrored_old_log_prob) == (True, False)
 
     out = tmp_path / "train.json"
-    assert bench_train.main(["--envs", "4", "--threads", "1", "--steps", "2", "--repeats", "1", "--iterations", "1",
-                             "--json", str(out)]) == 0
+    assert (
+        bench_train.main(
+            ["--envs", "4", "--threads", "1", "--steps", "2", "--repeats", "1", "--iterations", "1", "--json", str(out)]
+        )
+        == 0
+    )
     result = json.loads(out.read_text())
     for mode in bench_train.MODES:
         assert result["env_steps_per_s"][mode]["median"] > 0

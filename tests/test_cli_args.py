@@ -31,7 +31,11 @@ CLIS = {
     "g1bench": (lambda: importlib.import_module("g1runtime.bench.suite"), "g1bench", []),
     "g1bench sim": (lambda: importlib.import_module("g1runtime.bench.suite"), "g1bench sim", ["sim"]),
     "g1power log": (lambda: importlib.import_module("g1runtime.cli.power"), "g1power log", ["log", "-o", "x.csv"]),
-    "g1power compare": (lambda: importlib.import_module("g1runtime.cli.power"), "g1power compare", ["compare", "a", "b"]),
+    "g1power compare": (
+        lambda: importlib.import_module("g1runtime.cli.power"),
+        "g1power compare",
+        ["compare", "a", "b"],
+    ),
     "g1replay": (lambda: importlib.import_module("g1runtime.cli.replay"), "g1replay", ["x.mcap"]),
     "g1train": (lambda: importlib.import_module("g1runtime.train.train"), "g1train", ["--run-dir", "r"]),
     "g1view": (lambda: importlib.import_module("g1runtime.cli.view"), "g1view", ["x.rrd"]),
@@ -55,10 +59,14 @@ BAD_VALUES = {
     "power_dry_run": (["--domain", "999"], "--domain"),
 }
 
-CASES = [(name, ["--no-such-flag"], "--no-such-flag") for name in CLIS] + \
-        [(name, argv, flag) for name, (argv, flag) in BAD_VALUES.items()] + \
-        [("g1run", ["--command", "0.1,0,0", "--command-schedule", "tour"], "--command-schedule"),
-         ("g1run", ["--command-schedule", "3@0.3"], "--command-schedule")]
+CASES = (
+    [(name, ["--no-such-flag"], "--no-such-flag") for name in CLIS]
+    + [(name, argv, flag) for name, (argv, flag) in BAD_VALUES.items()]
+    + [
+        ("g1run", ["--command", "0.1,0,0", "--command-schedule", "tour"], "--command-schedule"),
+        ("g1run", ["--command-schedule", "3@0.3"], "--command-schedule"),
+    ]
+)
 
 
 @pytest.mark.parametrize("name, argv, names", CASES, ids=[f"{c[0]}:{' '.join(c[1])}" for c in CASES])
@@ -89,8 +97,10 @@ def test_help_shows_the_defaults(name, capsys):
 
 def test_the_console_entry_point_prints_no_traceback():
     """The same through a real process (what a user sees from the shell)."""
-    proc = subprocess.run([sys.executable, "-m", "g1runtime.cli.sim", "--domain", "x"], capture_output=True,
-                          text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "g1runtime.cli.sim", "--domain", "x"], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines() == [
-        "g1sim: error: argument --domain: 'x': expected an integer in [0, 232] (see g1sim --help)"]
+        "g1sim: error: argument --domain: 'x': expected an integer in [0, 232] (see g1sim --help)"
+    ]

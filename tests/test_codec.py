@@ -16,8 +16,13 @@ from tests.support.vectors import load_vector
 def test_lowcmd_ramp_from_arrays_matches_sdk_bytes():
     n = 29
     data = LowCmdEncoder().encode(
-        q=0.01 * np.arange(n), dq=np.zeros(n), tau=np.zeros(n), kp=np.full(n, 60.0), kd=np.ones(n),
-        mode=1, mode_machine=5,
+        q=0.01 * np.arange(n),
+        dq=np.zeros(n),
+        tau=np.zeros(n),
+        kp=np.full(n, 60.0),
+        kd=np.ones(n),
+        mode=1,
+        mode_machine=5,
     )
     assert data == load_vector("lowcmd_ramp")
 
@@ -32,8 +37,13 @@ def test_encoder_clears_slots_beyond_the_given_motors():
     enc.encode(q=big, dq=big, tau=big, kp=big, kd=big, mode=1, mode_machine=5)
     n = 29
     data = enc.encode(
-        q=0.01 * np.arange(n), dq=np.zeros(n), tau=np.zeros(n), kp=np.full(n, 60.0), kd=np.ones(n),
-        mode=1, mode_machine=5,
+        q=0.01 * np.arange(n),
+        dq=np.zeros(n),
+        tau=np.zeros(n),
+        kp=np.full(n, 60.0),
+        kd=np.ones(n),
+        mode=1,
+        mode_machine=5,
     )
     assert data == load_vector("lowcmd_ramp")
 

@@ -10,8 +10,8 @@ import time
 import pytest
 
 from firmware_msgs.remote import RemoteState
-from g1runtime.runtime.commands import TOUR, CommandSchedule, FixedCommand, KeyboardCommand, RemoteSticks, ZenohCommand
 from g1runtime.policy.command_ranges import CommandRanges
+from g1runtime.runtime.commands import TOUR, CommandSchedule, FixedCommand, KeyboardCommand, RemoteSticks, ZenohCommand
 
 
 def test_fixed_command_parse():

@@ -13,8 +13,10 @@ from g1runtime.transport.base import Role, TransportError
 from g1runtime.transport.dds_domains import claim_domain, claim_free_domain, participants_present
 from tests.support.loopback import fresh_domain
 
-HOLD = "import sys, time; from g1runtime.transport.dds_domains import claim_domain; " \
-       "c = claim_domain(int(sys.argv[1])); print(c is not None, flush=True); time.sleep(30)"
+HOLD = (
+    "import sys, time; from g1runtime.transport.dds_domains import claim_domain; "
+    "c = claim_domain(int(sys.argv[1])); print(c is not None, flush=True); time.sleep(30)"
+)
 
 
 def test_a_claim_excludes_another_process_until_it_exits():

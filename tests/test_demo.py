@@ -13,8 +13,9 @@ from g1runtime.cli.demo import report
 
 def test_the_demo_drives_the_tour_settles_and_says_what_happened(tmp_path):
     out = tmp_path / "demo"
-    run = subprocess.run([sys.executable, "-m", "g1runtime.cli.demo", "--out", str(out)], capture_output=True,
-                         text=True, timeout=240)
+    run = subprocess.run(
+        [sys.executable, "-m", "g1runtime.cli.demo", "--out", str(out)], capture_output=True, text=True, timeout=240
+    )
     assert run.returncode == 0, run.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["faults"] == [] and summary["final_state"] == "EXIT"
@@ -27,13 +28,23 @@ def test_the_demo_drives_the_tour_settles_and_says_what_happened(tmp_path):
     assert stop["kind"] == "settle" and stop["outcome"] == "at rest" and stop["reason"].startswith("command schedule")
     assert (out / "demo.rrd").stat().st_size > 100_000
     text = run.stdout
-    for words in ("forward", "backward", "turn left", "The chair rolled", "settled at rest", "Faults: none.",
-                  f"Telemetry: {out / 'demo.rrd'}"):
+    for words in (
+        "forward",
+        "backward",
+        "turn left",
+        "The chair rolled",
+        "settled at rest",
+        "Faults: none.",
+        f"Telemetry: {out / 'demo.rrd'}",
+    ):
         assert words in text, words
 
 
 def test_the_report_names_faults_and_cuts():
-    summary = {"sim": {"legs": []}, "faults": [{"kind": "tilt", "t": 3.25, "detail": "pelvis tilt 61° > 60°"}],
-               "stops": [{"kind": "cut", "reason": "tilt: pelvis tilt 61°", "outcome": "damping", "settle_s": 0.0}]}
+    summary = {
+        "sim": {"legs": []},
+        "faults": [{"kind": "tilt", "t": 3.25, "detail": "pelvis tilt 61° > 60°"}],
+        "stops": [{"kind": "cut", "reason": "tilt: pelvis tilt 61°", "outcome": "damping", "settle_s": 0.0}],
+    }
     text = report(summary, Path("runs/x"), Path("runs/x/p.onnx"))
     assert "Faults: tilt at 3.2 s (pelvis tilt 61° > 60°)" in text and "was cut to damping" in text

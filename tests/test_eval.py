@@ -17,10 +17,17 @@ from g1runtime.policy import DEFAULT_POLICY
 def _series(n=100, dt=0.02, **over):
     t = np.arange(n) * dt
     base = dict(
-        t=t, command=np.tile([0.3, 0.0, 0.0], (n, 1)), measured=np.tile([0.2, 0.0, 0.0], (n, 1)),
-        pelvis_xy=np.c_[0.2 * t, np.zeros(n)], seat_xy=np.zeros((n, 2)), torso_tilt=np.zeros(n),
-        chair_tilt=np.zeros(n), seat_contact=np.ones(n, bool), foot_contact=np.ones((n, 2), bool),
-        foot_normal_n=np.full((n, 2), 100.0), foot_tangential_n=np.full((n, 2), 10.0),
+        t=t,
+        command=np.tile([0.3, 0.0, 0.0], (n, 1)),
+        measured=np.tile([0.2, 0.0, 0.0], (n, 1)),
+        pelvis_xy=np.c_[0.2 * t, np.zeros(n)],
+        seat_xy=np.zeros((n, 2)),
+        torso_tilt=np.zeros(n),
+        chair_tilt=np.zeros(n),
+        seat_contact=np.ones(n, bool),
+        foot_contact=np.ones((n, 2), bool),
+        foot_normal_n=np.full((n, 2), 100.0),
+        foot_tangential_n=np.full((n, 2), 10.0),
         positive_work_j=np.linspace(0.0, 50.0, n),
     )
     base.update(over)
@@ -104,10 +111,12 @@ def test_randomize_chair_and_conditions_reach_every_protocol():
 
     scene = {"randomize_chair": True, "conditions": "paper"}
     lower, upper = np.full(3, -0.5), np.full(3, 0.5)
-    all_specs = (protocols.checks("p.onnx", None, **scene)
-                 + protocols.random_command("p.onnx", None, n=2, lower=lower, upper=upper, **scene)
-                 + protocols.fixed_grid("p.onnx", None, plane="vx-vy", values_x=[0.0], values_y=[0.0], **scene)
-                 + protocols.direction_speed("p.onnx", None, speeds=(0.5,), **scene))
+    all_specs = (
+        protocols.checks("p.onnx", None, **scene)
+        + protocols.random_command("p.onnx", None, n=2, lower=lower, upper=upper, **scene)
+        + protocols.fixed_grid("p.onnx", None, plane="vx-vy", values_x=[0.0], values_y=[0.0], **scene)
+        + protocols.direction_speed("p.onnx", None, speeds=(0.5,), **scene)
+    )
     assert all(s.randomize_chair and s.conditions == "paper" for s in all_specs)
 
 
@@ -131,7 +140,7 @@ def test_randomized_chair_and_paper_scene_differ_per_seed():
 def test_paper_conditions_push_and_noise_the_published_state_only():
     from g1runtime.eval.conditions import build_sim
     from g1runtime.sim.motors import MotorCommand
-    from g1runtime.train.config import NoiseConfig
+    from g1runtime.sim.randomization import NoiseConfig
 
     sim = build_sim("paper", seed=4, randomize_chair=False)
     sim.reset(command=MotorCommand.hold(sim.robot_state().q_rad))
@@ -147,7 +156,9 @@ def test_paper_conditions_push_and_noise_the_published_state_only():
         sim.data.sensordata[:] = clean
         sim._perturb_sensors()
         diffs.append(sim.data.sensordata[ix.joint_pos_sensor] - clean[ix.joint_pos_sensor])
-        assert np.all(np.abs(sim.data.sensordata[ix.joint_vel_sensor] - clean[ix.joint_vel_sensor]) <= n.joint_vel_radps)
+        assert np.all(
+            np.abs(sim.data.sensordata[ix.joint_vel_sensor] - clean[ix.joint_vel_sensor]) <= n.joint_vel_radps
+        )
         assert np.array_equal(sim.data.sensordata[ix.seat_touch], clean[ix.seat_touch])
     diffs = np.array(diffs)
     assert np.all(np.abs(diffs - sim.encoder_bias) <= n.joint_pos_rad + 1e-12)
@@ -161,8 +172,16 @@ def test_checks_are_scored_against_the_command_the_loop_sent():
 
     spec = RolloutSpec(policy="p.onnx", segments=((10.0, (0.9, 0.0, 0.0)),), label="check/+vx")
     series = _series(n=500, command=np.tile([0.6, 0.0, 0.0], (500, 1)), measured=np.tile([0.6, 0.0, 0.0], (500, 1)))
-    result = RolloutResult(spec=spec, series=series, terminated=None, policy_start_s=0.0, faults=(),
-                           robot_mass_kg=33.0, wall_s=1.0, sim_s=10.0)
+    result = RolloutResult(
+        spec=spec,
+        series=series,
+        terminated=None,
+        policy_start_s=0.0,
+        faults=(),
+        robot_mass_kg=33.0,
+        wall_s=1.0,
+        sim_s=10.0,
+    )
     c = report.checks([result])["+vx"]
     assert c["requested"] == 0.9 and c["command"] == pytest.approx(0.6)
     assert c["rmse_axis"] == pytest.approx(0.0) and c["right_direction"]
@@ -190,10 +209,18 @@ def test_random_commands_are_scored_against_what_was_requested():
     requested[:250, 0] = 0.5  # half the ticks inside the contract
     sent = np.minimum(requested, 0.6)
     series = _series(n=n, requested=requested, command=sent, measured=sent.copy())
-    result = RolloutResult(spec=spec, series=series, terminated=None, policy_start_s=0.0, faults=(),
-                           robot_mass_kg=33.0, wall_s=1.0, sim_s=10.0)
+    result = RolloutResult(
+        spec=spec,
+        series=series,
+        terminated=None,
+        policy_start_s=0.0,
+        faults=(),
+        robot_mass_kg=33.0,
+        wall_s=1.0,
+        sim_s=10.0,
+    )
     rc = report.random_command([result])
-    assert rc["tracking_rmse"]["vx"] == pytest.approx(np.sqrt(0.5 * 0.3 ** 2), abs=1e-4)
+    assert rc["tracking_rmse"]["vx"] == pytest.approx(np.sqrt(0.5 * 0.3**2), abs=1e-4)
     assert rc["tracking_rmse_sent"]["vx"] == pytest.approx(0.0)
     assert rc["clamped_pct"] == pytest.approx(50.0)
     assert "clamped 50.00 % of the ticks" in report.markdown({"policy": "p.onnx", "random_command": rc})
@@ -204,8 +231,27 @@ def test_max_speed_beyond_the_contract_requests_the_full_range(tmp_path, capsys)
     shows the requested range, the clamped share and the warning."""
     from g1runtime.policy import POLICIES_DIR
 
-    assert eval_cli.main(["--policy", str(POLICIES_DIR / "seated.onnx"), "--protocol", "random", "--n", "2", "--workers", "2",
-                          "--max-speed", "1.0", "--seed", "5", "--out", str(tmp_path)]) == 0
+    assert (
+        eval_cli.main(
+            [
+                "--policy",
+                str(POLICIES_DIR / "seated.onnx"),
+                "--protocol",
+                "random",
+                "--n",
+                "2",
+                "--workers",
+                "2",
+                "--max-speed",
+                "1.0",
+                "--seed",
+                "5",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     summary = json.loads((tmp_path / "eval.json").read_text())
     assert summary["ranges"]["upper"][:2] == [1.0, 1.0] and summary["ranges"]["lower"][:2] == [-1.0, -1.0]
     rc = summary["random_command"]
@@ -224,8 +270,16 @@ def test_a_zero_hold_that_turns_is_not_still():
 
     def check(measured):
         series = _series(n=500, command=zero, measured=measured)
-        result = RolloutResult(spec=spec, series=series, terminated=None, policy_start_s=0.0, faults=(),
-                               robot_mass_kg=33.0, wall_s=1.0, sim_s=10.0)
+        result = RolloutResult(
+            spec=spec,
+            series=series,
+            terminated=None,
+            policy_start_s=0.0,
+            faults=(),
+            robot_mass_kg=33.0,
+            wall_s=1.0,
+            sim_s=10.0,
+        )
         return report.checks([result])["zero"]
 
     turning = check(np.tile([0.01, 0.0, 0.1], (500, 1)))

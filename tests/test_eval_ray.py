@@ -31,6 +31,7 @@ import pytest
 from g1runtime.cli import eval as eval_cli
 from g1runtime.eval import protocols
 from g1runtime.eval.ray_backend import CONFINED_ENV, LOCAL, is_loopback
+from g1runtime.eval.runner import run_all
 from g1runtime.policy import DEFAULT_POLICY
 from g1runtime.system.process import spawn, stop_process
 from tests.support.loopback import free_port
@@ -46,8 +47,17 @@ def _specs(seed: int = 5) -> list:
     """Two nominal rollouts and two under the paper's conditions (randomized chair), 1 s each."""
     lim = np.array([0.5, 0.5, 0.5])
     nominal = protocols.random_command(str(DEFAULT_POLICY), None, n=2, lower=-lim, upper=lim, seed=seed, segment_s=0.5)
-    paper = protocols.random_command(str(DEFAULT_POLICY), None, n=2, lower=-lim, upper=lim, seed=seed + 1,
-                                     segment_s=0.5, conditions="paper", randomize_chair=True)
+    paper = protocols.random_command(
+        str(DEFAULT_POLICY),
+        None,
+        n=2,
+        lower=-lim,
+        upper=lim,
+        seed=seed + 1,
+        segment_s=0.5,
+        conditions="paper",
+        randomize_chair=True,
+    )
     return nominal + [dataclasses.replace(s, label=f"paper/{k}") for k, s in enumerate(paper)]
 
 
@@ -73,9 +83,26 @@ def head(cluster_token):
     """`ray start --head` on 127.0.0.1 (its own process group); stopped by signalling that group only."""
     port = free_port()
     env = dict(ENV, **CONFINED_ENV, **cluster_token, RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S="0")
-    proc = spawn([str(Path(PY).parent / "ray"), "start", "--head", "--block", "--node-ip-address", "127.0.0.1",
-                  "--port", str(port), "--include-dashboard=false", "--num-cpus", "2", "--disable-usage-stats"],
-                 env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = spawn(
+        [
+            str(Path(PY).parent / "ray"),
+            "start",
+            "--head",
+            "--block",
+            "--node-ip-address",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--include-dashboard=false",
+            "--num-cpus",
+            "2",
+            "--disable-usage-stats",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     kids: list[int] = []
     try:
         log = []
@@ -95,7 +122,7 @@ def head(cluster_token):
 
 DRIVER = """
 import dataclasses, pickle, sys
-from g1runtime.cli.eval import run_all
+from g1runtime.eval.runner import run_all
 from g1runtime.eval.ray_backend import RolloutFailed, ray_session
 address, specs = pickle.load(sys.stdin.buffer)
 broken = dataclasses.replace(specs[0], policy="/nonexistent/policy.onnx", label="random/broken")
@@ -116,8 +143,13 @@ pickle.dump((cpus, results, capped, failure), sys.stdout.buffer)
 def on_the_head(head, cluster_token):
     """What a driver joining the head got: (its CPUs, the specs' results, 2 with one in flight, the
     message of a run with a broken rollout)."""
-    run = subprocess.run([PY, "-c", DRIVER], input=pickle.dumps((head, _specs())), capture_output=True,
-                         env=dict(ENV, **cluster_token), timeout=120)
+    run = subprocess.run(
+        [PY, "-c", DRIVER],
+        input=pickle.dumps((head, _specs())),
+        capture_output=True,
+        env=dict(ENV, **cluster_token),
+        timeout=120,
+    )
     assert run.returncode == 0, run.stderr.decode()
     return pickle.loads(run.stdout)
 
@@ -133,7 +165,7 @@ def _same(a, b) -> None:
 @needs_ray
 def test_rollouts_on_a_ray_cluster_are_the_pools_bit_for_bit(on_the_head):
     specs = _specs()
-    pool = eval_cli.run_all(specs, workers=2, label="pool")
+    pool = run_all(specs, workers=2, label="pool")
     cpus, on_ray, capped, _ = on_the_head
     assert cpus == 2
     assert [r.spec.label for r in on_ray] == [s.label for s in specs]
@@ -146,8 +178,9 @@ def test_rollouts_on_a_ray_cluster_are_the_pools_bit_for_bit(on_the_head):
 
 @needs_ray
 def test_a_failed_rollout_fails_the_run_in_one_line_naming_it(on_the_head):
-    assert on_the_head[3] == ("rollout 'random/broken' failed on Ray: PolicyError: "
-                              "policy file '/nonexistent/policy.onnx' does not exist")
+    assert on_the_head[3] == (
+        "rollout 'random/broken' failed on Ray: PolicyError: policy file '/nonexistent/policy.onnx' does not exist"
+    )
 
 
 @needs_ray
@@ -155,9 +188,13 @@ def test_a_cluster_that_wants_a_token_we_lack_is_one_line_naming_the_fix_and_sta
     home = tmp_path / "home"  # a machine that never held a token: no ~/.ray, no RAY_AUTH_TOKEN*
     home.mkdir()
     env = {k: v for k, v in ENV.items() if not k.startswith("RAY_AUTH_TOKEN")}
-    run = subprocess.run([PY, "-m", "g1runtime.cli.eval", "--protocol", "checks", "--ray", head, "--out",
-                          str(tmp_path / "out")], capture_output=True, text=True, env=dict(env, HOME=str(home)),
-                         timeout=120)
+    run = subprocess.run(
+        [PY, "-m", "g1runtime.cli.eval", "--protocol", "checks", "--ray", head, "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        env=dict(env, HOME=str(home)),
+        timeout=120,
+    )
     assert run.returncode == 2, run.stderr
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1 and f"could not connect to Ray at '{head}'" in lines[0], lines
@@ -182,8 +219,13 @@ def _listening(pids) -> set[tuple[str, int, str]]:
 
 
 def _g1eval(out: Path, *args: str, env: dict[str, str] = ENV) -> subprocess.Popen:
-    return subprocess.Popen([PY, "-m", "g1runtime.cli.eval", "--protocol", "random", "--out", str(out), *args],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    return subprocess.Popen(
+        [PY, "-m", "g1runtime.cli.eval", "--protocol", "random", "--out", str(out), *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
 
 
 @needs_ray
@@ -259,9 +301,18 @@ def test_workers_with_ray_caps_the_rollouts_in_flight():
     assert (cfg.ray, cfg.workers) == ("10.0.0.5:6379", 3)
 
 
-@pytest.mark.parametrize("address, loopback", [
-    ("127.0.0.1:6379", True), ("localhost:1", True), ("[::1]:6379", True), ("::ffff:127.0.0.1", True),
-    ("ray://127.0.0.2:10001", True), ("10.0.0.5:6379", False), ("head.example:6379", False), ("auto", False),
-])
+@pytest.mark.parametrize(
+    "address, loopback",
+    [
+        ("127.0.0.1:6379", True),
+        ("localhost:1", True),
+        ("[::1]:6379", True),
+        ("::ffff:127.0.0.1", True),
+        ("ray://127.0.0.2:10001", True),
+        ("10.0.0.5:6379", False),
+        ("head.example:6379", False),
+        ("auto", False),
+    ],
+)
 def test_which_addresses_are_loopback(address, loopback):
     assert is_loopback(address) is loopback

@@ -1,4 +1,5 @@
-"""One geometry module: batched rotations against MuJoCo's own quaternion routines, scalar twins against the batched path."""
+"""One geometry module: batched rotations against MuJoCo's own quaternion routines, scalar twins
+against the batched path."""
 
 from __future__ import annotations
 
@@ -40,8 +41,11 @@ def test_batched_rotations_equal_mujoco(quats):
     # Every function is batched: a (5, 40, 4) stack gives the same numbers as the flat (200, 4).
     stack = quats.reshape(5, 40, 4)
     np.testing.assert_allclose(rot.quat_to_rpy(stack).reshape(-1, 3), rot.quat_to_rpy(quats))
-    np.testing.assert_allclose(rot.tilt_of_matrix(rot.quat_to_matrix(stack)).reshape(-1),
-                               rot.tilt_of_gravity(rot.projected_gravity(quats)), atol=1e-7)
+    np.testing.assert_allclose(
+        rot.tilt_of_matrix(rot.quat_to_matrix(stack)).reshape(-1),
+        rot.tilt_of_gravity(rot.projected_gravity(quats)),
+        atol=1e-7,
+    )
 
 
 def test_axis_and_yaw_quaternions():
@@ -94,7 +98,9 @@ def test_scalar_twins_equal_the_batched_functions(quats):
 
 def test_heading_frame_and_normalisation():
     v = np.array([[1.0, 0.0, 5.0], [0.0, 2.0, -1.0]])
-    np.testing.assert_allclose(rot.to_heading_frame(v, np.array([np.pi / 2, 0.0])), [[0.0, -1.0], [0.0, 2.0]],
-                               atol=1e-12)
-    np.testing.assert_allclose(rot.normalized(np.array([[0.0, 0, 0, 2.0], [0.0, 0, 0, 0]])),
-                               [[0, 0, 0, 1.0], [1.0, 0, 0, 0]])
+    np.testing.assert_allclose(
+        rot.to_heading_frame(v, np.array([np.pi / 2, 0.0])), [[0.0, -1.0], [0.0, 2.0]], atol=1e-12
+    )
+    np.testing.assert_allclose(
+        rot.normalized(np.array([[0.0, 0, 0, 2.0], [0.0, 0, 0, 0]])), [[0, 0, 0, 1.0], [1.0, 0, 0, 0]]
+    )

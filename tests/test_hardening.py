@@ -50,11 +50,20 @@ def wire():
 
 def run_loop(controller, robot, *, at_tick: int, inject, policy=None, **config):
     """Run an autostart session; call `inject(robot)` once the loop has run `at_tick` ticks."""
-    defaults = dict(lockstep=True, lockstep_timeout_s=2.0, autostart=True, duration_s=4.0,
-                    state_machine=StateMachineConfig(ramp_s=1.0, blend_s=0.2, stop_hold_s=0.2, damping_exit_s=0.2))
+    defaults = dict(
+        lockstep=True,
+        lockstep_timeout_s=2.0,
+        autostart=True,
+        duration_s=4.0,
+        state_machine=StateMachineConfig(ramp_s=1.0, blend_s=0.2, stop_hold_s=0.2, damping_exit_s=0.2),
+    )
     defaults.update(config)
-    loop = ControlLoop(transport=controller, policy=policy or load_policy(DEFAULT_POLICY),
-                       commands=FixedCommand((0.3, 0.0, 0.0)), config=LoopConfig(**defaults))
+    loop = ControlLoop(
+        transport=controller,
+        policy=policy or load_policy(DEFAULT_POLICY),
+        commands=FixedCommand((0.3, 0.0, 0.0)),
+        config=LoopConfig(**defaults),
+    )
     count = {"n": 0}
 
     def hook(record):
@@ -122,8 +131,9 @@ def test_nan_in_the_state_gives_a_finite_constant_damping_frame_with_the_live_mo
 def test_a_frozen_byte_identical_state_stream_is_stale(wire):
     robot = wire[1]
     # A frozen robot never answers a command: each lockstep tick waits out its (short) timeout.
-    loop, s = run_loop(*wire, at_tick=POLICY_TICK, inject=lambda r: setattr(r, "frozen", True),
-                       lockstep_timeout_s=0.1, duration_s=2.5)
+    loop, s = run_loop(
+        *wire, at_tick=POLICY_TICK, inject=lambda r: setattr(r, "frozen", True), lockstep_timeout_s=0.1, duration_s=2.5
+    )
     assert_damped_after(robot, s, "stale_state")
     assert s["repeated_states"] >= 3
 
@@ -149,7 +159,9 @@ def test_mode_machine_changing_mid_run_is_a_fault_and_damping_uses_the_live_one(
 # Finding 6: a runaway policy within the old bound of 100.
 def test_a_runaway_action_beyond_the_contract_bound_damps_on_the_first_policy_tick(wire, tmp_path):
     robot = wire[1]
-    policy = load_policy(linear_actor(tmp_path / "runaway.onnx", bias=np.full(29, 50.0), metadata=mjlab_metadata()), SPEC)
+    policy = load_policy(
+        linear_actor(tmp_path / "runaway.onnx", bias=np.full(29, 50.0), metadata=mjlab_metadata()), SPEC
+    )
     assert policy.spec.max_abs_action == 6.0  # the default: stay_seated_g1.toml does not set it
     loop, s = run_loop(*wire, at_tick=10_000, inject=lambda r: None, policy=policy)
     assert_damped_after(robot, s, "action_bound")
@@ -161,8 +173,12 @@ def test_a_runaway_action_beyond_the_contract_bound_damps_on_the_first_policy_ti
 def test_an_implausible_first_state_refuses_to_start_and_sends_nothing(wire):
     controller, robot = wire
     robot.override_q[WRIST] = 2.5
-    loop = ControlLoop(transport=controller, policy=load_policy(DEFAULT_POLICY), commands=FixedCommand(),
-                       config=LoopConfig(autostart=True, first_state_timeout_s=5.0))
+    loop = ControlLoop(
+        transport=controller,
+        policy=load_policy(DEFAULT_POLICY),
+        commands=FixedCommand(),
+        config=LoopConfig(autostart=True, first_state_timeout_s=5.0),
+    )
     robot.greet()
     with pytest.raises(LoopError, match="left_wrist_pitch_joint"):
         loop.run()
@@ -173,9 +189,12 @@ def test_an_implausible_first_state_refuses_to_start_and_sends_nothing(wire):
 def test_rearm_only_by_the_operator_and_only_after_a_second_of_healthy_state(caplog):
     bus = InprocBus()
     robot = FakeRobot(bus)
-    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=load_policy(DEFAULT_POLICY),
-                       commands=FixedCommand(), config=LoopConfig(lockstep=True, lockstep_timeout_s=0.05,
-                                                                   autostart=True, state_machine=FAST))
+    loop = ControlLoop(
+        transport=bus.endpoint(Role.CONTROLLER),
+        policy=load_policy(DEFAULT_POLICY),
+        commands=FixedCommand(),
+        config=LoopConfig(lockstep=True, lockstep_timeout_s=0.05, autostart=True, state_machine=FAST),
+    )
     states = []
 
     def hook(record):
@@ -197,7 +216,16 @@ def test_rearm_only_by_the_operator_and_only_after_a_second_of_healthy_state(cap
     with caplog.at_level("WARNING"):
         loop.run()
     s = loop.summary()
-    assert [t["to"] for t in s["transitions"]] == ["RAMP", "HOLD", "POLICY", "DAMPING", "RAMP", "HOLD", "DAMPING", "EXIT"]
+    assert [t["to"] for t in s["transitions"]] == [
+        "RAMP",
+        "HOLD",
+        "POLICY",
+        "DAMPING",
+        "RAMP",
+        "HOLD",
+        "DAMPING",
+        "EXIT",
+    ]
     assert "re-arm (key 'r') refused" in caplog.text and "1.00 s needed" in caplog.text
     rearm = s["transitions"][4]
     assert rearm["reason"] == "re-armed by the operator (key 'r')" and rearm["t"] == pytest.approx(261 * 0.02)
@@ -209,9 +237,14 @@ def test_rearm_only_by_the_operator_and_only_after_a_second_of_healthy_state(cap
 def test_exit_on_fault_ends_the_run_after_the_damping_time_and_refuses_a_rearm():
     bus = InprocBus()
     robot = FakeRobot(bus)
-    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=load_policy(DEFAULT_POLICY),
-                       commands=FixedCommand(), config=LoopConfig(lockstep=True, lockstep_timeout_s=0.05, autostart=True,
-                                                                   exit_on_fault=True, state_machine=FAST))
+    loop = ControlLoop(
+        transport=bus.endpoint(Role.CONTROLLER),
+        policy=load_policy(DEFAULT_POLICY),
+        commands=FixedCommand(),
+        config=LoopConfig(
+            lockstep=True, lockstep_timeout_s=0.05, autostart=True, exit_on_fault=True, state_machine=FAST
+        ),
+    )
     count = {"n": 0}
 
     def hook(record):
@@ -233,10 +266,12 @@ def test_exit_on_fault_ends_the_run_after_the_damping_time_and_refuses_a_rearm()
 def test_a_command_beyond_the_ranges_is_clamped_and_logged_once(caplog):
     bus = InprocBus()
     robot = FakeRobot(bus)
-    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=load_policy(DEFAULT_POLICY),
-                       commands=FixedCommand((5.0, 5.0, 5.0)),
-                       config=LoopConfig(lockstep=True, lockstep_timeout_s=0.05, autostart=True, duration_s=3.0,
-                                         state_machine=FAST))
+    loop = ControlLoop(
+        transport=bus.endpoint(Role.CONTROLLER),
+        policy=load_policy(DEFAULT_POLICY),
+        commands=FixedCommand((5.0, 5.0, 5.0)),
+        config=LoopConfig(lockstep=True, lockstep_timeout_s=0.05, autostart=True, duration_s=3.0, state_machine=FAST),
+    )
     robot.publish()
     with caplog.at_level("WARNING"):
         loop.run()
@@ -256,7 +291,9 @@ class _KeepAlive:
 
         from g1runtime.transport.zenoh import ZenohConfig, session_config
 
-        self.session = zenoh.open(session_config(ZenohConfig(mode="peer", connect=(endpoint,), listen=()), Role.MONITOR))
+        self.session = zenoh.open(
+            session_config(ZenohConfig(mode="peer", connect=(endpoint,), listen=()), Role.MONITOR)
+        )
         self.pub = self.session.declare_publisher(key)
         self.alive = threading.Event()
         self.payload = b"ok"
@@ -285,10 +322,19 @@ def test_remote_estop_start_waits_for_a_keepalive_and_a_lapse_or_stop_damps(endi
     device = _KeepAlive(endpoint, "test/estop")
     bus = InprocBus()
     robot = FakeRobot(bus)
-    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=load_policy(DEFAULT_POLICY),
-                       commands=FixedCommand(), estop=estop,
-                       config=LoopConfig(autostart=True, duration_s=8.0, state_machine=FAST, exit_on_fault=True,
-                                         safety=SafetyConfig(stale_control_periods=25)))
+    loop = ControlLoop(
+        transport=bus.endpoint(Role.CONTROLLER),
+        policy=load_policy(DEFAULT_POLICY),
+        commands=FixedCommand(),
+        estop=estop,
+        config=LoopConfig(
+            autostart=True,
+            duration_s=8.0,
+            state_machine=FAST,
+            exit_on_fault=True,
+            safety=SafetyConfig(stale_control_periods=25),
+        ),
+    )
     seen = {"ticks": 0, "alive_at": None, "lapse_at_tick": None}
 
     def hook(record):

@@ -35,8 +35,9 @@ TIGHT = SafetyConfig(velocity_limit_factor=0.05, joint_margin_rad=0.19)
 
 
 def _config(seconds: float, **kw) -> LoopConfig:
-    return LoopConfig(lockstep=True, autostart=True, autostart_hold_s=0.3, duration_s=seconds,
-                      state_machine=MACHINE, **kw)
+    return LoopConfig(
+        lockstep=True, autostart=True, autostart_hold_s=0.3, duration_s=seconds, state_machine=MACHINE, **kw
+    )
 
 
 @pytest.fixture(scope="module")
@@ -54,9 +55,12 @@ def recorded(policy) -> list[tuple[bytes, bytes]]:
     monitor.add_listener(Topic.SECONDARY_IMU, lambda s: imu.__setitem__(0, s.data))
     monitor.add_listener(Topic.LOWSTATE, lambda s: frames.append((s.data, imu[0])))
     mirror = Mirror(SeatedG1Sim.from_config(), bus.endpoint(Role.ROBOT), MirrorConfig(lockstep=True))
-    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=policy,
-                       commands=FixedCommand((0.4, 0.0, 0.3)),
-                       config=_config(2.0, hot_path="reference", settle=SettleConfig(rest_s=0.0, timeout_s=0.0)))
+    loop = ControlLoop(
+        transport=bus.endpoint(Role.CONTROLLER),
+        policy=policy,
+        commands=FixedCommand((0.4, 0.0, 0.3)),
+        config=_config(2.0, hot_path="reference", settle=SettleConfig(rest_s=0.0, timeout_s=0.0)),
+    )
     mirror.start()  # (no settle at the end: 2 s of ramp, hold and policy is what the replay needs)
     loop.run()
     mirror.close()
@@ -86,6 +90,7 @@ def _with_faults(frames: list[tuple[bytes, bytes]]) -> list[tuple[bytes, bytes]]
     def later(k):
         def edit(rec):
             rec["tick"] = tick + 20 * k
+
         return edit
 
     def implausible(rec):
@@ -100,13 +105,17 @@ def _with_faults(frames: list[tuple[bytes, bytes]]) -> list[tuple[bytes, bytes]]
         def edit(rec):
             later(k)(rec)
             rec["motor_state"]["q"][joint] += offset
+
         return edit
 
     out += [(_edited(last_state, jump(1, 20, 0.5)), last_imu), (_edited(last_state, jump(2, 15, -1.2)), last_imu)]
     corrupted = bytearray(_edited(last_state, later(4)))
     corrupted[200] ^= 0x01
-    out += [(_edited(last_state, implausible), last_imu), (bytes(corrupted), last_imu),
-            (_edited(last_state, nan), last_imu)]
+    out += [
+        (_edited(last_state, implausible), last_imu),
+        (bytes(corrupted), last_imu),
+        (_edited(last_state, nan), last_imu),
+    ]
     out += [(_edited(last_state, later(5 + k)), last_imu) for k in range(1, 4)]
     return out
 
@@ -116,9 +125,12 @@ def _replay(policy, frames, hot_path: str) -> tuple[list[bytes], dict]:
     robot = bus.endpoint(Role.ROBOT)
     sent: list[bytes] = []
     robot.add_listener(Topic.LOWCMD, lambda s: sent.append(s.data))
-    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=policy,
-                       commands=FixedCommand((0.4, 0.0, 0.3)),
-                       config=_config(10.0, hot_path=hot_path, safety=TIGHT))
+    loop = ControlLoop(
+        transport=bus.endpoint(Role.CONTROLLER),
+        policy=policy,
+        commands=FixedCommand((0.4, 0.0, 0.3)),
+        config=_config(10.0, hot_path=hot_path, safety=TIGHT),
+    )
     state, imu = frames[0]
     robot.publish(Topic.SECONDARY_IMU, imu)
     robot.publish(Topic.LOWSTATE, state)
@@ -175,9 +187,18 @@ def test_real_time_loop_with_rehearsal_and_spin_reaches_the_policy_without_fault
     """The real-time path end to end (real clock): rehearsals before the ticks, polling in the window."""
     bus = InprocBus()
     robot = FakeRobot(bus)
-    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=policy, commands=FixedCommand(),
-                       config=LoopConfig(autostart=True, autostart_hold_s=0.2, duration_s=1.5, state_machine=MACHINE,
-                                         realtime=RealtimeConfig(spin_s=0.0005, rehearse_s=0.001)))
+    loop = ControlLoop(
+        transport=bus.endpoint(Role.CONTROLLER),
+        policy=policy,
+        commands=FixedCommand(),
+        config=LoopConfig(
+            autostart=True,
+            autostart_hold_s=0.2,
+            duration_s=1.5,
+            state_machine=MACHINE,
+            realtime=RealtimeConfig(spin_s=0.0005, rehearse_s=0.001),
+        ),
+    )
     robot.publish()
     loop.run()
     summary = loop.summary()

@@ -12,8 +12,12 @@ def test_table_shape_and_order():
     assert len(gj.G1_JOINTS) == 29
     assert [j.index for j in gj.G1_JOINTS] == list(range(29))
     assert gj.JOINT_NAMES[:6] == (
-        "left_hip_pitch_joint", "left_hip_roll_joint", "left_hip_yaw_joint",
-        "left_knee_joint", "left_ankle_pitch_joint", "left_ankle_roll_joint",
+        "left_hip_pitch_joint",
+        "left_hip_roll_joint",
+        "left_hip_yaw_joint",
+        "left_knee_joint",
+        "left_ankle_pitch_joint",
+        "left_ankle_roll_joint",
     )
     assert gj.JOINT_NAMES[12:15] == ("waist_yaw_joint", "waist_roll_joint", "waist_pitch_joint")
     assert gj.JOINT_NAMES[28] == "right_wrist_yaw_joint"
@@ -23,9 +27,11 @@ def test_table_shape_and_order():
 
 def test_mjlab_gains_and_action_scale():
     # Published mjlab values (3-decimal metadata of a stock export).
-    kp = [40.179, 99.098, 40.179, 99.098, 28.501, 28.501] * 2 + [40.179, 28.501, 28.501] + (
-        [14.251] * 5 + [16.778] * 2
-    ) * 2
+    kp = (
+        [40.179, 99.098, 40.179, 99.098, 28.501, 28.501] * 2
+        + [40.179, 28.501, 28.501]
+        + ([14.251] * 5 + [16.778] * 2) * 2
+    )
     kd = [2.558, 6.309, 2.558, 6.309, 1.814, 1.814] * 2 + [2.558, 1.814, 1.814] + ([0.907] * 5 + [1.068] * 2) * 2
     np.testing.assert_allclose(gj.KP_MJLAB, kp, atol=6e-4)
     np.testing.assert_allclose(gj.KD_MJLAB, kd, atol=6e-4)

@@ -119,23 +119,75 @@ def test_no_import_circles():
 def test_imports_point_down_the_data_path():
     """The wire layer imports nothing of the runtime; the runtime knows no simulator, backend or CLI."""
     graph = import_graph()
-    above = {"firmware_msgs": ("g1runtime",),
-             "g1runtime.geometry": ("g1runtime.",),
-             "g1runtime.transport": ("g1runtime.runtime", "g1runtime.sim", "g1runtime.backends", "g1runtime.cli"),
-             "g1runtime.runtime": ("g1runtime.sim", "g1runtime.backends", "g1runtime.cli", "g1runtime.telemetry")}
+    above = {
+        "firmware_msgs": ("g1runtime",),
+        "g1runtime.geometry": ("g1runtime.",),
+        "g1runtime.transport": ("g1runtime.runtime", "g1runtime.sim", "g1runtime.backends", "g1runtime.cli"),
+        "g1runtime.runtime": ("g1runtime.sim", "g1runtime.backends", "g1runtime.cli", "g1runtime.telemetry"),
+    }
     wrong = []
     for module, deps in graph.items():
         for layer, forbidden in above.items():
             if module == layer or module.startswith(layer + "."):
-                wrong += [f"{module} → {d}" for d in deps
-                          if d.startswith(forbidden) and not (d == layer or d.startswith(layer + "."))]
+                wrong += [
+                    f"{module} → {d}"
+                    for d in deps
+                    if d.startswith(forbidden) and not (d == layer or d.startswith(layer + "."))
+                ]
     assert wrong == []
+
+
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("geometry", "system"),
+    ("transport",),
+    ("policy", "sim", "commandline"),
+    ("runtime",),
+    ("backends",),
+    ("record", "telemetry", "power"),
+    ("eval", "train"),
+    ("bench",),
+    ("cli",),
+)
+"""g1runtime's packages from the bottom up: each imports only packages of the layers below its own
+(firmware_msgs lies under all of them). `policy` holds the observation terms and the contract that
+the runtime and the trainer share; `sim` the scene and its randomisation, which training and
+evaluation share; `commandline` the parsing every command (the trainer and the benchmarks too)
+uses; the observers never import the loop module, only its types; `cli` is on top, thin."""
+DRIVES_THE_LOOP = {"g1runtime.record.replay"}
+"""Observers that run a ControlLoop themselves (replay re-runs a recording through it)."""
+
+
+def _package(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if parts[0] == "g1runtime" and len(parts) > 2 else None
+
+
+def test_every_package_imports_only_the_layers_below_it():
+    layer = {pkg: k for k, pkgs in enumerate(LAYERS) for pkg in pkgs}
+    packages = {d.name for d in (ROOT / "g1runtime").iterdir() if (d / "__init__.py").is_file()}
+    assert packages == set(layer), f"packages not in LAYERS (place them): {sorted(packages ^ set(layer))}"
+    wrong = sorted(
+        f"{module} → {dep}"
+        for module, deps in import_graph().items()
+        for dep in deps
+        if (a := _package(module)) and (b := _package(dep)) and a != b and layer[b] >= layer[a]
+    )
+    assert wrong == [], f"imports that do not point down the layers: {wrong}"
+
+
+def test_observers_import_the_loops_types_not_the_loop():
+    observers = ("g1runtime.record.", "g1runtime.telemetry.", "g1runtime.power.")
+    wrong = sorted(
+        f"{module} → g1runtime.runtime.loop"
+        for module, deps in import_graph().items()
+        if module.startswith(observers) and module not in DRIVES_THE_LOOP and "g1runtime.runtime.loop" in deps
+    )
+    assert wrong == [], f"use g1runtime.runtime.loop_types: {wrong}"
 
 
 def test_the_package_root_holds_only_packages():
     root = ROOT / "g1runtime"
-    loose = sorted(p.name for p in root.iterdir()
-                   if p.suffix == ".py" and p.name != "__init__.py")
+    loose = sorted(p.name for p in root.iterdir() if p.suffix == ".py" and p.name != "__init__.py")
     assert loose == [], f"modules at the root of g1runtime/ (put them in a package): {loose}"
     for d in root.iterdir():
         if d.is_dir() and any(d.glob("*.py")):
@@ -149,8 +201,9 @@ def test_modules_stay_small_or_say_why():
         n = len(path.read_text().splitlines())
         if n > MAX_LINES and rel not in KNOWN_LONG and LONG_REASON not in (ast.get_docstring(tree) or ""):
             long_ones.append(f"{rel} ({n} lines)")
-    assert long_ones == [], (f"modules over {MAX_LINES} lines without '{LONG_REASON}' in their docstring: "
-                             f"{long_ones}; split them by job")
+    assert long_ones == [], (
+        f"modules over {MAX_LINES} lines without '{LONG_REASON}' in their docstring: {long_ones}; split them by job"
+    )
 
 
 def test_tests_import_shared_helpers_from_tests_support():

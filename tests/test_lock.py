@@ -30,7 +30,8 @@ def _declared() -> list[Requirement]:
 
 def test_lock_was_resolved_from_this_pyproject(lock):
     assert lock.pyproject == lockfile.pyproject_digest(), (
-        "pyproject.toml's dependencies changed since requirements.lock was made: run `python3 tools/dev.py lock`")
+        "pyproject.toml's dependencies changed since requirements.lock was made: run `python3 tools/dev.py lock`"
+    )
 
 
 def test_every_declared_requirement_is_locked_within_its_range(lock):
@@ -60,7 +61,8 @@ def test_installed_environment_equals_the_lock(lock):
     extra = {k: v for k, v in installed.items() if k not in locked}
     assert not missing and not extra, (
         f"environment differs from requirements.lock: not as locked {missing}, not in the lock {extra}; "
-        "rebuild with `rm -r .venv && python3 tools/dev.py setup`")
+        "rebuild with `rm -r .venv && python3 tools/dev.py setup`"
+    )
 
 
 def test_lock_is_for_this_interpreter(lock):

@@ -7,9 +7,9 @@ import pytest
 
 from firmware_msgs import g1_joints as gj
 from firmware_msgs.remote import Key
+from g1runtime.policy import DEFAULT_POLICY, POLICIES_DIR, load_policy
 from g1runtime.runtime.commands import FixedCommand
 from g1runtime.runtime.loop import ControlLoop, LoopConfig, LoopError
-from g1runtime.policy import DEFAULT_POLICY, POLICIES_DIR, load_policy
 from g1runtime.runtime.state_machine import Event, StateMachineConfig
 from g1runtime.transport.base import Role
 from g1runtime.transport.inproc import InprocBus
@@ -21,8 +21,13 @@ PERIOD = 0.02
 
 
 def make_loop(bus, robot, policy=None, first_state=True, **config):
-    defaults = dict(lockstep=True, lockstep_timeout_s=0.05, autostart=True, duration_s=8.0,
-                    state_machine=StateMachineConfig(ramp_s=1.0, blend_s=0.2, stop_hold_s=0.2, damping_exit_s=0.2))
+    defaults = dict(
+        lockstep=True,
+        lockstep_timeout_s=0.05,
+        autostart=True,
+        duration_s=8.0,
+        state_machine=StateMachineConfig(ramp_s=1.0, blend_s=0.2, stop_hold_s=0.2, damping_exit_s=0.2),
+    )
     defaults.update(config)
     loop = ControlLoop(
         transport=bus.endpoint(Role.CONTROLLER),
@@ -272,7 +277,9 @@ def test_torso_imu_going_silent_trips_damping(tmp_path):
     def hook(record):
         count["n"] += 1
         if count["n"] == 120:
-            robot.endpoint.publish = lambda topic, data: None if topic.value == "rt/secondary_imu" else original(topic, data)
+            robot.endpoint.publish = lambda topic, data: (
+                None if topic.value == "rt/secondary_imu" else original(topic, data)
+            )
 
     loop.hooks = (hook,)
     loop.run()

@@ -23,11 +23,18 @@ def test_lockstep_reads_the_injected_clock_on_every_tick():
     bus = InprocBus()
     robot = FakeRobot(bus)
     loop = ControlLoop(
-        transport=bus.endpoint(Role.CONTROLLER), policy=load_policy(DEFAULT_POLICY), commands=FixedCommand((0, 0, 0)),
-        config=LoopConfig(lockstep=True, lockstep_timeout_s=0.5, autostart=True, duration_s=1.0,
-                          state_machine=StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.1,
-                                                           damping_exit_s=0.1)),
-        clock=clock)
+        transport=bus.endpoint(Role.CONTROLLER),
+        policy=load_policy(DEFAULT_POLICY),
+        commands=FixedCommand((0, 0, 0)),
+        config=LoopConfig(
+            lockstep=True,
+            lockstep_timeout_s=0.5,
+            autostart=True,
+            duration_s=1.0,
+            state_machine=StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.1, damping_exit_s=0.1),
+        ),
+        clock=clock,
+    )
     robot.publish()
     loop.run()
     assert loop.ticks > 20 and loop.summary()["final_state"] == "EXIT"

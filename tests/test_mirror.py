@@ -12,10 +12,10 @@ import pytest
 
 from firmware_msgs import remote as remote_bytes
 from firmware_msgs import unitree_hg as hg
+from firmware_msgs.bms import bms_fields_from, power_from_bms
 from firmware_msgs.codec import BMSSTATE, LOWCMD, TRUTH, LowCmdEncoder, decode_lowcmd, decode_lowstate
 from firmware_msgs.g1_joints import KD_MJLAB, KP_MJLAB
 from firmware_msgs.remote import Key
-from firmware_msgs.bms import bms_fields_from, power_from_bms
 from g1runtime.sim.battery import Battery
 from g1runtime.sim.mirror import Mirror, MirrorConfig
 from g1runtime.sim.model import SEATED
@@ -28,8 +28,9 @@ ZEROS = np.zeros(29)
 
 def hold_cmd(q=None, *, mode_machine=5, kp=KP_MJLAB, mode_pr=0) -> bytes:
     q = SEATED.joint_array() if q is None else q
-    return LowCmdEncoder().encode(q=q, dq=ZEROS, tau=ZEROS, kp=kp, kd=KD_MJLAB, mode_machine=mode_machine,
-                                  mode_pr=mode_pr)
+    return LowCmdEncoder().encode(
+        q=q, dq=ZEROS, tau=ZEROS, kp=kp, kd=KD_MJLAB, mode_machine=mode_machine, mode_pr=mode_pr
+    )
 
 
 class Rig:
@@ -195,8 +196,9 @@ def test_bms_fields_round_trip():
 
 
 def remote_at(rig: Rig):
-    return [(int(s["tick"]), remote_bytes.decode(s["wireless_remote"].tobytes()))
-            for s in map(decode_lowstate, rig.states)]
+    return [
+        (int(s["tick"]), remote_bytes.decode(s["wireless_remote"].tobytes())) for s in map(decode_lowstate, rig.states)
+    ]
 
 
 def test_scripted_remote_and_viewer_keys_reach_the_wire(model):
@@ -218,13 +220,16 @@ def test_scripted_remote_and_viewer_keys_reach_the_wire(model):
     assert all(r.lx == pytest.approx(0.25) for _, r in later)
 
 
-@pytest.mark.parametrize("script, match", [
-    ("start", "expected WHAT@TIME"),
-    ("jump@1", "unknown key 'jump'"),
-    ("A@soon", "is not a number"),
-    ("ly=2@1", "VALUE in \\[-1, 1\\]"),
-    ("A@-1", "time >= 0"),
-])
+@pytest.mark.parametrize(
+    "script, match",
+    [
+        ("start", "expected WHAT@TIME"),
+        ("jump@1", "unknown key 'jump'"),
+        ("A@soon", "is not a number"),
+        ("ly=2@1", "VALUE in \\[-1, 1\\]"),
+        ("A@-1", "time >= 0"),
+    ],
+)
 def test_bad_remote_scripts_say_what_is_wrong(script, match):
     with pytest.raises(ValueError, match=match):
         parse_remote_script(script)
@@ -270,8 +275,9 @@ def test_real_time_pacing_catches_up_physics_and_never_bursts_states(model):
     imu: list[bytes] = []
     ctrl.add_listener(Topic.SECONDARY_IMU, lambda s: imu.append(s.data))
     sim = SeatedG1Sim(model)
-    mirror = Mirror(sim, bus.endpoint(Role.ROBOT), MirrorConfig(gamepad_device=None), clock=fake.clock,
-                    sleep=fake.sleep)
+    mirror = Mirror(
+        sim, bus.endpoint(Role.ROBOT), MirrorConfig(gamepad_device=None), clock=fake.clock, sleep=fake.sleep
+    )
     mirror.start()
     ctrl.publish(Topic.LOWCMD, hold_cmd())
     stats = mirror.run(duration_s=3.0)
@@ -295,17 +301,24 @@ def test_real_time_pacing_catches_up_physics_and_never_bursts_states(model):
 
 def test_the_real_control_loop_runs_against_the_mirror_in_one_thread(model):
     """What an evaluator does: g1runtime's ControlLoop in lockstep, the mirror inside its publish."""
+    from g1runtime.policy import DEFAULT_POLICY, load_policy
     from g1runtime.runtime.commands import FixedCommand
     from g1runtime.runtime.loop import ControlLoop, LoopConfig
-    from g1runtime.policy import DEFAULT_POLICY, load_policy
     from g1runtime.runtime.state_machine import StateMachineConfig
 
     bus = InprocBus()
     loop = ControlLoop(
-        transport=bus.endpoint(Role.CONTROLLER), policy=load_policy(DEFAULT_POLICY),
+        transport=bus.endpoint(Role.CONTROLLER),
+        policy=load_policy(DEFAULT_POLICY),
         commands=FixedCommand((0.0, 0.0, 0.0)),
-        config=LoopConfig(lockstep=True, autostart=True, duration_s=6.0, lockstep_timeout_s=0.05,
-                          state_machine=StateMachineConfig(ramp_s=1.0)))
+        config=LoopConfig(
+            lockstep=True,
+            autostart=True,
+            duration_s=6.0,
+            lockstep_timeout_s=0.05,
+            state_machine=StateMachineConfig(ramp_s=1.0),
+        ),
+    )
     monitor = bus.endpoint(Role.MONITOR)
     truths: list[bytes] = []
     monitor.add_listener(Topic.SIM_TRUTH, lambda s: truths.append(s.data))
@@ -337,12 +350,15 @@ def test_gamepad_events_become_remote_keys_and_sticks():
     read_fd, write_fd = os.pipe()
     pad = GamepadRemote(read_fd, "pipe")
     event = struct.Struct("<IhBB")
-    os.write(write_fd, event.pack(0, 0, 0x81, 0)        # init: button A released
-             + event.pack(1, 1, 0x01, 0)                 # A pressed
-             + event.pack(2, 1, 0x01, 7)                 # Start pressed
-             + event.pack(3, -32767, 0x02, 1)            # left stick fully up
-             + event.pack(4, 32767, 0x02, 5)             # right trigger fully in
-             + event.pack(5, 16000, 0x02, 3))            # right stick half right
+    os.write(
+        write_fd,
+        event.pack(0, 0, 0x81, 0)  # init: button A released
+        + event.pack(1, 1, 0x01, 0)  # A pressed
+        + event.pack(2, 1, 0x01, 7)  # Start pressed
+        + event.pack(3, -32767, 0x02, 1)  # left stick fully up
+        + event.pack(4, 32767, 0x02, 5)  # right trigger fully in
+        + event.pack(5, 16000, 0x02, 3),
+    )  # right stick half right
     remote = VirtualRemote(gamepad=pad)
     deadline = time.monotonic() + 5.0
     while not remote.state_at(0.0).pressed(Key.R2):

@@ -25,9 +25,9 @@ from cyclonedds.topic import Topic as DdsTopic
 
 from firmware_msgs import crc
 from firmware_msgs import unitree_hg as hg
+from firmware_msgs.bms import power_from_bms
 from firmware_msgs.codec import LowCmdEncoder, decode_lowstate
 from firmware_msgs.g1_joints import KD_MJLAB, KP_MJLAB
-from firmware_msgs.bms import power_from_bms
 from g1runtime.sim.model import SEATED
 from g1runtime.transport import Role, Topic
 from g1runtime.transport.dds import open_dds
@@ -36,8 +36,7 @@ from tests.support.loopback import SDK_STYLE_XML
 
 ROOT = Path(__file__).resolve().parent.parent
 ZEROS = np.zeros(29)
-HOLD = LowCmdEncoder().encode(q=SEATED.joint_array(), dq=ZEROS, tau=ZEROS, kp=KP_MJLAB, kd=KD_MJLAB,
-                              mode_machine=5)
+HOLD = LowCmdEncoder().encode(q=SEATED.joint_array(), dq=ZEROS, tau=ZEROS, kp=KP_MJLAB, kd=KD_MJLAB, mode_machine=5)
 
 
 class SimProcess:
@@ -45,9 +44,13 @@ class SimProcess:
 
     def __init__(self, *args: str):
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "g1runtime.cli.sim", "--headless", "--gamepad", "none", "--duration", "60",
-             *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-            env=dict(os.environ, PYTHONPATH=str(ROOT)))
+            [sys.executable, "-m", "g1runtime.cli.sim", "--headless", "--gamepad", "none", "--duration", "60", *args],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        )
         self.lines: list[str] = []
         self._queue: queue.Queue[str | None] = queue.Queue()
         threading.Thread(target=self._pump, daemon=True).start()
@@ -65,8 +68,9 @@ class SimProcess:
             except queue.Empty:
                 continue
             if line is None:
-                raise RuntimeError(f"g1sim exited (rc {self.proc.wait()}) before {text!r}:\n"
-                                   + "\n".join(self.lines[-20:]))
+                raise RuntimeError(
+                    f"g1sim exited (rc {self.proc.wait()}) before {text!r}:\n" + "\n".join(self.lines[-20:])
+                )
             self.lines.append(line)
             if text in line:
                 return line
@@ -112,9 +116,14 @@ def test_sdk_style_typed_client_sees_500_hz_state_torso_imu_bms_and_the_motion_s
         dds_domain = Domain(domain, SDK_STYLE_XML)
         dp = DomainParticipant(domain)
         qos = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(64), Policy.Durability.Volatile)
-        readers = {cls: DataReader(dp, DdsTopic(dp, name, cls), qos) for name, cls in
-                   (("rt/lowstate", hg.LowState_), ("rt/secondary_imu", hg.IMUState_),
-                    ("rt/lf/bmsstate", hg.BmsState_))}
+        readers = {
+            cls: DataReader(dp, DdsTopic(dp, name, cls), qos)
+            for name, cls in (
+                ("rt/lowstate", hg.LowState_),
+                ("rt/secondary_imu", hg.IMUState_),
+                ("rt/lf/bmsstate", hg.BmsState_),
+            )
+        }
         deadline = time.monotonic() + 20.0
         while not _take_all(readers[hg.LowState_], hg.LowState_):
             assert time.monotonic() < deadline, "no LowState_ from g1sim within 20 s"
@@ -165,8 +174,10 @@ def _send_for(ctrl, data: bytes, seconds: float) -> None:
 
 
 def test_builtin_mode_owns_the_robot_until_release_mode(domain):
-    with SimProcess("--domain", str(domain), "--builtin-mode", "ai", "--start-limp") as sim, \
-            open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl:
+    with (
+        SimProcess("--domain", str(domain), "--builtin-mode", "ai", "--start-limp") as sim,
+        open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl,
+    ):
         sim.wait_line("mirror started")
         seq, _ = _latest_state(ctrl, 0, timeout_s=20.0)
         with MotionSwitcherClient(ctrl, timeout_s=15.0) as switcher:
@@ -185,8 +196,10 @@ def test_builtin_mode_owns_the_robot_until_release_mode(domain):
 
 def test_lockstep_between_processes_answers_each_command_with_one_state(domain):
     n = 50
-    with SimProcess("--domain", str(domain), "--lockstep") as sim, \
-            open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl:
+    with (
+        SimProcess("--domain", str(domain), "--lockstep") as sim,
+        open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl,
+    ):
         sim.wait_line("mirror started")
         seq, state = _latest_state(ctrl, 0, timeout_s=20.0)  # the initial state (re-sent until we talk)
         assert state.crc_ok and int(state["tick"]) == 1

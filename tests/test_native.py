@@ -109,9 +109,14 @@ def test_joints_plausible_equals_numpy(q, dq, tau, pick):
         q = np.clip(q, gj.LOWER_RAD, gj.UPPER_RAD).astype(np.float32)
     elif pick == "dq":
         dq = np.zeros(N, dtype=np.float32)
-    expected = bool((np.abs(q - BOUNDS.q_mid_rad) <= BOUNDS.q_half_range_rad).all()
-                    and (np.abs(dq) <= BOUNDS.dq_max_rads).all() and np.isfinite(tau).all())
-    assert _kernel.joints_plausible(q, dq, tau, BOUNDS.q_mid_rad, BOUNDS.q_half_range_rad, BOUNDS.dq_max_rads) is expected
+    expected = bool(
+        (np.abs(q - BOUNDS.q_mid_rad) <= BOUNDS.q_half_range_rad).all()
+        and (np.abs(dq) <= BOUNDS.dq_max_rads).all()
+        and np.isfinite(tau).all()
+    )
+    assert (
+        _kernel.joints_plausible(q, dq, tau, BOUNDS.q_mid_rad, BOUNDS.q_half_range_rad, BOUNDS.dq_max_rads) is expected
+    )
     assert (plausibility.check_joints(q, dq, tau, BOUNDS) == ()) is expected
 
 
@@ -121,7 +126,9 @@ def test_joints_plausible_at_the_bound_and_on_strided_views():
     q, dq, tau = motors["q"][:N], motors["dq"][:N], motors["tau_est"][:N]
     q[:] = (BOUNDS.q_mid_rad + BOUNDS.q_half_range_rad).astype(np.float32)
     on_bound = bool((np.abs(q - BOUNDS.q_mid_rad) <= BOUNDS.q_half_range_rad).all())
-    assert _kernel.joints_plausible(q, dq, tau, BOUNDS.q_mid_rad, BOUNDS.q_half_range_rad, BOUNDS.dq_max_rads) is on_bound
+    assert (
+        _kernel.joints_plausible(q, dq, tau, BOUNDS.q_mid_rad, BOUNDS.q_half_range_rad, BOUNDS.dq_max_rads) is on_bound
+    )
     tau[7] = np.nan
     assert not _kernel.joints_plausible(q, dq, tau, BOUNDS.q_mid_rad, BOUNDS.q_half_range_rad, BOUNDS.dq_max_rads)
 
@@ -137,8 +144,13 @@ vec64 = hnp.arrays(np.float64, N, elements=st.one_of(finite, st.sampled_from([0.
 
 
 @settings(max_examples=300, deadline=None)
-@given(pending=vec64, q=vec64, previous=vec64, reach=hnp.arrays(np.float64, N, elements=st.sampled_from([0.0, 0.1, 0.5, 3.0, 1e6])),
-       step=hnp.arrays(np.float64, N, elements=st.sampled_from([0.0, 0.02, 0.5])))
+@given(
+    pending=vec64,
+    q=vec64,
+    previous=vec64,
+    reach=hnp.arrays(np.float64, N, elements=st.sampled_from([0.0, 0.1, 0.5, 3.0, 1e6])),
+    step=hnp.arrays(np.float64, N, elements=st.sampled_from([0.0, 0.02, 0.5])),
+)
 def test_clamp_equals_numpy_to_the_bit(pending, q, previous, reach, step):
     q32 = q.astype(np.float32)
     lower, upper = gj.LOWER_RAD + 0.05, gj.UPPER_RAD - 0.05
@@ -161,8 +173,11 @@ def test_clamp_ties_and_nan_follow_numpy(a, b):
 
 
 @settings(max_examples=100, deadline=None)
-@given(action=hnp.arrays(np.float32, N, elements=st.floats(-6, 6, width=32)),
-       blend=st.one_of(st.floats(0, 1), st.sampled_from([0.0, 1.0])), perm=st.permutations(range(N)))
+@given(
+    action=hnp.arrays(np.float32, N, elements=st.floats(-6, 6, width=32)),
+    blend=st.one_of(st.floats(0, 1), st.sampled_from([0.0, 1.0])),
+    perm=st.permutations(range(N)),
+)
 def test_policy_targets_equal_numpy(action, blend, perm):
     index = np.array(perm, dtype=np.int64)
     default_motor = np.linspace(-0.4, 0.6, N)
@@ -176,8 +191,13 @@ def test_policy_targets_equal_numpy(action, blend, perm):
 
 
 @settings(max_examples=100, deadline=None)
-@given(a=hnp.arrays(np.float32, st.integers(0, 40), elements=st.one_of(st.floats(-1e6, 1e6, width=32), st.sampled_from(
-    [np.nan, np.inf, -np.inf, -0.0]))))
+@given(
+    a=hnp.arrays(
+        np.float32,
+        st.integers(0, 40),
+        elements=st.one_of(st.floats(-1e6, 1e6, width=32), st.sampled_from([np.nan, np.inf, -np.inf, -0.0])),
+    )
+)
 def test_peak_abs_equals_numpy_and_flags_nan(a):
     expected = float(np.abs(a).max()) if a.size else 0.0
     got = _kernel.peak_abs(a)

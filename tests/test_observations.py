@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from g1runtime.runtime.observations import (
+from g1runtime.policy.observations import (
     ImuSource,
     ObservationBuilder,
     ObservationWriter,
@@ -15,11 +15,15 @@ from g1runtime.runtime.observations import (
     canonical_term,
 )
 
-TERMS = tuple(TermSpec(name=n) for n in ("base_ang_vel", "projected_gravity", "joint_pos", "joint_vel", "actions", "command"))
+TERMS = tuple(
+    TermSpec(name=n) for n in ("base_ang_vel", "projected_gravity", "joint_pos", "joint_vel", "actions", "command")
+)
 
 
 def _ctx(source=ImuSource.TORSO):
-    return TermContext(joint_index=np.arange(29), default_q=np.full(29, 0.1), ang_vel_source=source, gravity_source=ImuSource.PELVIS)
+    return TermContext(
+        joint_index=np.arange(29), default_q=np.full(29, 0.1), ang_vel_source=source, gravity_source=ImuSource.PELVIS
+    )
 
 
 def _proprio(batch=()):
@@ -50,7 +54,9 @@ def test_the_96_dim_layout():
 
 def test_policy_joint_order_is_respected():
     idx = np.arange(29)[::-1].copy()
-    ctx = TermContext(joint_index=idx, default_q=np.zeros(29), ang_vel_source=ImuSource.PELVIS, gravity_source=ImuSource.PELVIS)
+    ctx = TermContext(
+        joint_index=idx, default_q=np.zeros(29), ang_vel_source=ImuSource.PELVIS, gravity_source=ImuSource.PELVIS
+    )
     b = ObservationBuilder((TermSpec(name="joint_pos"),), ctx)
     p = _proprio()
     np.testing.assert_allclose(b.build(p, np.zeros(29), np.zeros(3)), p.q[::-1], rtol=1e-6)
@@ -77,11 +83,23 @@ def test_batched_build_equals_single_builds_and_masked_reset():
     out = batch.build(p, np.zeros((4, 29)), np.zeros((4, 3))).copy()
     for i in range(4):
         single = ObservationBuilder(terms, _ctx())
-        pi = Proprioception(q=p.q[i], dq=p.dq[i], pelvis_quat=p.pelvis_quat[i], pelvis_gyro=p.pelvis_gyro[i],
-                            torso_quat=p.torso_quat[i], torso_gyro=p.torso_gyro[i])
+        pi = Proprioception(
+            q=p.q[i],
+            dq=p.dq[i],
+            pelvis_quat=p.pelvis_quat[i],
+            pelvis_gyro=p.pelvis_gyro[i],
+            torso_quat=p.torso_quat[i],
+            torso_gyro=p.torso_gyro[i],
+        )
         np.testing.assert_allclose(out[i], single.build(pi, np.zeros(29), np.zeros(3)), rtol=1e-6)
-    q2 = Proprioception(q=p.q + 1.0, dq=p.dq, pelvis_quat=p.pelvis_quat, pelvis_gyro=p.pelvis_gyro,
-                        torso_quat=p.torso_quat, torso_gyro=p.torso_gyro)
+    q2 = Proprioception(
+        q=p.q + 1.0,
+        dq=p.dq,
+        pelvis_quat=p.pelvis_quat,
+        pelvis_gyro=p.pelvis_gyro,
+        torso_quat=p.torso_quat,
+        torso_gyro=p.torso_gyro,
+    )
     batch.reset(np.array([True, False, False, False]))
     out2 = batch.build(q2, np.zeros((4, 29)), np.zeros((4, 3)))
     hist0 = out2[0, 6:].reshape(2, 29)
@@ -109,7 +127,7 @@ def test_missing_torso_imu_is_a_clear_error():
 def test_torso_imu_computed_from_the_pelvis_imu_and_waist_matches_the_simulated_torso_imu():
     import mujoco
 
-    from g1runtime.runtime.observations import torso_from_pelvis
+    from g1runtime.policy.observations import torso_from_pelvis
     from g1runtime.sim.physics import SeatedG1Sim
 
     sim = SeatedG1Sim.from_config()
@@ -143,11 +161,21 @@ def test_in_place_writer_equals_the_builder_bit_for_bit(dtype, ang_vel):
         TermSpec(name="actions"),
         TermSpec(name="command", clip=(-0.4, 0.4)),
     )
-    ctx = TermContext(joint_index=np.arange(29)[::-1].copy(), default_q=np.linspace(-0.3, 0.3, 29),
-                      ang_vel_source=ang_vel, gravity_source=ImuSource.PELVIS)
+    ctx = TermContext(
+        joint_index=np.arange(29)[::-1].copy(),
+        default_q=np.linspace(-0.3, 0.3, 29),
+        ang_vel_source=ang_vel,
+        gravity_source=ImuSource.PELVIS,
+    )
     rng = np.random.default_rng(7)
-    sources = Proprioception(q=np.zeros(29, dtype), dq=np.zeros(29, dtype), pelvis_quat=np.zeros(4, dtype),
-                             pelvis_gyro=np.zeros(3, dtype), torso_quat=np.zeros(4, dtype), torso_gyro=np.zeros(3, dtype))
+    sources = Proprioception(
+        q=np.zeros(29, dtype),
+        dq=np.zeros(29, dtype),
+        pelvis_quat=np.zeros(4, dtype),
+        pelvis_gyro=np.zeros(3, dtype),
+        torso_quat=np.zeros(4, dtype),
+        torso_gyro=np.zeros(3, dtype),
+    )
     last_action, command = np.zeros(29, np.float32), np.zeros(3)
     out = np.full(ObservationBuilder(terms, ctx).width, np.nan, np.float32)
     writer = ObservationWriter(terms, ctx, sources=sources, last_action=last_action, command=command, out=out)
@@ -164,7 +192,12 @@ def test_in_place_writer_equals_the_builder_bit_for_bit(dtype, ang_vel):
             quat /= np.linalg.norm(quat)
         last_action[:] = rng.normal(size=29)
         command[:] = rng.normal(size=3)
-        snapshot = Proprioception(**{f: getattr(sources, f).copy() for f in ("q", "dq", "pelvis_quat", "pelvis_gyro", "torso_quat", "torso_gyro")})
+        snapshot = Proprioception(
+            **{
+                f: getattr(sources, f).copy()
+                for f in ("q", "dq", "pelvis_quat", "pelvis_gyro", "torso_quat", "torso_gyro")
+            }
+        )
         expected = builder.build(snapshot, last_action.copy(), command.copy())
         before = out.copy()
         writer.write(store=False)  # a rehearsal: computes, changes nothing (history, refill)
@@ -175,5 +208,11 @@ def test_in_place_writer_equals_the_builder_bit_for_bit(dtype, ang_vel):
 
 def test_in_place_writer_refuses_a_wrong_buffer():
     with pytest.raises(ValueError, match=r"expected float32 \(96,\)"):
-        ObservationWriter(TERMS, _ctx(), sources=_proprio(), last_action=np.zeros(29, np.float32),
-                          command=np.zeros(3), out=np.zeros(95, np.float32))
+        ObservationWriter(
+            TERMS,
+            _ctx(),
+            sources=_proprio(),
+            last_action=np.zeros(29, np.float32),
+            command=np.zeros(3),
+            out=np.zeros(95, np.float32),
+        )

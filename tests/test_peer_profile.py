@@ -75,9 +75,26 @@ def peer():
 
     def start() -> int:
         domain = fresh_domain()
-        procs.append(subprocess.Popen(
-            [PY, "-m", "g1runtime.cli.sim", "--headless", "--gamepad", "none", "--iface", "lo", "--domain", str(domain),
-             "--peer-profile", "unitree_mujoco"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        procs.append(
+            subprocess.Popen(
+                [
+                    PY,
+                    "-m",
+                    "g1runtime.cli.sim",
+                    "--headless",
+                    "--gamepad",
+                    "none",
+                    "--iface",
+                    "lo",
+                    "--domain",
+                    str(domain),
+                    "--peer-profile",
+                    "unitree_mujoco",
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         return domain
 
     yield start
@@ -94,16 +111,39 @@ def test_seated_policy_against_the_unitree_mujoco_peer_runs_clean_and_does_not_t
     watch = WireWatch(domain)
     summary_path = tmp_path / "s.json"
     try:
-        result = g1run("--backend", "real", "--iface", "lo", "--domain", str(domain), "--robot-profile", "unitree_mujoco",
-                       "--imu-source", "torso_from_pelvis", "--autostart", "--duration", "8", "--yes",
-                       "--policy", SEATED, "--summary", str(summary_path), timeout=120)
+        result = g1run(
+            "--backend",
+            "real",
+            "--iface",
+            "lo",
+            "--domain",
+            str(domain),
+            "--robot-profile",
+            "unitree_mujoco",
+            "--imu-source",
+            "torso_from_pelvis",
+            "--autostart",
+            "--duration",
+            "8",
+            "--yes",
+            "--policy",
+            SEATED,
+            "--summary",
+            str(summary_path),
+            timeout=120,
+        )
     finally:
         watch.close()
     assert result.returncode == 0, result.stderr[-3000:]
     s = json.loads(summary_path.read_text())
     path = [(tr["from"], tr["to"]) for tr in s["transitions"]]
-    assert path[:5] == [("PASSIVE", "RAMP"), ("RAMP", "HOLD"), ("HOLD", "POLICY"), ("POLICY", "SETTLE"),
-                        ("SETTLE", "HOLD")], path
+    assert path[:5] == [
+        ("PASSIVE", "RAMP"),
+        ("RAMP", "HOLD"),
+        ("HOLD", "POLICY"),
+        ("POLICY", "SETTLE"),
+        ("SETTLE", "HOLD"),
+    ], path
     assert path[-2:] == [("HOLD", "DAMPING"), ("DAMPING", "EXIT")] and s["faults"] == []
     facts = s["preflight"]
     assert facts["robot_profile"] == "unitree_mujoco" and facts["mode_machine"] == 0
@@ -111,8 +151,13 @@ def test_seated_policy_against_the_unitree_mujoco_peer_runs_clean_and_does_not_t
     assert facts["motion_switcher"] == "none (profile unitree_mujoco)"  # not asked, not waited for
     assert "motion_switcher did not answer" not in result.stderr and "no motion switcher" in result.stderr
     assert "first_command_after_preflight_ms" in s and "preflight_after_stream_check_ms" in facts
-    for relaxed in ("crc = 0 accepted", "by content, not by arrival", "mode_machine 0 accepted", "damping kd 1",
-                    "stale watchdog 25 control periods"):
+    for relaxed in (
+        "crc = 0 accepted",
+        "by content, not by arrival",
+        "mode_machine 0 accepted",
+        "damping kd 1",
+        "stale watchdog 25 control periods",
+    ):
         assert relaxed in result.stderr
     assert "freshness judged by content" in result.stderr
     # The peer really was unitree_mujoco-like on the wire ...
@@ -142,8 +187,12 @@ def test_without_the_profile_an_all_zero_crc_stream_is_refused_naming_unitree_mu
     ids=["not_loopback", "domain_0", "domain_default", "zenoh"],
 )
 def test_the_profile_is_refused_off_loopback_or_on_the_robots_domain_in_one_line(args, match):
-    result = subprocess.run([PY, "-m", "g1runtime.cli.run", "--backend", "real", "--robot-profile", "unitree_mujoco",
-                             *args], capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [PY, "-m", "g1runtime.cli.run", "--backend", "real", "--robot-profile", "unitree_mujoco", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
@@ -151,8 +200,10 @@ def test_the_profile_is_refused_off_loopback_or_on_the_robots_domain_in_one_line
 
 
 def test_the_profile_is_for_the_real_backend_and_damping_kd_is_bounded():
-    for args, match in ((("--robot-profile", "unitree_mujoco"), "is for --backend real"),
-                        (("--damping-kd", "30"), "--damping-kd: 30: expected a number in [0.5, 10]")):
+    for args, match in (
+        (("--robot-profile", "unitree_mujoco"), "is for --backend real"),
+        (("--damping-kd", "30"), "--damping-kd: 30: expected a number in [0.5, 10]"),
+    ):
         result = subprocess.run([PY, "-m", "g1runtime.cli.run", *args], capture_output=True, text=True, timeout=60)
         assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
         assert match in result.stderr
@@ -175,8 +226,24 @@ def test_a_silent_motion_switcher_refuses_the_robot_start_unless_debug_mode_is_s
     assert "motion switcher did not answer" in refusal and "L2+R2" in refusal and "--debug-mode" in refusal
     assert robot.commands == []
     summary = tmp_path / "s.json"
-    result = g1run("--backend", "real", "--iface", "lo", "--domain", str(domain), "--yes", "--debug-mode",
-                   "--autostart", "--duration", "2", "--ramp-s", "1", "--summary", str(summary), timeout=60)
+    result = g1run(
+        "--backend",
+        "real",
+        "--iface",
+        "lo",
+        "--domain",
+        str(domain),
+        "--yes",
+        "--debug-mode",
+        "--autostart",
+        "--duration",
+        "2",
+        "--ramp-s",
+        "1",
+        "--summary",
+        str(summary),
+        timeout=60,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     facts = json.loads(summary.read_text())["preflight"]
     assert facts["debug_mode"] == "stated by the operator (--debug-mode)"
@@ -187,8 +254,24 @@ def test_a_silent_motion_switcher_refuses_the_robot_start_unless_debug_mode_is_s
 def test_a_robot_that_falls_between_preflight_and_the_first_command_is_refused(fast_robot):
     domain, robot = fast_robot
     robot.stream(1000.0)
-    proc = subprocess.Popen([PY, "-m", "g1runtime.cli.run", "--backend", "real", "--iface", "lo", "--domain", str(domain),
-                             "--yes", "--autostart", "--debug-mode"], stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "g1runtime.cli.run",
+            "--backend",
+            "real",
+            "--iface",
+            "lo",
+            "--domain",
+            str(domain),
+            "--yes",
+            "--autostart",
+            "--debug-mode",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         seen = []
         for line in proc.stderr:  # the stream was measured: the motion-switcher wait (3 s) begins
@@ -221,8 +304,18 @@ def test_with_the_profile_a_stream_whose_content_never_changes_is_refused_as_sto
     domain, robot = fast_robot
     robot.mode_machine = 0
     robot.stream(1000.0)  # the tick advances here, the joints and IMU never change
-    result = g1run("--backend", "real", "--iface", "lo", "--domain", str(domain), "--robot-profile", "unitree_mujoco",
-                   "--yes", timeout=60)
+    result = g1run(
+        "--backend",
+        "real",
+        "--iface",
+        "lo",
+        "--domain",
+        str(domain),
+        "--robot-profile",
+        "unitree_mujoco",
+        "--yes",
+        timeout=60,
+    )
     assert result.returncode == 2, result.stderr[-2000:]
     assert "identical joints and IMU: the simulator's physics is not running" in result.stderr
     assert robot.commands == []

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from firmware_msgs import g1_joints as gj
-from g1runtime.runtime.observations import ImuSource
 from g1runtime.policy import DEFAULT_POLICY, POLICIES_DIR, PolicyError, load_policy
 from g1runtime.policy.metadata import parse
+from g1runtime.policy.observations import ImuSource
 from tests.support.onnx_factory import TERMS_96, linear_actor, mjlab_metadata
 
 SPEC = POLICIES_DIR / "stay_seated_g1.toml"
@@ -155,7 +155,9 @@ def test_metadata_parser_accepts_both_clip_forms():
 
 
 def test_torso_from_pelvis_spec_needs_no_secondary_imu(tmp_path):
-    text = SPEC.read_text().replace('angular_velocity_source = "torso"', 'angular_velocity_source = "torso_from_pelvis"')
+    text = SPEC.read_text().replace(
+        'angular_velocity_source = "torso"', 'angular_velocity_source = "torso_from_pelvis"'
+    )
     spec_path = tmp_path / "p.toml"
     spec_path.write_text(text)
     spec = load_policy(linear_actor(tmp_path / "p.onnx", metadata=mjlab_metadata())).spec
@@ -167,8 +169,9 @@ def test_torso_from_pelvis_spec_needs_no_secondary_imu(tmp_path):
 
 def test_mixed_bracketed_and_plain_scales_parse_per_term():
     # One mjlab version writes plain scalars beside bracketed per-dimension groups.
-    meta = parse({"joint_names": "a", "observation_names": "t1,t2,t3",
-                  "observation_terms_scale": "0.250,1.000,[2.0, 2.0, 0.25]"})
+    meta = parse(
+        {"joint_names": "a", "observation_names": "t1,t2,t3", "observation_terms_scale": "0.250,1.000,[2.0, 2.0, 0.25]"}
+    )
     assert meta.term_scales == (0.25, 1.0, (2.0, 2.0, 0.25))
     clips = parse({"joint_names": "a", "observation_terms_clip": "-inf;inf,[-1.0, 1.0]"})
     assert clips.term_clips == ((-np.inf, np.inf), (-1.0, 1.0))
@@ -201,11 +204,14 @@ def test_metadata_without_imu_source_assumes_pelvis_loudly(tmp_path, caplog):
     assert any("ASSUMING the pelvis IMU" in r.message and "--imu-source" in r.message for r in caplog.records)
 
 
-@pytest.mark.parametrize("props,expected", [
-    ({"angular_velocity_source": "torso"}, ImuSource.TORSO),
-    ({"observation_terms_sensor": "imu_in_torso/gyro,imu_in_pelvis/upvector,,,,"}, ImuSource.TORSO),
-    ({"observation_terms_sensor": "imu_in_pelvis/gyro,imu_in_pelvis/upvector,,,,"}, ImuSource.PELVIS),
-])
+@pytest.mark.parametrize(
+    "props,expected",
+    [
+        ({"angular_velocity_source": "torso"}, ImuSource.TORSO),
+        ({"observation_terms_sensor": "imu_in_torso/gyro,imu_in_pelvis/upvector,,,,"}, ImuSource.TORSO),
+        ({"observation_terms_sensor": "imu_in_pelvis/gyro,imu_in_pelvis/upvector,,,,"}, ImuSource.PELVIS),
+    ],
+)
 def test_metadata_imu_source_keys_are_read(tmp_path, props, expected, caplog):
     path = linear_actor(tmp_path / "m.onnx", metadata=mjlab_metadata(**props))
     with caplog.at_level("WARNING"):
@@ -241,8 +247,11 @@ def test_shipped_policies_are_found_in_the_checkout_or_where_the_environment_say
     assert (policies_dir() / "seated_hold.onnx").is_file()  # the checkout's top-level policies/
     monkeypatch.setenv(POLICIES_ENV, str(tmp_path))
     assert policies_dir() == tmp_path
-    with pytest.raises(PolicyError, match=rf"'{tmp_path}/seated.onnx' does not exist; shipped policies are read "
-                                          rf"from {tmp_path} .*set G1RUNTIME_POLICIES, or pass the policy file"):
+    with pytest.raises(
+        PolicyError,
+        match=rf"'{tmp_path}/seated.onnx' does not exist; shipped policies are read "
+        rf"from {tmp_path} .*set G1RUNTIME_POLICIES, or pass the policy file",
+    ):
         load_policy(tmp_path / "seated.onnx")
 
 

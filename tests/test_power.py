@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from firmware_msgs.bms import bms_fields_from
 from firmware_msgs.codec import BMSSTATE, TRUTH
 from g1runtime import power
 from g1runtime.cli.power import CompareConfig, run_compare
-from firmware_msgs.bms import bms_fields_from
 from g1runtime.sim.battery import Battery
 from g1runtime.transport.base import Sample
 
@@ -23,8 +23,14 @@ PAPER_SEATED_W = 101.25
 def write_trial(path: Path, label: str, mean_w: float, n: int = 600, period_s: float = 0.1) -> Path:
     """A trial whose mean is exactly `mean_w` (±0.4 W alternating), written by the real writer."""
     samples = [
-        power.PowerSample(t_s=k * period_s, voltage_v=46.8, current_a=(mean_w + 0.4 * (-1) ** k) / 46.8,
-                          power_w=mean_w + 0.4 * (-1) ** k, soc_pct=90.0, pack_temp_c=25.0)
+        power.PowerSample(
+            t_s=k * period_s,
+            voltage_v=46.8,
+            current_a=(mean_w + 0.4 * (-1) ** k) / 46.8,
+            power_w=mean_w + 0.4 * (-1) ** k,
+            soc_pct=90.0,
+            pack_temp_c=25.0,
+        )
         for k in range(n)
     ]
     with path.open("w") as stream:
@@ -36,8 +42,10 @@ def write_trial(path: Path, label: str, mean_w: float, n: int = 600, period_s: f
 
 @pytest.fixture
 def paper_trials(tmp_path):
-    return (write_trial(tmp_path / "standing.csv", "standing", PAPER_STANDING_W),
-            write_trial(tmp_path / "seated.csv", "seated", PAPER_SEATED_W))
+    return (
+        write_trial(tmp_path / "standing.csv", "standing", PAPER_STANDING_W),
+        write_trial(tmp_path / "seated.csv", "seated", PAPER_SEATED_W),
+    )
 
 
 def test_compare_reproduces_the_papers_appendix(paper_trials):
@@ -55,8 +63,9 @@ def test_compare_reproduces_the_papers_appendix(paper_trials):
 
 def test_compare_cli_prints_and_writes_the_exact_json_and_a_png(paper_trials, tmp_path):
     out, err = io.StringIO(), io.StringIO()
-    cfg = CompareConfig(first=paper_trials[0], second=paper_trials[1], plot=tmp_path / "p.png",
-                        json_path=tmp_path / "p.json")
+    cfg = CompareConfig(
+        first=paper_trials[0], second=paper_trials[1], plot=tmp_path / "p.png", json_path=tmp_path / "p.json"
+    )
     assert run_compare(cfg, stdout=out, stderr=err) == 0
     text = out.getvalue()
     assert "runtime 3.79 h" in text and "runtime 4.16 h" in text and "(+22 min;" in text and "-9.81 W" in text
@@ -86,17 +95,23 @@ def test_label_comes_from_the_file_then_the_metadata_then_the_name(tmp_path):
 def test_a_missing_column_names_it_and_the_expected_header(tmp_path):
     bad = tmp_path / "bad.csv"
     bad.write_text("t_s,voltage_v,current_a,soc_pct\n0,46.8,2.0,90\n")
-    with pytest.raises(power.PowerCsvError, match=r"'.*bad\.csv' lacks column\(s\) power_w; expected a header "
-                                                  r"with t_s,voltage_v,current_a,power_w,soc_pct "
-                                                  r"\(got: t_s,voltage_v,current_a,soc_pct\)"):
+    with pytest.raises(
+        power.PowerCsvError,
+        match=r"'.*bad\.csv' lacks column\(s\) power_w; expected a header "
+        r"with t_s,voltage_v,current_a,power_w,soc_pct "
+        r"\(got: t_s,voltage_v,current_a,soc_pct\)",
+    ):
         power.read_run(bad)
 
 
 def test_an_empty_file_is_a_clear_error(tmp_path):
     empty = tmp_path / "empty.csv"
     empty.write_text("")
-    with pytest.raises(power.PowerCsvError, match=r"'.*empty\.csv' is empty; expected a g1power log CSV with "
-                                                  r"the header t_s,voltage_v,current_a,power_w,soc_pct"):
+    with pytest.raises(
+        power.PowerCsvError,
+        match=r"'.*empty\.csv' is empty; expected a g1power log CSV with "
+        r"the header t_s,voltage_v,current_a,power_w,soc_pct",
+    ):
         power.read_run(empty)
     only_comments = tmp_path / "comments.csv"
     only_comments.write_text("# g1power log\n# label: x\n")
@@ -137,7 +152,9 @@ def test_gaps_longer_than_three_median_periods_are_found():
     gaps, median = power.find_gaps(t)
     assert median == pytest.approx(0.1)
     assert len(gaps) == 1 and gaps[0].start_s == pytest.approx(1.0) and gaps[0].duration_s == pytest.approx(0.6)
-    assert "1 gap(s) longer than 3× the median period 100.0 ms: 600 ms after t=1.00 s" in power.format_gaps(gaps, median)
+    assert "1 gap(s) longer than 3× the median period 100.0 ms: 600 ms after t=1.00 s" in power.format_gaps(
+        gaps, median
+    )
     assert power.find_gaps(np.arange(0, 5, 0.1))[0] == ()
 
 

@@ -12,7 +12,9 @@ from g1runtime.policy import POLICIES_DIR, load_policy
 from g1runtime.sim.model import STOOD_BESIDE
 
 pytest.importorskip("onnx")
-_spec = importlib.util.spec_from_file_location("make_seated_hold", POLICIES_DIR.parent / "tools" / "make_seated_hold.py")
+_spec = importlib.util.spec_from_file_location(
+    "make_seated_hold", POLICIES_DIR.parent / "tools" / "make_seated_hold.py"
+)
 make_seated_hold = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(make_seated_hold)
 

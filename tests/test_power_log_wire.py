@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
+from firmware_msgs.bms import bms_fields_from
 from firmware_msgs.codec import BMSSTATE
 from g1runtime import power
 from g1runtime.cli.power import LogConfig, run_log
-from firmware_msgs.bms import bms_fields_from
 from g1runtime.sim.battery import BatteryReading
 from g1runtime.transport import Role, Topic, open_transport
 from tests.support import ROOT
@@ -28,9 +28,18 @@ def header_of(path: Path) -> str:
 
 
 def known_reading(current_a: float) -> BatteryReading:
-    return BatteryReading(time_s=0.0, pack_voltage_v=47.123, open_circuit_voltage_v=47.4, current_a=current_a,
-                          power_w=47.123 * current_a, soc_percent=87.0, energy_used_wh=0.0,
-                          cell_voltages_v=(3.625,) * 13, pack_temperature_c=31.0, bms_temperature_c=34.0)
+    return BatteryReading(
+        time_s=0.0,
+        pack_voltage_v=47.123,
+        open_circuit_voltage_v=47.4,
+        current_a=current_a,
+        power_w=47.123 * current_a,
+        soc_percent=87.0,
+        energy_used_wh=0.0,
+        cell_voltages_v=(3.625,) * 13,
+        pack_temperature_c=31.0,
+        bms_temperature_c=34.0,
+    )
 
 
 class BmsPublisher:
@@ -62,14 +71,34 @@ def test_log_writes_a_well_formed_csv_from_the_mirror_over_dds(tmp_path):
     domain = fresh_domain()
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     mirror = subprocess.Popen(
-        [sys.executable, "-m", "g1runtime.cli.sim", "--headless", "--iface", "lo", "--domain", str(domain),
-         "--duration", "40", "--gamepad", "none"],
-        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        [
+            sys.executable,
+            "-m",
+            "g1runtime.cli.sim",
+            "--headless",
+            "--iface",
+            "lo",
+            "--domain",
+            str(domain),
+            "--duration",
+            "40",
+            "--gamepad",
+            "none",
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     try:
         err = io.StringIO()
         out = tmp_path / "seated.csv"
-        status = run_log(LogConfig(output=out, label="seated", duration_s=1.5, iface="lo", domain=domain,
-                                   first_sample_timeout_s=30.0), stderr=err)
+        status = run_log(
+            LogConfig(
+                output=out, label="seated", duration_s=1.5, iface="lo", domain=domain, first_sample_timeout_s=30.0
+            ),
+            stderr=err,
+        )
     finally:
         mirror.terminate()
         mirror.wait(timeout=20)
@@ -92,8 +121,12 @@ def test_log_maps_a_known_bms_sample_to_volts_amps_watts_over_dds(tmp_path):
     domain = fresh_domain()
     out = tmp_path / "known.csv"
     with open_transport("dds", Role.ROBOT, iface="lo", domain=domain) as robot, BmsPublisher(robot):
-        status = run_log(LogConfig(output=out, label="bench", duration_s=1.0, iface="lo", domain=domain,
-                                   first_sample_timeout_s=15.0), stderr=io.StringIO())
+        status = run_log(
+            LogConfig(
+                output=out, label="bench", duration_s=1.0, iface="lo", domain=domain, first_sample_timeout_s=15.0
+            ),
+            stderr=io.StringIO(),
+        )
     assert status == 0
     run = power.read_run(out)
     assert run.n >= 5
@@ -105,8 +138,17 @@ def test_log_over_zenoh_on_loopback(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / "z.csv"
     with open_transport("zenoh", Role.ROBOT, listen=[endpoint]) as robot, BmsPublisher(robot, current_a=1.25):
-        status = run_log(LogConfig(output=out, label="z", duration_s=0.8, transport="zenoh",
-                                   zenoh_connect=(endpoint,), first_sample_timeout_s=15.0), stderr=io.StringIO())
+        status = run_log(
+            LogConfig(
+                output=out,
+                label="z",
+                duration_s=0.8,
+                transport="zenoh",
+                zenoh_connect=(endpoint,),
+                first_sample_timeout_s=15.0,
+            ),
+            stderr=io.StringIO(),
+        )
     assert status == 0
     run = power.read_run(out)
     assert run.n >= 3 and set(run.current_a) == {1.25}
@@ -115,8 +157,10 @@ def test_log_over_zenoh_on_loopback(tmp_path):
 def test_no_samples_is_a_clear_error_and_writes_nothing(tmp_path):
     err = io.StringIO()
     out = tmp_path / "none.csv"
-    status = run_log(LogConfig(output=out, label="x", duration_s=1.0, iface="lo", domain=fresh_domain(),
-                               first_sample_timeout_s=0.5), stderr=err)
+    status = run_log(
+        LogConfig(output=out, label="x", duration_s=1.0, iface="lo", domain=fresh_domain(), first_sample_timeout_s=0.5),
+        stderr=err,
+    )
     assert status == 1 and not out.exists()
     assert "g1power log: error: no BmsState_ on rt/lf/bmsstate within 0.5 s (dds iface=lo domain=" in err.getvalue()
     assert "check that the robot or the mirror runs and the --iface/--domain" in err.getvalue()
@@ -131,11 +175,16 @@ def test_a_bad_label_or_duration_is_refused_before_anything_opens(tmp_path):
 
 def test_two_sources_of_the_bms_state_are_refused_before_anything_is_written(tmp_path):
     domain, out, err = fresh_domain(), tmp_path / "two.csv", io.StringIO()
-    with open_transport("dds", Role.ROBOT, iface="lo", domain=domain) as robot, \
-            open_transport("dds", Role.ROBOT, iface="lo", domain=domain) as copy, \
-            BmsPublisher(robot), BmsPublisher(copy, current_a=9.0):
-        status = run_log(LogConfig(output=out, label="x", duration_s=1.0, iface="lo", domain=domain,
-                                   first_sample_timeout_s=15.0), stderr=err)
+    with (
+        open_transport("dds", Role.ROBOT, iface="lo", domain=domain) as robot,
+        open_transport("dds", Role.ROBOT, iface="lo", domain=domain) as copy,
+        BmsPublisher(robot),
+        BmsPublisher(copy, current_a=9.0),
+    ):
+        status = run_log(
+            LogConfig(output=out, label="x", duration_s=1.0, iface="lo", domain=domain, first_sample_timeout_s=15.0),
+            stderr=err,
+        )
     assert status == 2 and not out.exists(), err.getvalue()
     assert "more than one participant writes the robot's state (rt/lf/bmsstate: " in err.getvalue()
     assert "nothing was written" in err.getvalue()
@@ -145,11 +194,22 @@ def test_a_second_bms_source_mid_log_ends_the_file_there_and_says_so(tmp_path):
     domain, out, err = fresh_domain(), tmp_path / "mid.csv", io.StringIO()
     result: dict = {}
     with open_transport("dds", Role.ROBOT, iface="lo", domain=domain) as robot, BmsPublisher(robot):
-        logging_thread = threading.Thread(target=lambda: result.setdefault("status", run_log(
-            LogConfig(output=out, label="x", duration_s=60.0, iface="lo", domain=domain, first_sample_timeout_s=15.0),
-            stderr=err)))
+        logging_thread = threading.Thread(
+            target=lambda: result.setdefault(
+                "status",
+                run_log(
+                    LogConfig(
+                        output=out, label="x", duration_s=60.0, iface="lo", domain=domain, first_sample_timeout_s=15.0
+                    ),
+                    stderr=err,
+                ),
+            )
+        )
         logging_thread.start()
-        rows = lambda: [ln for ln in out.read_text().splitlines() if ln and ln[0].isdigit()] if out.exists() else []
+
+        def rows() -> list[str]:
+            return [ln for ln in out.read_text().splitlines() if ln and ln[0].isdigit()] if out.exists() else []
+
         wait_for(lambda: len(rows()) >= 5, 30.0, "the first samples in the file")
         with open_transport("dds", Role.ROBOT, iface="lo", domain=domain) as copy, BmsPublisher(copy, current_a=9.0):
             logging_thread.join(timeout=30)

@@ -18,15 +18,17 @@ import time
 from pathlib import Path
 
 import pytest
-from tests.support.process_tree import alive, cmdline, cpu_s, descendants, kill_all, wait_gone
+
 from tests.support.loopback import fresh_domain
+from tests.support.process_tree import alive, cmdline, cpu_s, descendants, kill_all, wait_gone
 
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 
-PYTHON_CHILD = ("from g1runtime.system.process import watch_lifeline; import time; "
-                "assert watch_lifeline(); time.sleep(120)")
+PYTHON_CHILD = (
+    "from g1runtime.system.process import watch_lifeline; import time; assert watch_lifeline(); time.sleep(120)"
+)
 
 PARENT = textwrap.dedent(f"""
     import sys, threading, time
@@ -60,8 +62,9 @@ def test_spawned_children_end_with_a_parent_killed_by_sigkill():
 def test_stop_process_stops_a_stopped_child_without_waiting_for_the_timeout():
     from g1runtime.system.process import spawn, stop_process
 
-    child = spawn([PY, "-c", "import signal, time; signal.signal(signal.SIGINT, lambda *a: exit(3)); time.sleep(60)"],
-                  env=ENV)
+    child = spawn(
+        [PY, "-c", "import signal, time; signal.signal(signal.SIGINT, lambda *a: exit(3)); time.sleep(60)"], env=ENV
+    )
     try:
         time.sleep(0.5)
         os.kill(child.pid, signal.SIGSTOP)
@@ -71,8 +74,18 @@ def test_stop_process_stops_a_stopped_child_without_waiting_for_the_timeout():
 
 
 def _start_g1run(*extra: str, summary: Path | None = None) -> subprocess.Popen:
-    args = [PY, "-m", "g1runtime.cli.run", "--headless", "--autostart", "--stale-periods", "15",
-            "--domain", str(fresh_domain()), *extra]
+    args = [
+        PY,
+        "-m",
+        "g1runtime.cli.run",
+        "--headless",
+        "--autostart",
+        "--stale-periods",
+        "15",
+        "--domain",
+        str(fresh_domain()),
+        *extra,
+    ]
     if summary is not None:
         args += ["--summary", str(summary)]
     return subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=ENV)
@@ -116,8 +129,12 @@ def test_g1run_killed_by_sigkill_leaves_no_process_behind():
 
 
 def test_g1eval_killed_by_sigkill_takes_its_workers_with_it(tmp_path):
-    proc = subprocess.Popen([PY, "-m", "g1runtime.cli.eval", "--protocol", "random", "--n", "16", "--workers", "2",
-                             "--out", str(tmp_path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+    proc = subprocess.Popen(
+        [PY, "-m", "g1runtime.cli.eval", "--protocol", "random", "--n", "16", "--workers", "2", "--out", str(tmp_path)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=ENV,
+    )
     kids: list[int] = []
     try:
         deadline = time.monotonic() + 90
@@ -157,8 +174,13 @@ def test_g1run_stops_cleanly_on_a_signal_and_its_children_with_it(tmp_path, sig)
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_g1sim_stops_cleanly_on_a_signal(sig):
-    proc = subprocess.Popen([PY, "-m", "g1runtime.cli.sim", "--headless", "--domain", str(fresh_domain())],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=ENV)
+    proc = subprocess.Popen(
+        [PY, "-m", "g1runtime.cli.sim", "--headless", "--domain", str(fresh_domain())],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
     try:
         _wait_line(proc, "mirror started")
         _drain(proc)
@@ -170,8 +192,14 @@ def test_g1sim_stops_cleanly_on_a_signal(sig):
 
 def test_soak_interrupted_while_damping_ends_promptly_with_its_mirror():
     """The soak tool's loop in DAMPING (its mirror frozen with SIGSTOP → stale state), then SIGINT."""
-    proc = subprocess.Popen([PY, "tools/soak.py", "--minutes", "2", "--report-s", "0.5"], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=ENV)
+    proc = subprocess.Popen(
+        [PY, "tools/soak.py", "--minutes", "2", "--report-s", "0.5"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=ENV,
+    )
     kids: list[int] = []
     try:
         deadline = time.monotonic() + 90

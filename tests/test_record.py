@@ -26,7 +26,15 @@ from firmware_msgs import crc
 from firmware_msgs import unitree_hg as hg
 from firmware_msgs.g1_joints import JOINT_NAMES
 from g1runtime.policy import DEFAULT_POLICY, POLICIES_DIR, load_policy
-from g1runtime.record import FORMAT_VERSION, Recorder, RecorderConfig, RecordingError, SessionInfo, read_recording, replay
+from g1runtime.record import (
+    FORMAT_VERSION,
+    Recorder,
+    RecorderConfig,
+    RecordingError,
+    SessionInfo,
+    read_recording,
+    replay,
+)
 from g1runtime.record.schema import IDL_PATH
 from g1runtime.runtime.loop import Fault, LoopConfig, TickRecord
 from g1runtime.system.process import stop_process
@@ -39,8 +47,24 @@ PY = sys.executable
 
 
 def _g1run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([PY, "-m", "g1runtime.cli.run", "--headless", "--lockstep", "--autostart", "--ramp-s", "1",
-                           "--domain", str(fresh_domain()), *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [
+            PY,
+            "-m",
+            "g1runtime.cli.run",
+            "--headless",
+            "--lockstep",
+            "--autostart",
+            "--ramp-s",
+            "1",
+            "--domain",
+            str(fresh_domain()),
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def _g1replay(*args: str) -> subprocess.CompletedProcess:
@@ -64,8 +88,12 @@ def test_dry_run_recording_holds_the_wire_bytes_foxglove_and_the_idl_types_decod
         reader = make_reader(f)
         s = reader.get_summary()
         channels = {c.topic: c for c in s.channels.values()}
-        for topic, type_name in (("rt/lowstate", "LowState_"), ("rt/lowcmd", "LowCmd_"),
-                                 ("rt/secondary_imu", "IMUState_"), ("rt/lf/bmsstate", "BmsState_")):
+        for topic, type_name in (
+            ("rt/lowstate", "LowState_"),
+            ("rt/lowcmd", "LowCmd_"),
+            ("rt/secondary_imu", "IMUState_"),
+            ("rt/lf/bmsstate", "BmsState_"),
+        ):
             channel = channels[topic]
             schema = s.schemas[channel.schema_id]
             assert channel.message_encoding == "cdr" and schema.encoding == "omgidl"
@@ -126,8 +154,18 @@ def test_a_fault_is_recorded_and_replayed_at_the_same_tick(tmp_path):
     path, summary_path, report = tmp_path / "f.mcap", tmp_path / "s.json", tmp_path / "r.json"
     # The seated robot leans ~0.1° while the ramp moves it: a 0.05° limit trips mid-ramp. The IMU
     # override is part of what ran, so it is recorded and replayed too.
-    result = _g1run("--duration", "4", "--max-tilt-deg", "0.05", "--imu-source", "torso_from_pelvis",
-                    "--record", str(path), "--summary", str(summary_path))
+    result = _g1run(
+        "--duration",
+        "4",
+        "--max-tilt-deg",
+        "0.05",
+        "--imu-source",
+        "torso_from_pelvis",
+        "--record",
+        str(path),
+        "--summary",
+        str(summary_path),
+    )
     assert result.returncode == 1, result.stderr[-3000:]  # a fault
     summary = json.loads(summary_path.read_text())
     assert [f["kind"] for f in summary["faults"]] == ["tilt"]
@@ -156,9 +194,25 @@ def _children(pid: int) -> list[int]:
 def test_a_killed_or_stopped_recorder_leaves_a_file_that_replays(tmp_path, sig):
     """SIGKILL: readable up to the last flushed chunk. SIGTERM: damped, stopped, the file finished."""
     path = tmp_path / "k.mcap"
-    proc = subprocess.Popen([PY, "-m", "g1runtime.cli.run", "--headless", "--lockstep", "--autostart", "--ramp-s", "1",
-                             "--domain", str(fresh_domain()), "--record", str(path)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "g1runtime.cli.run",
+            "--headless",
+            "--lockstep",
+            "--autostart",
+            "--ramp-s",
+            "1",
+            "--domain",
+            str(fresh_domain()),
+            "--record",
+            str(path),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     mirror: list[int] = []
     try:
         deadline = time.monotonic() + 90
@@ -206,14 +260,18 @@ def _copy(src: Path, dst: Path, *, metadata=lambda name, data: data) -> None:
         w = Writer(out)
         w.start()
         schema_ids = {sid: w.register_schema(sc.name, sc.encoding, sc.data) for sid, sc in s.schemas.items()}
-        channel_ids = {cid: w.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id])
-                       for cid, c in s.channels.items()}
+        channel_ids = {
+            cid: w.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id])
+            for cid, c in s.channels.items()
+        }
         for m in reader.iter_metadata():
             w.add_metadata(m.name, metadata(m.name, dict(m.metadata)))
         for a in reader.iter_attachments():
             w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
         for _, channel, message in reader.iter_messages():
-            w.add_message(channel_ids[channel.id], message.log_time, message.data, message.publish_time, message.sequence)
+            w.add_message(
+                channel_ids[channel.id], message.log_time, message.data, message.publish_time, message.sequence
+            )
         w.finish()
 
 
@@ -235,11 +293,12 @@ def test_bad_input_gets_a_clear_error(dry_run, tmp_path):
         chunk = make_reader(f).get_summary().chunk_indexes[1]
     corrupt = bytearray(data)
     middle = chunk.chunk_start_offset + chunk.chunk_length // 2  # inside the compressed records of a chunk
-    corrupt[middle:middle + 64] = bytes(64)
+    corrupt[middle : middle + 64] = bytes(64)
     (tmp_path / "corrupt.mcap").write_bytes(bytes(corrupt))
     cases["corrupt.mcap"] = "is corrupted"
-    _copy(path, tmp_path / "old.mcap",
-          metadata=lambda name, m: {**m, "version": "0"} if name == "g1runtime.format" else m)
+    _copy(
+        path, tmp_path / "old.mcap", metadata=lambda name, m: {**m, "version": "0"} if name == "g1runtime.format" else m
+    )
     cases["old.mcap"] = f"older recording format (version 0); this g1replay reads version {FORMAT_VERSION}"
     for name, match in cases.items():
         with pytest.raises(RecordingError, match=match.replace("(", r"\(").replace(")", r"\)")):
@@ -257,8 +316,13 @@ def test_bad_input_gets_a_clear_error(dry_run, tmp_path):
 def test_a_full_recorder_queue_drops_and_counts_and_the_producer_never_waits(tmp_path):
     path = tmp_path / "q.mcap"
     config = RecorderConfig(queue_size=16, flush_interval_s=10.0, poll_interval_s=10.0)  # a writer that never wakes
-    session = SessionInfo(backend="inproc", policy_path=DEFAULT_POLICY, spec_path=None, policy=load_policy(DEFAULT_POLICY),
-                          loop=LoopConfig())
+    session = SessionInfo(
+        backend="inproc",
+        policy_path=DEFAULT_POLICY,
+        spec_path=None,
+        policy=load_policy(DEFAULT_POLICY),
+        loop=LoopConfig(),
+    )
     bus = InprocBus()
     robot = bus.endpoint(Role.ROBOT)
     recorder = Recorder(path, session=session, config=config)
@@ -280,8 +344,11 @@ def test_another_policy_shows_where_the_safety_layer_would_have_intervened(dry_r
     # Its contract allows that (the default action bound, 6, would call it a runaway and damp).
     wild = linear_actor(tmp_path / "wild.onnx", bias=np.full(29, 20.0), metadata=mjlab_metadata())
     spec = tmp_path / "wild.toml"
-    spec.write_text((POLICIES_DIR / "stay_seated_g1.toml").read_text().replace(
-        "[policy]\n", "[policy]\nmax_abs_action = 100.0\n", 1))
+    spec.write_text(
+        (POLICIES_DIR / "stay_seated_g1.toml")
+        .read_text()
+        .replace("[policy]\n", "[policy]\nmax_abs_action = 100.0\n", 1)
+    )
     result = replay(read_recording(dry_run[0]), policy_path=wild, spec_path=spec)
     assert result.mode == "other" and result.ticks_replayed == result.ticks_recorded
     policy_ticks = len(read_recording(dry_run[0]).channels["g1/action"])
@@ -293,46 +360,100 @@ def test_another_policy_shows_where_the_safety_layer_would_have_intervened(dry_r
 
 
 def test_tick_channels_carry_clamps_faults_and_non_finite_values(tmp_path):
-    session = SessionInfo(backend="inproc", policy_path=DEFAULT_POLICY, spec_path=None, policy=load_policy(DEFAULT_POLICY),
-                          loop=LoopConfig())
+    session = SessionInfo(
+        backend="inproc",
+        policy_path=DEFAULT_POLICY,
+        spec_path=None,
+        policy=load_policy(DEFAULT_POLICY),
+        loop=LoopConfig(),
+    )
     z = np.zeros(29)
     q_target = z.copy()
     q_target[3] = np.nan
-    record = TickRecord(t=0.02, state="DAMPING", q=z, dq=z, tau_est=z, q_target=q_target, command=np.zeros(3),
-                        gravity=np.array([0.0, 0.0, -1.0]), tilt_rad=0.0, period_err_us=1.5, compute_us=300.0,
-                        inference_us=float("inf"), faults=1, kp=z, kd=np.full(29, 8.0), clamps=(1, 2, 3),
-                        new_faults=(Fault(0.02, "nan_action", "non-finite action"),), wanted=np.array([0.1, 0, 0]))
+    record = TickRecord(
+        t=0.02,
+        state="DAMPING",
+        q=z,
+        dq=z,
+        tau_est=z,
+        q_target=q_target,
+        command=np.zeros(3),
+        gravity=np.array([0.0, 0.0, -1.0]),
+        tilt_rad=0.0,
+        period_err_us=1.5,
+        compute_us=300.0,
+        inference_us=float("inf"),
+        faults=1,
+        kp=z,
+        kd=np.full(29, 8.0),
+        clamps=(1, 2, 3),
+        new_faults=(Fault(0.02, "nan_action", "non-finite action"),),
+        wanted=np.array([0.1, 0, 0]),
+    )
     with Recorder(tmp_path / "t.mcap", session=session) as recorder:
         recorder.on_tick(record)
     rec = read_recording(tmp_path / "t.mcap")
-    (clamps,), (fault,), (target,), (tick,) = (rec.channels[c] for c in ("g1/clamps", "g1/faults", "g1/target", "g1/tick"))
+    (clamps,), (fault,), (target,), (tick,) = (
+        rec.channels[c] for c in ("g1/clamps", "g1/faults", "g1/target", "g1/tick")
+    )
     assert (clamps["joint_limit"], clamps["effort"], clamps["step"]) == (1, 2, 3)
     assert (fault["tick"], fault["kind"], fault["detail"]) == (0, "nan_action", "non-finite action")
     assert target["q_target"][3] == "nan" and target["kd"] == [8.0] * 29 and tick["inference_us"] == "inf"
     assert rec.schemas["g1/clamps"] == ("g1runtime.Clamps", "jsonschema")
     with open(tmp_path / "t.mcap", "rb") as f:  # strict JSON (what Foxglove parses): no bare NaN/Infinity tokens
         for _, _, message in make_reader(f).iter_messages(topics=["g1/target", "g1/tick"]):
-            json.loads(message.data, parse_constant=lambda token: pytest.fail(f"bare {token} in {message.data!r}"))
+            data = message.data
+            json.loads(data, parse_constant=lambda token, data=data: pytest.fail(f"bare {token} in {data!r}"))
 
 
 def test_real_backend_in_real_time_records_and_replays_bit_exact(tmp_path):
     """`--backend real` against a g1sim playing the robot: real-time ticks (500 Hz re-sends between
     them; on this loaded VM usually a few ticks without a fresh state) replay bit-exact too."""
     domain = fresh_domain()
-    sim = subprocess.Popen([PY, "-m", "g1runtime.cli.sim", "--headless", "--iface", "lo", "--domain", str(domain)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sim = subprocess.Popen(
+        [PY, "-m", "g1runtime.cli.sim", "--headless", "--iface", "lo", "--domain", str(domain)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     path, summary_path = tmp_path / "real.mcap", tmp_path / "s.json"
     try:
-        result = subprocess.run([PY, "-m", "g1runtime.cli.run", "--backend", "real", "--iface", "lo", "--domain",
-                                 str(domain), "--yes", "--autostart", "--duration", "3", "--ramp-s", "1",
-                                 "--stale-periods", "10", "--record", str(path), "--summary", str(summary_path)],
-                                capture_output=True, text=True, timeout=120)
+        result = subprocess.run(
+            [
+                PY,
+                "-m",
+                "g1runtime.cli.run",
+                "--backend",
+                "real",
+                "--iface",
+                "lo",
+                "--domain",
+                str(domain),
+                "--yes",
+                "--autostart",
+                "--duration",
+                "3",
+                "--ramp-s",
+                "1",
+                "--stale-periods",
+                "10",
+                "--record",
+                str(path),
+                "--summary",
+                str(summary_path),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
     finally:
         stop_process(sim, timeout_s=10.0)
     assert result.returncode == 0, result.stderr[-3000:]
     summary = json.loads(summary_path.read_text())
     rec = read_recording(path)
-    assert rec.metadata["g1runtime.session"]["backend"] == "real" and rec.metadata["g1runtime.session"]["lockstep"] == "false"
+    assert (
+        rec.metadata["g1runtime.session"]["backend"] == "real"
+        and rec.metadata["g1runtime.session"]["lockstep"] == "false"
+    )
     preflight = json.loads(rec.metadata["g1runtime.preflight"]["json"])  # what the pre-flight found is recorded
     assert preflight == summary["preflight"] and preflight["motion_switcher"] == "released"
     assert len(rec.raw[Topic.LOWCMD]) == summary["sends"] > 2 * summary["ticks"]  # 500 Hz re-sends between ticks

@@ -22,9 +22,10 @@ from tests.support.transport_peer import PeerProcess
 
 
 def test_motion_switcher_release_against_a_server_process(domain):
-    with PeerProcess("--kind", "dds", "--domain", str(domain), "--role", "robot",
-                     "--rpc-mode", "ai") as robot, \
-            open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl:
+    with (
+        PeerProcess("--kind", "dds", "--domain", str(domain), "--role", "robot", "--rpc-mode", "ai") as robot,
+        open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl,
+    ):
         robot.wait_line("ready")
         with MotionSwitcherClient(ctrl, timeout_s=15.0) as switcher:
             assert switcher.check_mode()["name"] == "ai"
@@ -37,11 +38,16 @@ def test_motion_switcher_release_against_a_server_process(domain):
 
 
 def test_no_server_times_out_cleanly_with_a_typed_error(domain):
-    with open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl, \
-            MotionSwitcherClient(ctrl.participant, timeout_s=0.5) as switcher:
+    with (
+        open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl,
+        MotionSwitcherClient(ctrl.participant, timeout_s=0.5) as switcher,
+    ):
         t0 = time.monotonic()
-        with pytest.raises(RpcTimeout, match=r"RPC motion_switcher/1001: no server discovered "
-                                             r"within 0\.5 s") as info:
+        with pytest.raises(
+            RpcTimeout,
+            match=r"RPC motion_switcher/1001: no server discovered "
+            r"within 0\.5 s",
+        ) as info:
             switcher.check_mode()
         assert time.monotonic() - t0 < 30  # bounded (a hang guard, not a timing check)
     assert info.value.code == RpcCode.CLIENT_SEND and info.value.service == MOTION_SWITCHER
@@ -62,10 +68,12 @@ def test_server_errors_and_silent_server(domain):
         2000: lambda p: (0, json.dumps({"echo": json.loads(p)})),
         2001: lambda _p: (3204, "ignored"),
     }
-    with open_dds(Role.ROBOT, iface="lo", domain=domain) as robot, \
-            open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl, \
-            RpcServer(robot, MOTION_SWITCHER, handlers, api_version="1.0.0.1"), \
-            RpcClient(ctrl, MOTION_SWITCHER, timeout_s=15.0) as client:
+    with (
+        open_dds(Role.ROBOT, iface="lo", domain=domain) as robot,
+        open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl,
+        RpcServer(robot, MOTION_SWITCHER, handlers, api_version="1.0.0.1"),
+        RpcClient(ctrl, MOTION_SWITCHER, timeout_s=15.0) as client,
+    ):
         assert client.call(1) == "1.0.0.1"  # internal API: the server's version
         assert client.call(2000, '{"a": 1}') == '{"echo": {"a": 1}}'
         with pytest.raises(RpcError, match=r"code 3204") as info:

@@ -40,13 +40,16 @@ def test_sleep_until_without_spin_is_one_sleep_and_a_past_deadline_returns_at_on
     assert len(ft.sleeps) == 1
 
 
-@pytest.mark.parametrize("kw, message", [
-    ({"spin_s": 0.01}, r"spin_s 0.01 must be in \[0, 5 ms\]"),
-    ({"rehearse_s": -1e-3}, r"rehearse_s -0.001 must be in \[0, 10 ms\]"),
-    ({"cpus": ()}, r"must be a non-empty tuple of CPU indices"),
-    ({"cpus": (4096,)}, r"are not all available to this process; available: \["),
-    ({"fifo_priority": 0}, r"fifo_priority 0 must be in 1..99"),
-])
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        ({"spin_s": 0.01}, r"spin_s 0.01 must be in \[0, 5 ms\]"),
+        ({"rehearse_s": -1e-3}, r"rehearse_s -0.001 must be in \[0, 10 ms\]"),
+        ({"cpus": ()}, r"must be a non-empty tuple of CPU indices"),
+        ({"cpus": (4096,)}, r"are not all available to this process; available: \["),
+        ({"fifo_priority": 0}, r"fifo_priority 0 must be in 1..99"),
+    ],
+)
 def test_realtime_config_refuses_bad_values_with_the_reason(kw, message):
     with pytest.raises(ValueError, match=message):
         rt.RealtimeConfig(**kw)
@@ -92,11 +95,14 @@ def test_g1run_runs_the_lean_path_with_rehearsal_and_spin_by_default_and_takes_t
     assert loop.realtime == rt.RealtimeConfig(cpus=(0,))
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--cpus", "x"], "--cpus: 'x': expected CPU indices such as 3 or 2,3"),
-    (["--cpus", "4096"], "--cpus: cpus (4096,) are not all available to this process"),
-    (["--spin-us", "9000"], "--spin-us"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--cpus", "x"], "--cpus: 'x': expected CPU indices such as 3 or 2,3"),
+        (["--cpus", "4096"], "--cpus: cpus (4096,) are not all available to this process"),
+        (["--spin-us", "9000"], "--spin-us"),
+    ],
+)
 def test_g1run_refuses_bad_real_time_options_in_one_line(argv, message, capsys):
     from g1runtime.cli.run import parse_args
 

@@ -40,7 +40,10 @@ SPEC = POLICIES_DIR / "stay_seated_g1.toml"
         (("--ramp-s", "0.1"), "--ramp-s"),
         (("--max-tilt-deg", "90"), "--max-tilt-deg"),
         (("--stale-periods", "100000"), "--stale-periods"),
-        (("--backend", "real", "--iface", "lo", "--stale-periods", "11"), "--stale-periods 11: expected an integer in [1, 10]"),
+        (
+            ("--backend", "real", "--iface", "lo", "--stale-periods", "11"),
+            "--stale-periods 11: expected an integer in [1, 10]",
+        ),
         (("--backend", "real"), "--iface"),
         (("--command", "abc"), "three values vx,vy,wz expected"),
         (("--command", "0.3,0"), "three values vx,vy,wz expected"),
@@ -59,8 +62,9 @@ def test_an_invalid_argument_is_one_line_naming_the_flag_and_the_range_exit_2(ar
 
 def test_rerun_into_a_missing_directory_is_refused_before_anything_and_creates_nothing(tmp_path):
     target = tmp_path / "missing" / "dir" / "x.rrd"
-    result = subprocess.run([PY, "-m", "g1runtime.cli.run", "--rerun", f"save:{target}"], capture_output=True,
-                            text=True, timeout=60)
+    result = subprocess.run(
+        [PY, "-m", "g1runtime.cli.run", "--rerun", f"save:{target}"], capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 2 and "does not exist" in result.stderr
     assert "starting the MuJoCo mirror" not in result.stderr  # refused before the backend opened
     assert not (tmp_path / "missing").exists()
@@ -69,8 +73,11 @@ def test_rerun_into_a_missing_directory_is_refused_before_anything_and_creates_n
 def test_sigint_during_preflight_exits_cleanly_with_nothing_sent():
     domain = fresh_domain()
     spy = LowCmdSpy(domain)
-    proc = subprocess.Popen([PY, "-m", "g1runtime.cli.run", "--backend", "real", "--iface", "lo", "--domain", str(domain),
-                             "--yes"], stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [PY, "-m", "g1runtime.cli.run", "--backend", "real", "--iface", "lo", "--domain", str(domain), "--yes"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         for line in proc.stderr:  # the transport is open: pre-flight waits for a robot that never comes
             if "dds[lo/" in line:
@@ -97,7 +104,9 @@ def streaming_robot():
     endpoint.close()
 
 
-@pytest.mark.parametrize("fault, match", [("tilt", "tilted 60.0°"), ("joint", "implausible: q[left_wrist_pitch_joint]")])
+@pytest.mark.parametrize(
+    "fault, match", [("tilt", "tilted 60.0°"), ("joint", "implausible: q[left_wrist_pitch_joint]")]
+)
 def test_preflight_refuses_a_tilted_or_implausible_robot_whatever_yes_says(streaming_robot, fault, match):
     domain, robot = streaming_robot
     if fault == "tilt":
@@ -115,8 +124,23 @@ def test_three_sigints_1ms_apart_still_put_a_quarter_second_of_damping_on_the_wi
     domain = fresh_domain()
     spy = LowCmdSpy(domain)
     summary_path = tmp_path / "s.json"
-    proc = subprocess.Popen([PY, "-m", "g1runtime.cli.run", "--headless", "--autostart", "--ramp-s", "1", "--domain",
-                             str(domain), "--summary", str(summary_path)], stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "g1runtime.cli.run",
+            "--headless",
+            "--autostart",
+            "--ramp-s",
+            "1",
+            "--domain",
+            str(domain),
+            "--summary",
+            str(summary_path),
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         for line in proc.stderr:
             if "-> POLICY" in line:
@@ -146,8 +170,20 @@ def test_three_sigints_1ms_apart_still_put_a_quarter_second_of_damping_on_the_wi
 def test_a_dry_run_ends_soon_after_a_fault_and_says_why_last(tmp_path):
     runaway = linear_actor(tmp_path / "runaway.onnx", bias=np.full(29, 50.0), metadata=mjlab_metadata())
     summary_path = tmp_path / "s.json"
-    result = _g1run("--headless", "--autostart", "--ramp-s", "1", "--duration", "60", "--policy", str(runaway),
-                    "--spec", str(SPEC), "--summary", str(summary_path))
+    result = _g1run(
+        "--headless",
+        "--autostart",
+        "--ramp-s",
+        "1",
+        "--duration",
+        "60",
+        "--policy",
+        str(runaway),
+        "--spec",
+        str(SPEC),
+        "--summary",
+        str(summary_path),
+    )
     assert result.returncode == 1
     last = result.stderr.strip().splitlines()[-1]
     assert "action_bound" in last and "max_abs_action" in last, result.stderr[-2000:]
@@ -159,8 +195,17 @@ def test_the_quick_start_demo_survives_two_cpu_bound_processes_beside_it(tmp_pat
     hogs = [subprocess.Popen([PY, "-c", "while True: pass"]) for _ in range(2)]
     summary_path = tmp_path / "s.json"
     try:
-        result = _g1run("--backend", "mujoco", "--headless", "--autostart", "--duration", "12", "--summary",
-                        str(summary_path), timeout=120)
+        result = _g1run(
+            "--backend",
+            "mujoco",
+            "--headless",
+            "--autostart",
+            "--duration",
+            "12",
+            "--summary",
+            str(summary_path),
+            timeout=120,
+        )
     finally:
         for hog in hogs:
             hog.kill()

@@ -19,9 +19,9 @@ import pytest
 from firmware_msgs.codec import decode_lowcmd
 from firmware_msgs.g1_joints import JOINT_NAMES
 from g1runtime.backends import MirrorConfig, PreflightError, RealConfig, WireConfig, make_backend
+from g1runtime.policy import DEFAULT_POLICY, load_policy
 from g1runtime.runtime.commands import FixedCommand
 from g1runtime.runtime.loop import ControlLoop, LoopConfig
-from g1runtime.policy import DEFAULT_POLICY, load_policy
 from g1runtime.runtime.state_machine import StateMachineConfig
 from tests.support.g1run import LowCmdSpy, g1run
 from tests.support.loopback import fresh_domain
@@ -39,8 +39,18 @@ _g1run = g1run
 
 def test_seated_hold_dry_run_stays_seated(tmp_path):
     summary_path = tmp_path / "s.json"
-    result = _g1run("--backend", "mujoco", "--headless", "--autostart", "--duration", "20", "--stale-periods", "15",
-                    "--summary", str(summary_path))
+    result = _g1run(
+        "--backend",
+        "mujoco",
+        "--headless",
+        "--autostart",
+        "--duration",
+        "20",
+        "--stale-periods",
+        "15",
+        "--summary",
+        str(summary_path),
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     s = json.loads(summary_path.read_text())
     assert s["final_state"] == "EXIT" and s["faults"] == []
@@ -63,9 +73,12 @@ def _kill_mirror_mid_run() -> tuple[dict, dict, list]:
     try:
         wire = backend.open()
         backend.preflight(wire, confirm=lambda _: True)
-        loop = ControlLoop(transport=wire, policy=load_policy(DEFAULT_POLICY), commands=FixedCommand(),
-                           config=LoopConfig(autostart=True, duration_s=9.0,
-                                             state_machine=StateMachineConfig(ramp_s=1.0)))
+        loop = ControlLoop(
+            transport=wire,
+            policy=load_policy(DEFAULT_POLICY),
+            commands=FixedCommand(),
+            config=LoopConfig(autostart=True, duration_s=9.0, state_machine=StateMachineConfig(ramp_s=1.0)),
+        )
 
         def hook(record):
             killed.setdefault("ticks", []).append(record.t)
@@ -85,7 +98,7 @@ def _kill_mirror_mid_run() -> tuple[dict, dict, list]:
 def test_killed_mirror_trips_damping_within_three_periods_and_damping_keeps_coming():
     # With the default 3-period watchdog a VM stall of the mirror process alone can trip it before
     # the kill; such a run says nothing about the kill, so it is repeated (at most 3 runs).
-    for attempt in range(3):
+    for _attempt in range(3):
         s, killed, samples = _kill_mirror_mid_run()
         if "t" in killed and s["faults"] and s["faults"][0]["t"] >= killed["t"]:
             break
@@ -115,8 +128,13 @@ def robot_mirror():
 
     def start(*extra: str) -> int:
         domain = _domain()
-        procs.append(subprocess.Popen([PY, "-m", "g1runtime.cli.sim", "--headless", "--iface", "lo", "--domain", str(domain), *extra],
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        procs.append(
+            subprocess.Popen(
+                [PY, "-m", "g1runtime.cli.sim", "--headless", "--iface", "lo", "--domain", str(domain), *extra],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         return domain
 
     yield start
@@ -132,8 +150,13 @@ def robot_mirror():
     "make, match",
     [
         (lambda d: linear_actor(d / "w.onnx", in_width=99, metadata=mjlab_metadata()), "ONNX input is 99 wide"),
-        (lambda d: linear_actor(d / "j.onnx", metadata={**mjlab_metadata(), "joint_names": ",".join(("left_hip_pitch",) + JOINT_NAMES[1:])}),
-         "unknown joint name(s) ['left_hip_pitch']"),
+        (
+            lambda d: linear_actor(
+                d / "j.onnx",
+                metadata={**mjlab_metadata(), "joint_names": ",".join(("left_hip_pitch",) + JOINT_NAMES[1:])},
+            ),
+            "unknown joint name(s) ['left_hip_pitch']",
+        ),
         (lambda d: linear_actor(d / "bare.onnx"), "no mjlab metadata and no spec file"),
     ],
     ids=["wrong_width", "bad_joint_names", "no_metadata_no_spec"],
@@ -142,7 +165,9 @@ def test_bad_policy_is_refused_and_nothing_reaches_the_wire(tmp_path, robot_mirr
     domain = robot_mirror()
     spy = LowCmdSpy(domain)
     try:
-        result = _g1run("--backend", "real", "--iface", "lo", "--domain", str(domain), "--yes", "--policy", str(make(tmp_path)))
+        result = _g1run(
+            "--backend", "real", "--iface", "lo", "--domain", str(domain), "--yes", "--policy", str(make(tmp_path))
+        )
         time.sleep(0.5)
     finally:
         spy.close()
@@ -177,8 +202,24 @@ def test_real_backend_needs_an_interface_and_a_known_one():
 
 def test_sigint_settles_holds_damps_then_exits_cleanly(tmp_path):
     summary_path = tmp_path / "s.json"
-    proc = subprocess.Popen([PY, "-m", "g1runtime.cli.run", "--headless", "--autostart", "--stale-periods", "15",
-                             "--domain", str(_domain()), "--summary", str(summary_path)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "g1runtime.cli.run",
+            "--headless",
+            "--autostart",
+            "--stale-periods",
+            "15",
+            "--domain",
+            str(_domain()),
+            "--summary",
+            str(summary_path),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:  # wait for the policy to be engaged
@@ -201,8 +242,20 @@ def test_sigint_settles_holds_damps_then_exits_cleanly(tmp_path):
 
 def test_zenoh_dry_run(tmp_path):
     summary_path = tmp_path / "s.json"
-    result = _g1run("--transport", "zenoh", "--headless", "--autostart", "--duration", "4", "--stale-periods", "15",
-                    "--ramp-s", "1", "--summary", str(summary_path))
+    result = _g1run(
+        "--transport",
+        "zenoh",
+        "--headless",
+        "--autostart",
+        "--duration",
+        "4",
+        "--stale-periods",
+        "15",
+        "--ramp-s",
+        "1",
+        "--summary",
+        str(summary_path),
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     s = json.loads(summary_path.read_text())
     assert s["final_state"] == "EXIT" and "POLICY" in [t["to"] for t in s["transitions"]]

@@ -99,7 +99,9 @@ _joint_vec = arrays(np.float64, 29, elements=st.floats(-1.0, 1.0))
     kp_u=arrays(np.float64, 29, elements=st.floats(0.0, 1.0)),
     spread=st.sampled_from([0.0, 0.1, 1.0, 100.0]),
 )
-def test_every_clamped_target_lies_inside_the_joint_limits_minus_the_margin(target_u, measured_u, previous_u, kp_u, spread):
+def test_every_clamped_target_lies_inside_the_joint_limits_minus_the_margin(
+    target_u, measured_u, previous_u, kp_u, spread
+):
     # States as far out as plausibility lets through (range + 0.1 rad), targets and previous targets
     # anywhere up to `spread` rad beyond the range, gains from 0 to the spec bound.
     mid, half = (gj.UPPER_RAD + gj.LOWER_RAD) / 2, (gj.UPPER_RAD - gj.LOWER_RAD) / 2

@@ -24,7 +24,7 @@ def test_the_camera_keeps_the_chair_in_view_when_it_rolls_away():
     np.testing.assert_allclose(start, data.subtree_com[body])
     # Roll robot and chair 3 m forward and 1 m left, as a long drive would.
     for qpos in (index.chair_qpos, index.robot_qpos):
-        data.qpos[qpos.start:qpos.start + 2] += [3.0, 1.0]
+        data.qpos[qpos.start : qpos.start + 2] += [3.0, 1.0]
     mujoco.mj_forward(model, data)
     mujoco.mjv_updateScene(model, data, opt, pert, cam, mujoco.mjtCatBit.mjCAT_ALL, scene)
     np.testing.assert_allclose(cam.lookat - start, [3.0, 1.0, 0.0], atol=1e-9)

@@ -80,8 +80,18 @@ def test_default_solver_options_are_the_papers(model):
 
 
 def test_solver_options_as_configured():
-    cfg = SceneConfig(solver=SolverConfig(timestep_s=0.002, cone="pyramidal", impratio=1.0, iterations=7,
-                                          ls_iterations=9, ccd_iterations=11, integrator="euler", jacobian="dense"))
+    cfg = SceneConfig(
+        solver=SolverConfig(
+            timestep_s=0.002,
+            cone="pyramidal",
+            impratio=1.0,
+            iterations=7,
+            ls_iterations=9,
+            ccd_iterations=11,
+            integrator="euler",
+            jacobian="dense",
+        )
+    )
     opt = build_model(cfg, with_keyframes=False).opt
     assert (opt.timestep, opt.impratio, opt.iterations, opt.ls_iterations, opt.ccd_iterations) == (0.002, 1.0, 7, 9, 11)
     assert opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
@@ -99,10 +109,14 @@ def test_sites_excludes_and_sensors(model, index):
         np.testing.assert_allclose(site.pos, [0.04, 0.0, -0.037])
         assert model.body(int(site.bodyid[0])).name == f"{side}_ankle_roll_link"
 
-    excluded = {frozenset((model.body(int(s >> 16)).name, model.body(int(s & 0xFFFF)).name)) for s in model.exclude_signature}
+    excluded = {
+        frozenset((model.body(int(s >> 16)).name, model.body(int(s & 0xFFFF)).name)) for s in model.exclude_signature
+    }
     assert excluded == {
-        frozenset(("pelvis", "left_hip_roll_link")), frozenset(("pelvis", "right_hip_roll_link")),
-        frozenset(("left_elbow_link", "left_wrist_pitch_link")), frozenset(("right_elbow_link", "right_wrist_pitch_link")),
+        frozenset(("pelvis", "left_hip_roll_link")),
+        frozenset(("pelvis", "right_hip_roll_link")),
+        frozenset(("left_elbow_link", "left_wrist_pitch_link")),
+        frozenset(("right_elbow_link", "right_wrist_pitch_link")),
     }
     sizes = {"quat": 4, "gyro": 3, "acc": 3}
     for prefix in ("pelvis", "torso"):
@@ -231,11 +245,15 @@ def test_chair_randomization_ranges_and_effects():
 
     base_id = nominal.body(chair_mod.BASE_BODY).id
     moved_com = vary(base_com_offset_m=(0.02, -0.01, 0.005))
-    np.testing.assert_allclose(moved_com.body_ipos[base_id] - nominal.body_ipos[base_id], [0.02, -0.01, 0.005], atol=1e-12)
+    np.testing.assert_allclose(
+        moved_com.body_ipos[base_id] - nominal.body_ipos[base_id], [0.02, -0.01, 0.005], atol=1e-12
+    )
     seat_id = nominal.body(chair_mod.SEAT_BODY).id
     assert vary(base_height_offset_m=0.015).body_pos[seat_id, 2] - nominal.body_pos[seat_id, 2] == pytest.approx(0.015)
     caster = nominal.body(chair_mod.CASTER_BODIES[0]).id
-    assert vary(caster_offsets_m=((0.01, 0.0),) + ((0.0, 0.0),) * 4).body_pos[caster, 0] - nominal.body_pos[caster, 0] == pytest.approx(0.01)
+    assert vary(caster_offsets_m=((0.01, 0.0),) + ((0.0, 0.0),) * 4).body_pos[caster, 0] - nominal.body_pos[
+        caster, 0
+    ] == pytest.approx(0.01)
     rough = vary(base_friction=1.3)
     assert rough.geom_friction[rough.geom(chair_mod.CASTER_GEOMS[0]).id, 0] == pytest.approx(1.3)
     damped = vary(caster_damping_nms_per_rad=0.003, seat_hinge_damping_nms_per_rad=2.0)

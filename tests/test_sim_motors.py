@@ -17,10 +17,14 @@ from g1runtime.sim.physics import SeatedG1Sim
 
 
 def _random_command(rng: np.random.Generator) -> MotorCommand:
-    return MotorCommand(q_rad=rng.uniform(-1, 1, NUM_JOINTS), dq_rad_s=rng.uniform(-2, 2, NUM_JOINTS),
-                        tau_nm=rng.uniform(-0.5, 0.5, NUM_JOINTS) * EFFORT_LIMIT_NM,
-                        kp=rng.uniform(0, 150, NUM_JOINTS), kd=rng.uniform(0, 6, NUM_JOINTS),
-                        mode=rng.integers(0, 2, NUM_JOINTS))
+    return MotorCommand(
+        q_rad=rng.uniform(-1, 1, NUM_JOINTS),
+        dq_rad_s=rng.uniform(-2, 2, NUM_JOINTS),
+        tau_nm=rng.uniform(-0.5, 0.5, NUM_JOINTS) * EFFORT_LIMIT_NM,
+        kp=rng.uniform(0, 150, NUM_JOINTS),
+        kd=rng.uniform(0, 6, NUM_JOINTS),
+        mode=rng.integers(0, 2, NUM_JOINTS),
+    )
 
 
 def _set_joint_state(sim: SeatedG1Sim, q: np.ndarray, dq: np.ndarray) -> None:
@@ -56,8 +60,14 @@ def test_disabled_motors_give_zero_torque(model, index):
     sim = SeatedG1Sim(model, index)
     rng = np.random.default_rng(5)
     cmd = _random_command(rng)
-    cmd = MotorCommand(q_rad=cmd.q_rad, dq_rad_s=cmd.dq_rad_s, tau_nm=cmd.tau_nm, kp=cmd.kp, kd=cmd.kd,
-                       mode=np.zeros(NUM_JOINTS, dtype=np.int64))
+    cmd = MotorCommand(
+        q_rad=cmd.q_rad,
+        dq_rad_s=cmd.dq_rad_s,
+        tau_nm=cmd.tau_nm,
+        kp=cmd.kp,
+        kd=cmd.kd,
+        mode=np.zeros(NUM_JOINTS, dtype=np.int64),
+    )
     sim.reset(SEATED, command=cmd)
     for _ in range(5):
         sim.step(CONTROL_DECIMATION)
@@ -71,8 +81,12 @@ def test_disabled_motors_give_zero_torque(model, index):
 def _damping_sim(model, index) -> SeatedG1Sim:
     sim = SeatedG1Sim(model, index)
     z = np.zeros(NUM_JOINTS)
-    sim.reset(SEATED, command=MotorCommand(q_rad=z, dq_rad_s=z, tau_nm=z, kp=z, kd=np.full(NUM_JOINTS, 8.0),
-                                           mode=np.ones(NUM_JOINTS, dtype=int)))
+    sim.reset(
+        SEATED,
+        command=MotorCommand(
+            q_rad=z, dq_rad_s=z, tau_nm=z, kp=z, kd=np.full(NUM_JOINTS, 8.0), mode=np.ones(NUM_JOINTS, dtype=int)
+        ),
+    )
     return sim
 
 
@@ -124,6 +138,7 @@ def test_sims_sharing_a_model_each_run_their_own_gains():
             s = sim.robot_state()
             cmd = sim.driver.command
             kp, kd = sim.driver.applied_gains
-            expected = pd_torque(s.q_rad, s.dq_rad_s, cmd.q_rad, cmd.dq_rad_s, cmd.tau_nm, kp, kd, cmd.mode,
-                                 EFFORT_LIMIT_NM)
+            expected = pd_torque(
+                s.q_rad, s.dq_rad_s, cmd.q_rad, cmd.dq_rad_s, cmd.tau_nm, kp, kd, cmd.mode, EFFORT_LIMIT_NM
+            )
             np.testing.assert_allclose(s.tau_est_nm, expected, atol=1e-9)

@@ -10,7 +10,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from firmware_msgs.g1_joints import EFFORT_LIMIT_NM, KD_MJLAB, KP_MJLAB, NUM_JOINTS, J
+from firmware_msgs.g1_joints import EFFORT_LIMIT_NM, NUM_JOINTS, J
+from g1runtime.geometry.rotations import rpy_scalar
 from g1runtime.sim.battery import Battery, BatteryConfig, electrical_power_w
 from g1runtime.sim.chair import ChairConfig, with_randomization
 from g1runtime.sim.model import CONTROL_DECIMATION, SEATED, STOOD_BESIDE, SceneConfig
@@ -19,10 +20,8 @@ from g1runtime.sim.motors import (
     MotorCommand,
     MotorDriver,
     command_violation,
-    integration_gain_caps,
     pd_torque,
 )
-from g1runtime.geometry.rotations import rpy_scalar
 from g1runtime.sim.physics import SeatedG1Sim, SimulationDivergedError
 
 POLICY_STEPS_PER_S = 50
@@ -196,8 +195,16 @@ def test_pd_law_hand_computed_with_clipping_and_mode_0():
 
     # The driver gives the same torques (τ_ff within the limit, as submitted commands must be).
     driver = MotorDriver()
-    assert driver.submit(MotorCommand(q_rad=q_des, dq_rad_s=dq_des, tau_nm=np.clip(tau_ff, -EFFORT_LIMIT_NM, EFFORT_LIMIT_NM),
-                                      kp=kp, kd=kd, mode=mode))
+    assert driver.submit(
+        MotorCommand(
+            q_rad=q_des,
+            dq_rad_s=dq_des,
+            tau_nm=np.clip(tau_ff, -EFFORT_LIMIT_NM, EFFORT_LIMIT_NM),
+            kp=kp,
+            kd=kd,
+            mode=mode,
+        )
+    )
     np.testing.assert_allclose(driver.torque(q, dq), expected, atol=1e-12)
 
 
@@ -205,9 +212,14 @@ def test_driver_matches_the_law_for_random_commands():
     rng = np.random.default_rng(3)
     driver = MotorDriver()
     for _ in range(20):
-        cmd = MotorCommand(q_rad=rng.uniform(-2, 2, NUM_JOINTS), dq_rad_s=rng.uniform(-3, 3, NUM_JOINTS),
-                           tau_nm=rng.uniform(-1, 1, NUM_JOINTS) * EFFORT_LIMIT_NM, kp=rng.uniform(0, 200, NUM_JOINTS),
-                           kd=rng.uniform(0, 10, NUM_JOINTS), mode=rng.integers(0, 2, NUM_JOINTS))
+        cmd = MotorCommand(
+            q_rad=rng.uniform(-2, 2, NUM_JOINTS),
+            dq_rad_s=rng.uniform(-3, 3, NUM_JOINTS),
+            tau_nm=rng.uniform(-1, 1, NUM_JOINTS) * EFFORT_LIMIT_NM,
+            kp=rng.uniform(0, 200, NUM_JOINTS),
+            kd=rng.uniform(0, 10, NUM_JOINTS),
+            mode=rng.integers(0, 2, NUM_JOINTS),
+        )
         assert driver.submit(cmd)
         q, dq = rng.uniform(-2, 2, NUM_JOINTS), rng.uniform(-5, 5, NUM_JOINTS)
         expected = pd_torque(q, dq, cmd.q_rad, cmd.dq_rad_s, cmd.tau_nm, cmd.kp, cmd.kd, cmd.mode, EFFORT_LIMIT_NM)
@@ -342,10 +354,21 @@ def test_quat_to_rpy():
     mujoco.mju_quat2Mat(rot, quat)
     rpy = rpy_scalar(quat)
     # ZYX convention: R = Rz(yaw) Ry(pitch) Rx(roll); recompute R from rpy and compare.
-    cz, sz, cy, sy, cx, sx = np.cos(rpy[2]), np.sin(rpy[2]), np.cos(rpy[1]), np.sin(rpy[1]), np.cos(rpy[0]), np.sin(rpy[0])
-    expected = np.array([[cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],
-                         [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
-                         [-sy, cy * sx, cy * cx]])
+    cz, sz, cy, sy, cx, sx = (
+        np.cos(rpy[2]),
+        np.sin(rpy[2]),
+        np.cos(rpy[1]),
+        np.sin(rpy[1]),
+        np.cos(rpy[0]),
+        np.sin(rpy[0]),
+    )
+    expected = np.array(
+        [
+            [cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],
+            [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
+            [-sy, cy * sx, cy * cx],
+        ]
+    )
     np.testing.assert_allclose(rot.reshape(3, 3), expected, atol=1e-12)
 
 

@@ -10,29 +10,34 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 
 import pytest
+
+from g1runtime.backends.single_writer import (
+    STATE_TOPICS,
+    ForeignWriterGuard,
+    StateSourceGuard,
+    WriterSession,
+    state_sources,
+)
+from g1runtime.policy import DEFAULT_POLICY, load_policy
+from g1runtime.runtime.commands import FixedCommand
+from g1runtime.runtime.loop import ControlLoop, LoopConfig
+from g1runtime.runtime.state_machine import StateMachineConfig
+from g1runtime.transport import InprocBus, Role, Topic, open_transport
 from tests.support.fake_robot import FakeRobot
 from tests.support.loopback import free_port, fresh_domain, wait_for
 from tests.support.transport_peer import PeerProcess
 from tests.support.vectors import VECTORS_DIR
-
-from g1runtime.backends.single_writer import (STATE_TOPICS, ForeignWriterGuard, StateSourceGuard, WriterSession,
-                                             state_sources)
-from g1runtime.runtime.commands import FixedCommand
-from g1runtime.runtime.loop import ControlLoop, LoopConfig
-from g1runtime.policy import DEFAULT_POLICY, load_policy
-from g1runtime.runtime.state_machine import StateMachineConfig
-from g1runtime.transport import InprocBus, Role, Topic, open_transport
 
 PY = sys.executable
 LOWCMD_VECTOR = str(VECTORS_DIR / "lowcmd_default.cdr")
 
 
 def _foreign_writer(domain: int, period_s: float = 0.01) -> PeerProcess:
-    peer = PeerProcess("--kind", "sdk", "--domain", str(domain), "--publish", f"rt/lowcmd={LOWCMD_VECTOR}",
-                       "--period-s", str(period_s))
+    peer = PeerProcess(
+        "--kind", "sdk", "--domain", str(domain), "--publish", f"rt/lowcmd={LOWCMD_VECTOR}", "--period-s", str(period_s)
+    )
     peer.wait_line("ready")
     return peer
 
@@ -54,8 +59,10 @@ def test_inproc_writers_are_the_other_publishers_with_their_tags():
 
 def test_dds_writers_name_a_foreign_process_and_forget_it_when_it_goes():
     domain = fresh_domain()
-    with open_transport("dds", Role.ROBOT, iface="lo", domain=domain) as robot, \
-            open_transport("dds", Role.CONTROLLER, iface="lo", domain=domain, tag="g1run-7-bb:loop") as ours:
+    with (
+        open_transport("dds", Role.ROBOT, iface="lo", domain=domain) as robot,
+        open_transport("dds", Role.CONTROLLER, iface="lo", domain=domain, tag="g1run-7-bb:loop") as ours,
+    ):
         wait_for(lambda: robot.writers(Topic.LOWCMD), what="our writer discovered")
         assert [w.tag for w in robot.writers(Topic.LOWCMD)] == ["g1run-7-bb:loop"]
         assert ours.writers(Topic.LOWCMD) == ()
@@ -72,8 +79,10 @@ def test_dds_writers_name_a_foreign_process_and_forget_it_when_it_goes():
 def test_zenoh_writers_are_seen_by_the_robot_side_with_tags():
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with open_transport("zenoh", Role.ROBOT, listen=[endpoint]) as robot:
-        with open_transport("zenoh", Role.CONTROLLER, connect=[endpoint], tag="g1run-9-cc:loop"), \
-                open_transport("zenoh", Role.CONTROLLER, connect=[endpoint]):
+        with (
+            open_transport("zenoh", Role.CONTROLLER, connect=[endpoint], tag="g1run-9-cc:loop"),
+            open_transport("zenoh", Role.CONTROLLER, connect=[endpoint]),
+        ):
             wait_for(lambda: len(robot.writers(Topic.LOWCMD)) == 2, what="two zenoh writers")
             assert sorted(w.tag for w in robot.writers(Topic.LOWCMD)) == ["", "g1run-9-cc:loop"]
         wait_for(lambda: robot.writers(Topic.LOWCMD) == (), what="the zenoh writers gone")
@@ -94,9 +103,20 @@ def test_guard_counts_the_sessions_own_supervisor_as_ours_and_faults_on_anyone_e
         if ticks["n"] == 120:  # in POLICY: another controller joins the bus
             bus.endpoint(Role.CONTROLLER, tag="g1run-99-dd:loop")
 
-    loop = ControlLoop(transport=ctrl, policy=load_policy(DEFAULT_POLICY), commands=FixedCommand(), hooks=(intruder,),
-                       guards=(guard,), config=LoopConfig(lockstep=True, lockstep_timeout_s=0.05, autostart=True,
-                                                          duration_s=6.0, state_machine=StateMachineConfig(ramp_s=1.0)))
+    loop = ControlLoop(
+        transport=ctrl,
+        policy=load_policy(DEFAULT_POLICY),
+        commands=FixedCommand(),
+        hooks=(intruder,),
+        guards=(guard,),
+        config=LoopConfig(
+            lockstep=True,
+            lockstep_timeout_s=0.05,
+            autostart=True,
+            duration_s=6.0,
+            state_machine=StateMachineConfig(ramp_s=1.0),
+        ),
+    )
     robot.publish()
     loop.run()
     s = loop.summary()
@@ -113,8 +133,11 @@ def _g1run(*args: str, timeout: float = 90.0) -> subprocess.CompletedProcess:
 
 def test_g1run_refuses_to_start_while_another_participant_writes_lowcmd():
     domain = fresh_domain()
-    mirror = subprocess.Popen([PY, "-m", "g1runtime.cli.sim", "--headless", "--iface", "lo", "--domain", str(domain)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    mirror = subprocess.Popen(
+        [PY, "-m", "g1runtime.cli.sim", "--headless", "--iface", "lo", "--domain", str(domain)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     peer = _foreign_writer(domain, period_s=0.5)
     try:
         result = _g1run("--backend", "real", "--iface", "lo", "--domain", str(domain), "--yes")
@@ -130,9 +153,28 @@ def test_g1run_refuses_to_start_while_another_participant_writes_lowcmd():
 def test_a_writer_appearing_mid_run_faults_to_damping_and_the_mirror_reports_it(tmp_path):
     domain = fresh_domain()
     summary = tmp_path / "s.json"
-    proc = subprocess.Popen([PY, "-m", "g1runtime.cli.run", "--headless", "--autostart", "--stale-periods", "15",
-                             "--domain", str(domain), "--duration", "12", "--ramp-s", "1", "--summary", str(summary)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "g1runtime.cli.run",
+            "--headless",
+            "--autostart",
+            "--stale-periods",
+            "15",
+            "--domain",
+            str(domain),
+            "--duration",
+            "12",
+            "--ramp-s",
+            "1",
+            "--summary",
+            str(summary),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     peer = None
     log = []
     try:
@@ -171,10 +213,14 @@ def test_state_sources_take_the_one_writer_of_each_topic_and_refuse_two():
     ctrl = bus.endpoint(Role.CONTROLLER, tag=session.tag("loop"))
     sources = state_sources(ctrl, session)
     assert {topic: [w.writer_id for w in ws] for topic, ws in sources.items()} == {
-        topic: [robot.name] for topic in STATE_TOPICS}
+        topic: [robot.name] for topic in STATE_TOPICS
+    }
     copy = bus.endpoint(Role.ROBOT)
-    with pytest.raises(RuntimeError, match=rf"more than one participant writes the robot's state \(rt/lowstate: "
-                                           rf".*{copy.name}.*nothing was sent"):
+    with pytest.raises(
+        RuntimeError,
+        match=rf"more than one participant writes the robot's state \(rt/lowstate: "
+        rf".*{copy.name}.*nothing was sent",
+    ):
         state_sources(ctrl, session)
 
 
@@ -192,9 +238,20 @@ def test_state_source_guard_faults_on_a_second_source_mid_run_and_names_it():
         if ticks["n"] == 120:  # in POLICY: a second robot-side endpoint (it writes every state topic)
             bus.endpoint(Role.ROBOT, tag="republisher")
 
-    loop = ControlLoop(transport=ctrl, policy=load_policy(DEFAULT_POLICY), commands=FixedCommand(), hooks=(intruder,),
-                       guards=(guard,), config=LoopConfig(lockstep=True, lockstep_timeout_s=0.05, autostart=True,
-                                                          duration_s=6.0, state_machine=StateMachineConfig(ramp_s=1.0)))
+    loop = ControlLoop(
+        transport=ctrl,
+        policy=load_policy(DEFAULT_POLICY),
+        commands=FixedCommand(),
+        hooks=(intruder,),
+        guards=(guard,),
+        config=LoopConfig(
+            lockstep=True,
+            lockstep_timeout_s=0.05,
+            autostart=True,
+            duration_s=6.0,
+            state_machine=StateMachineConfig(ramp_s=1.0),
+        ),
+    )
     robot.publish()
     loop.run()
     s = loop.summary()
@@ -217,8 +274,12 @@ def test_a_topic_without_a_source_at_start_takes_the_first_and_faults_on_a_secon
 
 
 def _republisher(domain: int, topic: str) -> subprocess.Popen:
-    proc = subprocess.Popen([PY, "-m", "tests.support.state_republisher", "--domain", str(domain), "--topic", topic],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [PY, "-m", "tests.support.state_republisher", "--domain", str(domain), "--topic", topic],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout.readline().strip() == "ready"
     return proc
 
@@ -234,8 +295,11 @@ def _stop(proc: subprocess.Popen) -> None:
 @pytest.mark.parametrize("topic", ["rt/lowstate", "rt/secondary_imu", "rt/lf/bmsstate"])
 def test_g1run_refuses_to_start_while_a_second_source_writes_a_state_topic(topic):
     domain = fresh_domain()
-    mirror = subprocess.Popen([PY, "-m", "g1runtime.cli.sim", "--headless", "--iface", "lo", "--domain", str(domain)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    mirror = subprocess.Popen(
+        [PY, "-m", "g1runtime.cli.sim", "--headless", "--iface", "lo", "--domain", str(domain)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     copy = _republisher(domain, topic)
     try:
         assert copy.stdout.readline().strip() == "publishing"
@@ -253,9 +317,28 @@ def test_g1run_refuses_to_start_while_a_second_source_writes_a_state_topic(topic
 def test_a_hostile_republisher_appearing_mid_run_faults_to_damping(tmp_path):
     domain = fresh_domain()
     summary = tmp_path / "s.json"
-    proc = subprocess.Popen([PY, "-m", "g1runtime.cli.run", "--headless", "--autostart", "--stale-periods", "15",
-                             "--domain", str(domain), "--duration", "12", "--ramp-s", "1", "--summary", str(summary)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "g1runtime.cli.run",
+            "--headless",
+            "--autostart",
+            "--stale-periods",
+            "15",
+            "--domain",
+            str(domain),
+            "--duration",
+            "12",
+            "--ramp-s",
+            "1",
+            "--summary",
+            str(summary),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     copy = None
     log = []
     try:

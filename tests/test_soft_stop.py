@@ -21,14 +21,14 @@ import time
 import numpy as np
 import pytest
 
-from g1runtime.cli.eval import run_all
-from g1runtime.cli.stop_signals import loop_stop_handler
 from g1runtime.eval import protocols, report
 from g1runtime.eval.rollout import run_rollout
+from g1runtime.eval.runner import run_all
 from g1runtime.policy import POLICIES_DIR
 from g1runtime.runtime.settle import SettleConfig, Settler
 from g1runtime.runtime.state_machine import Event
-from tests.support.loopback import fresh_domain, free_port
+from g1runtime.runtime.stop_signals import loop_stop_handler
+from tests.support.loopback import free_port, fresh_domain
 
 PY = sys.executable
 SEATED = str(POLICIES_DIR / "seated.onnx")
@@ -97,7 +97,8 @@ def stop_matrix() -> dict:
 def test_every_stop_path_from_every_direction_settles_at_rest_and_stays_upright(stop_matrix):
     rows = stop_matrix["rows"]
     assert {(r["direction"], r["path"]) for r in rows} == {
-        (d, p) for d in ("+vx", "-vx", "+vy", "-vy", "+wz", "-wz") for p in ("exit", "disengage")}
+        (d, p) for d in ("+vx", "-vx", "+vy", "-vy", "+wz", "-wz") for p in ("exit", "disengage")
+    }
     for r in rows:
         moving = abs(r["yaw_rate_at_stop_radps"]) if r["direction"].endswith("wz") else r["speed_at_stop_mps"]
         assert moving > 0.3, f"{r['direction']}: the chair was not moving when the stop came: {r}"
@@ -109,8 +110,9 @@ def test_every_stop_path_from_every_direction_settles_at_rest_and_stays_upright(
 
 def test_the_same_stop_without_the_settle_tips_the_robot_over():
     """The counter-example (what every stop did before the settle): hold at once while rolling forward."""
-    (spec,) = [s for s in protocols.stops(SEATED, None, speed=0.5, drive_s=4.0, paths=("exit",))
-               if s.label.endswith("+vx")]
+    (spec,) = [
+        s for s in protocols.stops(SEATED, None, speed=0.5, drive_s=4.0, paths=("exit",)) if s.label.endswith("+vx")
+    ]
     result = run_rollout(dataclasses.replace(spec, settle=SettleConfig(rest_s=0.0, timeout_s=0.0)))
     (row,) = report.stops([result])["rows"]
     assert row["max_pelvis_tilt_deg"] > 45.0 and not row["ok"], row
@@ -164,10 +166,29 @@ def _wait_for_policy(proc: subprocess.Popen, timeout_s: float = 90.0) -> None:
 
 
 def _g1run(summary, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([PY, "-m", "g1runtime.cli.run", "--headless", "--autostart", "--ramp-s", "1",
-                             "--stale-periods", "15", "--policy", SEATED, "--domain", str(fresh_domain()),
-                             "--summary", str(summary), *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)
+    return subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "g1runtime.cli.run",
+            "--headless",
+            "--autostart",
+            "--ramp-s",
+            "1",
+            "--stale-periods",
+            "15",
+            "--policy",
+            SEATED,
+            "--domain",
+            str(fresh_domain()),
+            "--summary",
+            str(summary),
+            *args,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _finish(proc: subprocess.Popen) -> str:

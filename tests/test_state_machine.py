@@ -23,8 +23,15 @@ def test_full_session():
     assert not sm.handle(Event.ENGAGE, 100.6)  # the run is ending: no re-engage
     assert sm.update(101.0) and sm.state is State.DAMPING
     assert sm.update(102.0) and sm.state is State.EXIT
-    assert [t.target for t in sm.transitions] == [State.RAMP, State.HOLD, State.POLICY, State.SETTLE, State.HOLD,
-                                                 State.DAMPING, State.EXIT]
+    assert [t.target for t in sm.transitions] == [
+        State.RAMP,
+        State.HOLD,
+        State.POLICY,
+        State.SETTLE,
+        State.HOLD,
+        State.DAMPING,
+        State.EXIT,
+    ]
 
 
 def test_fault_from_any_state_damps_and_waits_for_exit():

@@ -15,12 +15,12 @@ import time
 
 import numpy as np
 import pytest
-from tests.support.process_tree import cmdline, descendants, kill_all, wait_gone
-from tests.support.loopback import fresh_domain
 
 from firmware_msgs.codec import decode_lowcmd
 from g1runtime.backends import SupervisorConfig
 from g1runtime.transport import Role, Topic, open_transport
+from tests.support.loopback import fresh_domain
+from tests.support.process_tree import cmdline, descendants, kill_all, wait_gone
 
 PY = sys.executable
 WINDOW_S = 0.6
@@ -42,9 +42,27 @@ class LowCmdReader:
 
 
 def _start(domain: int, *extra: str) -> tuple[subprocess.Popen, list[str]]:
-    proc = subprocess.Popen([PY, "-m", "g1runtime.cli.run", "--headless", "--autostart", "--stale-periods", "15",
-                             "--ramp-s", "1", "--domain", str(domain), "--supervisor-damping-s", str(WINDOW_S), *extra],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "g1runtime.cli.run",
+            "--headless",
+            "--autostart",
+            "--stale-periods",
+            "15",
+            "--ramp-s",
+            "1",
+            "--domain",
+            str(domain),
+            "--supervisor-damping-s",
+            str(WINDOW_S),
+            *extra,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     log: list[str] = []
     for line in proc.stderr:
         log.append(line)
@@ -58,8 +76,15 @@ def _start(domain: int, *extra: str) -> tuple[subprocess.Popen, list[str]]:
 
 def _is_damping(rec, kd: float = SupervisorConfig().damping_kd) -> bool:
     m = rec["motor_cmd"]
-    return (rec.crc_ok and not m["kp"][:29].any() and np.all(m["kd"][:29] == np.float32(kd))
-            and not m["q"].any() and not m["dq"].any() and not m["tau"].any() and rec["mode_machine"] == 5)
+    return (
+        rec.crc_ok
+        and not m["kp"][:29].any()
+        and np.all(m["kd"][:29] == np.float32(kd))
+        and not m["q"].any()
+        and not m["dq"].any()
+        and not m["tau"].any()
+        and rec["mode_machine"] == 5
+    )
 
 
 def test_sigkill_of_g1run_in_policy_is_followed_by_damping_from_the_supervisor():
@@ -89,8 +114,10 @@ def test_sigkill_of_g1run_in_policy_is_followed_by_damping_from_the_supervisor()
     # A stream over the window, not one frame (the reader is keep-last-1 and may be woken late, so
     # it counts fewer than the 500 Hz sent on a loaded machine).
     assert len(damping) >= 0.1 * 500 * WINDOW_S and span >= 0.5 * WINDOW_S
-    print(f"\nsupervisor: first damping frame {1e3 * (first - t_kill):.1f} ms after SIGKILL of g1run; "
-          f"{len(damping)} damping frames over {span:.2f} s")
+    print(
+        f"\nsupervisor: first damping frame {1e3 * (first - t_kill):.1f} ms after SIGKILL of g1run; "
+        f"{len(damping)} damping frames over {span:.2f} s"
+    )
 
 
 def test_a_frozen_loop_is_killed_and_taken_over():
@@ -135,8 +162,10 @@ def test_an_orderly_end_stands_the_supervisor_down(tmp_path):
     assert late == []
 
 
-@pytest.mark.parametrize("bad, match", [({"damping_s": 0.0}, "damping_s"), ({"lapse_s": 10.0}, "lapse_s"),
-                                        ({"damping_kd": 0.0}, "damping_kd")])
+@pytest.mark.parametrize(
+    "bad, match",
+    [({"damping_s": 0.0}, "damping_s"), ({"lapse_s": 10.0}, "lapse_s"), ({"damping_kd": 0.0}, "damping_kd")],
+)
 def test_supervisor_config_is_checked(bad, match):
     with pytest.raises(ValueError, match=match):
         SupervisorConfig(**bad)

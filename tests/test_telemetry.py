@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from g1runtime.policy import DEFAULT_POLICY, load_policy
 from g1runtime.runtime.commands import FixedCommand
 from g1runtime.runtime.loop import ControlLoop, LoopConfig
-from g1runtime.policy import DEFAULT_POLICY, load_policy
 from g1runtime.runtime.state_machine import StateMachineConfig
 from g1runtime.telemetry import Telemetry, TelemetryConfig, open_telemetry, parse_spec
 from g1runtime.transport.base import Role, Topic
@@ -75,11 +75,17 @@ def test_a_50hz_loop_runs_to_its_end_with_a_stalled_sink():
     sink = StalledSink()
     tel = Telemetry(sink, config=TelemetryConfig(queue_size=16, batch_interval_s=0.01))
     loop = ControlLoop(
-        transport=bus.endpoint(Role.CONTROLLER), policy=load_policy(DEFAULT_POLICY),
-        commands=FixedCommand((0.0, 0.0, 0.0)), hooks=(tel.submit,),
-        config=LoopConfig(lockstep=True, lockstep_timeout_s=0.05, autostart=True, duration_s=3.0,
-                          state_machine=StateMachineConfig(ramp_s=1.0, blend_s=0.2, stop_hold_s=0.2,
-                                                           damping_exit_s=0.2)),
+        transport=bus.endpoint(Role.CONTROLLER),
+        policy=load_policy(DEFAULT_POLICY),
+        commands=FixedCommand((0.0, 0.0, 0.0)),
+        hooks=(tel.submit,),
+        config=LoopConfig(
+            lockstep=True,
+            lockstep_timeout_s=0.05,
+            autostart=True,
+            duration_s=3.0,
+            state_machine=StateMachineConfig(ramp_s=1.0, blend_s=0.2, stop_hold_s=0.2, damping_exit_s=0.2),
+        ),
     )
     robot.publish()
     loop.run()
@@ -109,20 +115,30 @@ def test_off_starts_nothing():
     tel.close()
 
 
-@pytest.mark.parametrize("spec, expected", [
-    ("live", ("live", None, None)), ("live:web", ("live", None, True)), ("off", ("off", None, None)),
-    ("save:runs/a.rrd", ("save", Path("runs/a.rrd"), None)),
-    ("live+save:runs/a.rrd", ("live+save", Path("runs/a.rrd"), None)),
-])
+@pytest.mark.parametrize(
+    "spec, expected",
+    [
+        ("live", ("live", None, None)),
+        ("live:web", ("live", None, True)),
+        ("off", ("off", None, None)),
+        ("save:runs/a.rrd", ("save", Path("runs/a.rrd"), None)),
+        ("live+save:runs/a.rrd", ("live+save", Path("runs/a.rrd"), None)),
+    ],
+)
 def test_specs_parse(spec, expected):
     p = parse_spec(spec)
     assert (p.mode, p.path, p.web) == expected
 
 
-@pytest.mark.parametrize("spec", ["", "on", "save:", "save:x.txt", "live:tv", "off:now", "live+save:", "live+save:a.txt"])
+@pytest.mark.parametrize(
+    "spec", ["", "on", "save:", "save:x.txt", "live:tv", "off:now", "live+save:", "live+save:a.txt"]
+)
 def test_bad_specs_say_what_is_expected(spec):
-    with pytest.raises(ValueError, match=r"expected live, live:web, live:native, save:PATH\.rrd, live\+save:PATH\.rrd "
-                                         r"or off|must end in \.rrd"):
+    with pytest.raises(
+        ValueError,
+        match=r"expected live, live:web, live:native, save:PATH\.rrd, live\+save:PATH\.rrd "
+        r"or off|must end in \.rrd",
+    ):
         parse_spec(spec)
 
 
@@ -154,10 +170,28 @@ def test_save_writes_an_rrd_with_batched_joint_entities_that_rerun_reads_back(tm
 
     store = RrdReader(path).stream().collect()
     entities = set(store.schema().entity_paths())
-    assert {"/joints/legs/q", "/joints/waist/q", "/joints/arms/q", "/joints/legs/tau_est", "/joints/q_target",
-            "/joints/dq", "/base/velocity/vx/command", "/base/velocity/vx/measured", "/base/velocity/wz/measured",
-            "/battery/power_w", "/battery/soc_pct", "/state/machine", "/state/faults", "/state/log", "/loop/timing_us",
-            "/world/capsules", "/world/boxes", "/world/spheres", "/world/chair", "/world/floor"} <= entities
+    assert {
+        "/joints/legs/q",
+        "/joints/waist/q",
+        "/joints/arms/q",
+        "/joints/legs/tau_est",
+        "/joints/q_target",
+        "/joints/dq",
+        "/base/velocity/vx/command",
+        "/base/velocity/vx/measured",
+        "/base/velocity/wz/measured",
+        "/battery/power_w",
+        "/battery/soc_pct",
+        "/state/machine",
+        "/state/faults",
+        "/state/log",
+        "/loop/timing_us",
+        "/world/capsules",
+        "/world/boxes",
+        "/world/spheres",
+        "/world/chair",
+        "/world/floor",
+    } <= entities
     assert not any(e.startswith("/joints/legs/q/") for e in entities)  # one entity per group, not per joint
     rows, times = _column(path, "/joints/legs/q", "Scalars:scalars")
     assert len(rows) == n and all(len(r) == 12 for r in rows)

@@ -74,14 +74,27 @@ def test_the_layout_travels_inside_the_file(tmp_path):
         batch = chunk.to_record_batch()
         for name in ("EyeControls3D:tracking_entity", "ViewBlueprint:class_identifier", "ViewContents:query"):
             if name in batch.schema.names:
-                values[name] += [v for row in batch.column(batch.schema.get_field_index(name)).to_pylist()
-                                 for v in (row if isinstance(row, list) else [row])]
+                values[name] += [
+                    v
+                    for row in batch.column(batch.schema.get_field_index(name)).to_pylist()
+                    for v in (row if isinstance(row, list) else [row])
+                ]
     assert values["EyeControls3D:tracking_entity"] == [TRACKED_ENTITY]
     kinds = collections.Counter(values["ViewBlueprint:class_identifier"])
     assert kinds["3D"] == 1 and kinds["StateTimeline"] == 1 and kinds["TimeSeries"] >= 10
     queries = set(values["ViewContents:query"])
-    assert {"base/velocity/vx/**", "base/velocity/vy/**", "base/velocity/wz/**", "joints/legs/q", "joints/waist/q",
-            "joints/arms/q", "battery/power_w", "battery/soc_pct", "state/machine", "state/faults"} <= queries
+    assert {
+        "base/velocity/vx/**",
+        "base/velocity/vy/**",
+        "base/velocity/wz/**",
+        "joints/legs/q",
+        "joints/waist/q",
+        "joints/arms/q",
+        "battery/power_w",
+        "battery/soc_pct",
+        "state/machine",
+        "state/faults",
+    } <= queries
 
 
 def test_the_floor_grows_with_the_travelled_area(tmp_path):

@@ -34,9 +34,14 @@ def reference(model, pose, *, chair_xy=(0.3, -0.2), chair_yaw=0.7, hinge=0.4, jo
     data.qpos[index.seat_hinge_qpos] = hinge
     mujoco.mj_kinematics(model, data)
     robot, chair = data.qpos[index.robot_qpos], data.qpos[index.chair_qpos]
-    inputs = dict(q_motor_rad=data.qpos[index.joint_qpos].copy(), pelvis_pos_m=robot[:3].copy(),
-                  pelvis_quat_wxyz=robot[3:].copy(), chair_pos_m=chair[:3].copy(), chair_quat_wxyz=chair[3:].copy(),
-                  seat_hinge_rad=hinge)
+    inputs = dict(
+        q_motor_rad=data.qpos[index.joint_qpos].copy(),
+        pelvis_pos_m=robot[:3].copy(),
+        pelvis_quat_wxyz=robot[3:].copy(),
+        chair_pos_m=chair[:3].copy(),
+        chair_quat_wxyz=chair[3:].copy(),
+        seat_hinge_rad=hinge,
+    )
     return data, inputs
 
 
@@ -88,8 +93,9 @@ def test_quaternions_are_xyzw_of_the_same_rotation_and_capsules_start_at_their_b
     base = capsule_base(out.centers_m["capsules"], out.rotations["capsules"], half)
     axis = out.rotations["capsules"][:, :, 2]
     # Rerun spans (0,0,0)..(0,0,2h) from the base: the far end is MuJoCo's other cap centre.
-    np.testing.assert_allclose(base + 2 * half[:, None] * axis, out.centers_m["capsules"] + half[:, None] * axis,
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        base + 2 * half[:, None] * axis, out.centers_m["capsules"] + half[:, None] * axis, atol=1e-12
+    )
 
 
 def test_float32_wire_quaternions_are_normalised(model):
@@ -105,5 +111,12 @@ def test_float32_wire_quaternions_are_normalised(model):
 def test_wrong_joint_vector_is_a_clear_error(model):
     scene = SceneGeometry(model)
     with pytest.raises(ValueError, match=r"q_motor_rad has shape \(12,\); expected \(29,\) in motor order"):
-        scene.pose(t_s=0.0, q_motor_rad=np.zeros(12), pelvis_pos_m=np.zeros(3), pelvis_quat_wxyz=np.array([1, 0, 0, 0.0]),
-                   chair_pos_m=np.zeros(3), chair_quat_wxyz=np.array([1, 0, 0, 0.0]), seat_hinge_rad=math.pi)
+        scene.pose(
+            t_s=0.0,
+            q_motor_rad=np.zeros(12),
+            pelvis_pos_m=np.zeros(3),
+            pelvis_quat_wxyz=np.array([1, 0, 0, 0.0]),
+            chair_pos_m=np.zeros(3),
+            chair_quat_wxyz=np.array([1, 0, 0, 0.0]),
+            seat_hinge_rad=math.pi,
+        )

@@ -20,7 +20,19 @@ from g1runtime.train.checks import CHECK_COMMANDS, check_score, run_checks
 from g1runtime.train.export import check_parity, export_actor
 from g1runtime.train.run_record import read_metrics
 
-TINY = ["--envs", "4", "--threads", "2", "--steps-per-env", "8", "--checkpoint-every", "1", "--sy", "--cc", "--no-checks"]
+TINY = [
+    "--envs",
+    "4",
+    "--threads",
+    "2",
+    "--steps-per-env",
+    "8",
+    "--checkpoint-every",
+    "1",
+    "--sy",
+    "--cc",
+    "--no-checks",
+]
 
 
 def test_train_checkpoint_resume_export(tmp_path):
@@ -39,8 +51,9 @@ def test_train_checkpoint_resume_export(tmp_path):
     assert train_cli.main(["--run-dir", str(run), "--iterations", "2", *TINY]) == 2
     saved = torch.load(run / "checkpoint_latest.pt", weights_only=False)
     assert saved["iteration"] == 2
-    resumed = train_cli.Trainer(train_cli.from_dict(train_cli.TrainConfig, json.loads((run / "config.json").read_text())),
-                                run, resume=True)
+    resumed = train_cli.Trainer(
+        train_cli.from_dict(train_cli.TrainConfig, json.loads((run / "config.json").read_text())), run, resume=True
+    )
     try:
         assert resumed.iteration == 2 and resumed.total_steps == 64
         assert resumed.alg.learning_rate == pytest.approx(saved["learning_rate"])
@@ -48,25 +61,54 @@ def test_train_checkpoint_resume_export(tmp_path):
             assert torch.equal(resumed.alg.actor.state_dict()[k], v)
         assert resumed.env.state_dict()["rng"] == saved["env_state"]["rng"]
         opt = resumed.alg.optimizer.state_dict()["state"]
-        assert opt and all(torch.equal(opt[k]["exp_avg"], saved["optimizer_state_dict"]["state"][k]["exp_avg"])
-                           for k in opt)
+        assert opt and all(
+            torch.equal(opt[k]["exp_avg"], saved["optimizer_state_dict"]["state"][k]["exp_avg"]) for k in opt
+        )
     finally:
         resumed.close()
-    assert train_cli.main(["--run-dir", str(run), "--resume", "--iterations", "3",
-                           "--export", str(onnx_path)]) == 0
+    assert train_cli.main(["--run-dir", str(run), "--resume", "--iterations", "3", "--export", str(onnx_path)]) == 0
     assert [r["iteration"] for r in read_metrics(run)] == [1, 2, 3]
 
     # A staged run starts from these networks with a fresh iteration count.
     staged = tmp_path / "staged"
-    assert train_cli.main(["--run-dir", str(staged), "--iterations", "1", "--init-from",
-                           str(run / "checkpoint_latest.pt"), "--dr", *TINY]) == 0
+    assert (
+        train_cli.main(
+            [
+                "--run-dir",
+                str(staged),
+                "--iterations",
+                "1",
+                "--init-from",
+                str(run / "checkpoint_latest.pt"),
+                "--dr",
+                *TINY,
+            ]
+        )
+        == 0
+    )
     assert [r["iteration"] for r in read_metrics(staged)] == [1]
 
     # The stage explores with its own --init-std, not the std its source ended with (the networks are
     # the source's: the warm-up holds the actor).
     staged_std = tmp_path / "staged_std"
-    assert train_cli.main(["--run-dir", str(staged_std), "--iterations", "1", "--init-from",
-                           str(run / "checkpoint_latest.pt"), "--init-std", "0.2", "--critic-warmup", "1", *TINY]) == 0
+    assert (
+        train_cli.main(
+            [
+                "--run-dir",
+                str(staged_std),
+                "--iterations",
+                "1",
+                "--init-from",
+                str(run / "checkpoint_latest.pt"),
+                "--init-std",
+                "0.2",
+                "--critic-warmup",
+                "1",
+                *TINY,
+            ]
+        )
+        == 0
+    )
     source = torch.load(run / "checkpoint_latest.pt", weights_only=False)["actor_state_dict"]
     stage = torch.load(staged_std / "checkpoint_latest.pt", weights_only=False)["actor_state_dict"]
     assert not torch.allclose(source["distribution.std_param"], torch.full((29,), 0.2))
@@ -85,8 +127,22 @@ def test_train_checkpoint_resume_export(tmp_path):
     # A stage can also start from a shipped policy: the actor (MLP + normalizer) comes back from the
     # ONNX graph; the critic starts fresh and learns alone during the warm-up, the actor unchanged.
     from_onnx = tmp_path / "from_onnx"
-    assert train_cli.main(["--run-dir", str(from_onnx), "--iterations", "1", "--init-from", str(onnx_path),
-                           "--critic-warmup", "1", *TINY]) == 0
+    assert (
+        train_cli.main(
+            [
+                "--run-dir",
+                str(from_onnx),
+                "--iterations",
+                "1",
+                "--init-from",
+                str(onnx_path),
+                "--critic-warmup",
+                "1",
+                *TINY,
+            ]
+        )
+        == 0
+    )
     warmed = torch.load(from_onnx / "checkpoint_latest.pt", weights_only=False)
     fresh, _ = build_models(dummy_observations(), train_cli.TrainConfig().ppo, 29)
     fresh.load_state_dict(warmed["actor_state_dict"])
@@ -101,8 +157,19 @@ def test_frozen_normalizer_and_a_warm_up_that_does_not_move_the_learning_rate(tm
     assert train_cli.main(["--run-dir", str(base), "--iterations", "1", *TINY]) == 0
     start = torch.load(base / "checkpoint_latest.pt", weights_only=False)
     norm_keys = [k for k in start["actor_state_dict"] if "normalizer" in k]
-    args = ["--iterations", "2", "--init-from", str(base / "checkpoint_latest.pt"), "--lr-min", "1e-5",
-            "--lr-max", "1e-3", "--desired-kl", "1e-9", *TINY]  # any KL is "too large": an adapting rate falls
+    args = [
+        "--iterations",
+        "2",
+        "--init-from",
+        str(base / "checkpoint_latest.pt"),
+        "--lr-min",
+        "1e-5",
+        "--lr-max",
+        "1e-3",
+        "--desired-kl",
+        "1e-9",
+        *TINY,
+    ]  # any KL is "too large": an adapting rate falls
     frozen, moving = tmp_path / "frozen", tmp_path / "moving"
     assert train_cli.main(["--run-dir", str(frozen), "--freeze-normalizer", "--critic-warmup", "2", *args]) == 0
     assert train_cli.main(["--run-dir", str(moving), *args]) == 0
@@ -121,8 +188,9 @@ def test_onnx_with_other_layer_sizes_is_refused(tmp_path):
     path = export_actor(actor, tmp_path / "p.onnx", env_cfg=train_cli.TrainConfig().env)
     import dataclasses
 
-    small, _ = build_models(dummy_observations(),
-                            dataclasses.replace(train_cli.TrainConfig().ppo, actor_hidden_dims=(64, 64)), 29)
+    small, _ = build_models(
+        dummy_observations(), dataclasses.replace(train_cli.TrainConfig().ppo, actor_hidden_dims=(64, 64)), 29
+    )
     with pytest.raises(ValueError, match="layer 'mlp.0.weight' has shape"):
         actor_state_from_onnx(path, small)
 
@@ -187,7 +255,9 @@ def test_a_run_moved_to_another_checkout_finds_its_contract_here():
     from g1runtime.train.config import DEFAULT_SPEC_PATH
 
     base = train_cli.TrainConfig()
-    moved = dataclasses.replace(base, env=dataclasses.replace(base.env, spec_path=Path("/elsewhere/stay_seated_g1.toml")))
+    moved = dataclasses.replace(
+        base, env=dataclasses.replace(base.env, spec_path=Path("/elsewhere/stay_seated_g1.toml"))
+    )
     assert train_cli.portable(moved).env.spec_path == DEFAULT_SPEC_PATH
     assert train_cli.portable(base) is base
     lost = dataclasses.replace(base, env=dataclasses.replace(base.env, spec_path=Path("/elsewhere/other.toml")))
@@ -201,9 +271,14 @@ def _sy_trainer_with_rollout(tmp_path, *, mirrored_old_log_prob: bool = True):
     import dataclasses
 
     cfg = train_cli.TrainConfig()
-    cfg = dataclasses.replace(cfg, num_envs=8, num_threads=1, num_steps_per_env=4, run_checks=False,
-                              ppo=dataclasses.replace(cfg.ppo, symmetry=True,
-                                                      mirrored_old_log_prob=mirrored_old_log_prob))
+    cfg = dataclasses.replace(
+        cfg,
+        num_envs=8,
+        num_threads=1,
+        num_steps_per_env=4,
+        run_checks=False,
+        ppo=dataclasses.replace(cfg.ppo, symmetry=True, mirrored_old_log_prob=mirrored_old_log_prob),
+    )
     trainer = train_cli.Trainer(cfg, tmp_path / "run")
     alg, env = trainer.alg, trainer.env
     with torch.no_grad():
@@ -286,12 +361,10 @@ def test_mirror_loss_from_the_update_forward_equals_rsl_rls_second_pass(tmp_path
 def test_probe_scores_sitting_still_and_an_actor_at_chosen_stds(tmp_path):
     """`train.probe`: the zero-action baseline, the actor's mean and its stochastic version per std,
     on the same seeded episode (so the zero baseline repeats exactly); bad input is refused."""
+    from g1runtime.policy import POLICIES_DIR
     from g1runtime.train import probe
 
-    from g1runtime.policy import POLICIES_DIR
-
-    cfg = probe.ProbeConfig(actor=POLICIES_DIR / "seated.onnx", stds=(0.5, 0.05), envs=2, seconds=1.0,
-                            score_from_s=0.2)
+    cfg = probe.ProbeConfig(actor=POLICIES_DIR / "seated.onnx", stds=(0.5, 0.05), envs=2, seconds=1.0, score_from_s=0.2)
     result = probe.run(cfg)
     assert set(result) == {"zero", "mean", "std 0.5", "std 0.05"}
     assert all(np.isfinite(v) for v in result.values())
@@ -322,6 +395,10 @@ def test_an_update_that_leaves_nan_weights_stops_the_run_without_saving(tmp_path
         return losses
 
     monkeypatch.setattr(IterationKlPPO, "update", diverging_update)
-    with pytest.raises(FloatingPointError, match=r"update of iteration 2 left non-finite weights \(distribution\.std_param\); nothing was saved: resume from"):
+    with pytest.raises(
+        FloatingPointError,
+        match=r"update of iteration 2 left non-finite weights \(distribution\.std_param\); "
+        r"nothing was saved: resume from",
+    ):
         train_cli.main(["--run-dir", str(run), "--resume", "--iterations", "3"])
     assert (run / "checkpoint_latest.pt").read_bytes() == before

@@ -13,19 +13,25 @@ pytest.importorskip("rsl_rl")
 
 import torch
 
-from g1runtime.runtime.observations import ObservationBuilder, Proprioception, TermContext
+from g1runtime.policy.observations import ObservationBuilder, Proprioception, TermContext
 from g1runtime.train.config import EnvConfig, NoiseConfig
 from g1runtime.train.contract import ACTOR_WIDTH, noise_amplitudes
-from g1runtime.train.env import PRIVILEGED_WIDTH, SeatedLocomotionEnv, termination_flags
+from g1runtime.train.env import PRIVILEGED_WIDTH, SeatedLocomotionEnv
+from g1runtime.train.terminations import termination_flags
 
 N_ENVS = 3
 
 
 @pytest.fixture(scope="module", params=["batched", "reference"])
 def clean_env(request):
-    env = SeatedLocomotionEnv(dataclasses.replace(EnvConfig(), noise=NoiseConfig(enabled=False),
-                                                  random_initial_episode_time=False, stepping=request.param),
-                              num_envs=N_ENVS, num_threads=2, seed=3)
+    env = SeatedLocomotionEnv(
+        dataclasses.replace(
+            EnvConfig(), noise=NoiseConfig(enabled=False), random_initial_episode_time=False, stepping=request.param
+        ),
+        num_envs=N_ENVS,
+        num_threads=2,
+        seed=3,
+    )
     yield env
     env.close()
 
@@ -65,20 +71,29 @@ def test_returned_observations_are_fresh_tensors(clean_env):
 
 
 def test_actor_observation_is_what_the_runtime_builder_makes(clean_env):
-    """Same sensors → same 96 floats as g1runtime.runtime.observations builds from each robot's LowState."""
+    """Same sensors → same 96 floats as g1runtime.policy.observations builds from each robot's LowState."""
     env = clean_env
     env.step(_random_actions(2))
     env.step(_random_actions(3))
     obs = env.get_observations()["actor"].numpy()
     spec = env.spec
-    ctx = TermContext(joint_index=spec.joint_index, default_q=spec.default_q, ang_vel_source=spec.ang_vel_source,
-                      gravity_source=spec.gravity_source)
+    ctx = TermContext(
+        joint_index=spec.joint_index,
+        default_q=spec.default_q,
+        ang_vel_source=spec.ang_vel_source,
+        gravity_source=spec.gravity_source,
+    )
     for i, sim in enumerate(_synced_sims(env)):
         st = sim.robot_state()
         builder = ObservationBuilder(spec.terms, ctx)
-        proprio = Proprioception(q=st.q_rad, dq=st.dq_rad_s, pelvis_quat=st.pelvis_quat_wxyz,
-                                 pelvis_gyro=st.pelvis_gyro_rad_s, torso_quat=st.torso_quat_wxyz,
-                                 torso_gyro=st.torso_gyro_rad_s)
+        proprio = Proprioception(
+            q=st.q_rad,
+            dq=st.dq_rad_s,
+            pelvis_quat=st.pelvis_quat_wxyz,
+            pelvis_gyro=st.pelvis_gyro_rad_s,
+            torso_quat=st.torso_quat_wxyz,
+            torso_gyro=st.torso_gyro_rad_s,
+        )
         expected = builder.build(proprio, env.last_action[i], env.command[i].astype(np.float32))
         np.testing.assert_allclose(obs[i], expected, atol=1e-6)
         np.testing.assert_allclose(obs[i, 64:93], env.last_action[i])  # the raw action, not the target
@@ -118,10 +133,17 @@ def test_noise_goes_to_the_actor_only():
 
 
 def _flags(**overrides):
-    base = {"torso_tilt": np.zeros(2), "chair_tilt": np.zeros(2), "seat_contact": np.ones(2, bool),
-                "no_seat_steps": np.zeros(2, dtype=np.int64), "episode_length": np.zeros(2, dtype=np.int64),
-                "diverged": np.zeros(2, bool), "max_tilt_rad": math.radians(70), "seat_loss_steps": 50,
-                "max_episode_length": 1000}
+    base = {
+        "torso_tilt": np.zeros(2),
+        "chair_tilt": np.zeros(2),
+        "seat_contact": np.ones(2, bool),
+        "no_seat_steps": np.zeros(2, dtype=np.int64),
+        "episode_length": np.zeros(2, dtype=np.int64),
+        "diverged": np.zeros(2, bool),
+        "max_tilt_rad": math.radians(70),
+        "seat_loss_steps": 50,
+        "max_episode_length": 1000,
+    }
     base.update(overrides)
     return termination_flags(**base)
 
@@ -135,7 +157,9 @@ def test_tilt_beyond_70_degrees_terminates():
 
 def test_seat_loss_terminates_after_one_second_continuous():
     term, _, no_seat, why = _flags(seat_contact=np.array([False, False]), no_seat_steps=np.array([48, 49]))
-    assert no_seat.tolist() == [49, 50] and term.tolist() == [False, True] and why["seat_lost"].tolist() == [False, True]
+    assert (
+        no_seat.tolist() == [49, 50] and term.tolist() == [False, True] and why["seat_lost"].tolist() == [False, True]
+    )
     _, _, no_seat, _ = _flags(seat_contact=np.array([True, False]), no_seat_steps=np.array([49, 3]))
     assert no_seat.tolist() == [0, 4], "regaining the seat clears the count"
 
@@ -151,8 +175,9 @@ def test_timeout_is_a_truncation_not_a_failure(clean_env):
 
 
 def test_commands_include_zero_and_single_axis_draws():
-    env = SeatedLocomotionEnv(dataclasses.replace(EnvConfig(), random_initial_episode_time=False),
-                              num_envs=1, num_threads=1, seed=5)
+    env = SeatedLocomotionEnv(
+        dataclasses.replace(EnvConfig(), random_initial_episode_time=False), num_envs=1, num_threads=1, seed=5
+    )
     try:
         ids = np.arange(1)
         cmds, modes = [], []
@@ -173,8 +198,11 @@ def test_commands_include_zero_and_single_axis_draws():
 def test_domain_randomization_draws_models_biases_and_pushes():
     from g1runtime.train.config import DomainRandomizationConfig
 
-    cfg = dataclasses.replace(EnvConfig(), random_initial_episode_time=False,
-                              domain_randomization=DomainRandomizationConfig(enabled=True, push_interval_s=(0.02, 0.04)))
+    cfg = dataclasses.replace(
+        EnvConfig(),
+        random_initial_episode_time=False,
+        domain_randomization=DomainRandomizationConfig(enabled=True, push_interval_s=(0.02, 0.04)),
+    )
     env = SeatedLocomotionEnv(cfg, num_envs=2, num_threads=2, seed=7)
     try:
         ix = env.index
@@ -189,7 +217,8 @@ def test_domain_randomization_draws_models_biases_and_pushes():
         obs = env.get_observations()
         q_true = env._snap.q - env.spec.default_q_motor
         np.testing.assert_allclose(obs["critic"].numpy()[:, 6:35], q_true, atol=1e-5)
-        np.testing.assert_allclose(obs["actor"].numpy()[:, 6:35], q_true + env.encoder_bias,
-                                   atol=cfg.noise.joint_pos_rad + 1e-5)
+        np.testing.assert_allclose(
+            obs["actor"].numpy()[:, 6:35], q_true + env.encoder_bias, atol=cfg.noise.joint_pos_rad + 1e-5
+        )
     finally:
         env.close()

@@ -18,8 +18,10 @@ def test_tracking_kernels_peak_at_the_command_and_give_gradient_at_0_3():
     still = rw.track_lin_vel(cmd, np.array([[0.0, 0.0]]), 0.2)
     wrong = rw.track_lin_vel(cmd, np.array([[-0.3, 0.0]]), 0.2)
     assert perfect[0] == pytest.approx(1.0) and wrong[0] < still[0] < 0.2 < perfect[0]
-    assert rw.track_yaw_rate(np.array([-0.3]), np.array([-0.25]), 0.2)[0] > rw.track_yaw_rate(
-        np.array([-0.3]), np.array([0.0]), 0.2)[0]
+    assert (
+        rw.track_yaw_rate(np.array([-0.3]), np.array([-0.25]), 0.2)[0]
+        > rw.track_yaw_rate(np.array([-0.3]), np.array([0.0]), 0.2)[0]
+    )
 
 
 def test_upright_posture_and_seat_terms_prefer_the_seated_default():
@@ -37,8 +39,10 @@ def test_foot_penalties():
     vel_moving = np.array([[[0.5, 0.0], [0.0, 0.0]]])
     # Clearance: only a moving foot away from the target height costs.
     assert rw.foot_clearance(np.zeros((1, 2)), vel_still, 0.04)[0] == 0.0
-    assert rw.foot_clearance(np.zeros((1, 2)), vel_moving, 0.04)[0] > rw.foot_clearance(
-        np.array([[0.04, 0.0]]), vel_moving, 0.04)[0]
+    assert (
+        rw.foot_clearance(np.zeros((1, 2)), vel_moving, 0.04)[0]
+        > rw.foot_clearance(np.array([[0.04, 0.0]]), vel_moving, 0.04)[0]
+    )
     # Slip: a sliding foot in contact, only under a non-zero command (paper's ε_slip gate).
     contact = np.array([[True, True]])
     moving_cmd, zero_cmd = np.array([[0.3, 0.0, 0.0]]), np.zeros((1, 3))
@@ -82,14 +86,30 @@ def test_zero_command_still_pays_for_stillness_only_at_a_zero_command():
 def _inputs(**overrides) -> rw.RewardInputs:
     b, n = 2, 29
     base = {
-        "command": np.array([[0.3, 0.0, 0.0], [0.0, 0.0, 0.0]]), "twist": np.zeros((b, 3)), "twist_filtered": np.zeros((b, 3)),
-        "torso_gravity": np.tile([0.0, 0.0, -1.0], (b, 1)), "chair_gravity": np.tile([0.0, 0.0, -1.0], (b, 1)),
-        "joint_dev": np.zeros((b, n)), "posture_std": rw.posture_std_rad(JOINT_NAMES), "seat_offset_xy": np.zeros((b, 2)),
-        "seat_contact": np.ones(b, bool), "foot_height": np.zeros((b, 2)), "foot_vel_xy": np.zeros((b, 2, 2)),
-        "foot_contact": np.ones((b, 2), bool), "foot_first_contact": np.zeros((b, 2), bool),
-        "foot_normal_force": np.full((b, 2), 45.0), "torso_ang_vel": np.zeros((b, 3)), "action": np.zeros((b, n)),
-        "prev_action": np.zeros((b, n)), "prev2_action": np.zeros((b, n)), "dq": np.zeros((b, n)), "prev_dq": np.zeros((b, n)),
-        "q": np.tile(0.5 * (LOWER_RAD + UPPER_RAD), (b, 1)), "q_lower": LOWER_RAD, "q_upper": UPPER_RAD, "dt_s": 0.02,
+        "command": np.array([[0.3, 0.0, 0.0], [0.0, 0.0, 0.0]]),
+        "twist": np.zeros((b, 3)),
+        "twist_filtered": np.zeros((b, 3)),
+        "torso_gravity": np.tile([0.0, 0.0, -1.0], (b, 1)),
+        "chair_gravity": np.tile([0.0, 0.0, -1.0], (b, 1)),
+        "joint_dev": np.zeros((b, n)),
+        "posture_std": rw.posture_std_rad(JOINT_NAMES),
+        "seat_offset_xy": np.zeros((b, 2)),
+        "seat_contact": np.ones(b, bool),
+        "foot_height": np.zeros((b, 2)),
+        "foot_vel_xy": np.zeros((b, 2, 2)),
+        "foot_contact": np.ones((b, 2), bool),
+        "foot_first_contact": np.zeros((b, 2), bool),
+        "foot_normal_force": np.full((b, 2), 45.0),
+        "torso_ang_vel": np.zeros((b, 3)),
+        "action": np.zeros((b, n)),
+        "prev_action": np.zeros((b, n)),
+        "prev2_action": np.zeros((b, n)),
+        "dq": np.zeros((b, n)),
+        "prev_dq": np.zeros((b, n)),
+        "q": np.tile(0.5 * (LOWER_RAD + UPPER_RAD), (b, 1)),
+        "q_lower": LOWER_RAD,
+        "q_upper": UPPER_RAD,
+        "dt_s": 0.02,
     }
     base.update(overrides)
     return rw.RewardInputs(**base)
@@ -101,11 +121,24 @@ def test_weighted_terms_are_finite_and_moving_pays_off():
     assert all(np.all(np.isfinite(v)) and v.shape == (2,) for v in still.values())
     twist = np.array([[0.3, 0.0, 0.0], [0.0, 0.0, 0.0]])
     moving = rw.weighted_terms(_inputs(twist=twist, twist_filtered=twist), cfg)
-    total = lambda t: sum(t.values())
+
+    def total(t):
+        return sum(t.values())
+
     assert total(moving)[0] > total(still)[0], "tracking the 0.3 m/s command earns more than sitting still"
     # Penalty terms are never positive; every term is scaled by dt.
-    for name in ("twist_jitter", "foot_clearance", "foot_slip", "foot_impact", "torso_ang_vel", "action_rate", "action_acc",
-                 "joint_acc", "joint_limits", "zero_command_deviation"):
+    for name in (
+        "twist_jitter",
+        "foot_clearance",
+        "foot_slip",
+        "foot_impact",
+        "torso_ang_vel",
+        "action_rate",
+        "action_acc",
+        "joint_acc",
+        "joint_limits",
+        "zero_command_deviation",
+    ):
         assert np.all(still[name] <= 0.0) and np.all(moving[name] <= 0.0)
     assert still["seat_contact"][0] == pytest.approx(cfg.seat_contact * 0.02)
 
@@ -117,4 +150,8 @@ def test_filtered_tracking_keeps_a_sustained_push_and_jitter_is_paid_for():
         filtered = rw.low_pass(filtered, np.array([[0.0, 0.0, 0.3 + rng.normal(0.0, 1.0)]]), dt, 0.25)
     assert abs(filtered[0, 2] - 0.3) < 0.25
     assert rw.low_pass(filtered, np.ones((1, 3)), dt, 0.0)[0].tolist() == [1.0, 1.0, 1.0]
-    assert rw.twist_jitter(np.ones((1, 3)), np.ones((1, 3)))[0] == 0.0 < rw.twist_jitter(np.ones((1, 3)), np.zeros((1, 3)))[0]
+    assert (
+        rw.twist_jitter(np.ones((1, 3)), np.ones((1, 3)))[0]
+        == 0.0
+        < rw.twist_jitter(np.ones((1, 3)), np.zeros((1, 3)))[0]
+    )

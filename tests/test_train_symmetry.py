@@ -40,11 +40,11 @@ def test_tables_are_involutions(spec):
 def test_actor_layout_rules(spec):
     table = sym.mirror_table(sym.actor_layout(spec.terms, spec.n_actions), spec.joint_index)
     obs = np.zeros(ACTOR_WIDTH)
-    obs[0:3] = (0.1, 0.2, 0.3)        # torso angular velocity (axial)
-    obs[3:6] = (0.05, 0.02, -0.99)    # projected gravity (polar)
+    obs[0:3] = (0.1, 0.2, 0.3)  # torso angular velocity (axial)
+    obs[3:6] = (0.05, 0.02, -0.99)  # projected gravity (polar)
     obs[6 + JOINT_INDEX["left_hip_roll_joint"]] = 0.2
     obs[6 + JOINT_INDEX["left_knee_joint"]] = 0.3
-    obs[93:96] = (0.3, 0.2, 0.4)      # command
+    obs[93:96] = (0.3, 0.2, 0.4)  # command
     m = sym.mirror(obs, table)
     np.testing.assert_allclose(m[0:3], (-0.1, 0.2, -0.3))
     np.testing.assert_allclose(m[3:6], (0.05, -0.02, -0.99))
@@ -58,8 +58,9 @@ def test_seated_default_is_its_own_mirror_image(spec):
     perm, sign = sym.joint_mirror(spec.joint_index)
     np.testing.assert_allclose(spec.default_q[perm] * sign, spec.default_q)
     # The env's state at a noise-free reset (robot and chair are left/right symmetric).
-    cfg = dataclasses.replace(EnvConfig(), noise=NoiseConfig(enabled=False), reset_joint_noise_rad=0.0,
-                              random_initial_episode_time=False)
+    cfg = dataclasses.replace(
+        EnvConfig(), noise=NoiseConfig(enabled=False), reset_joint_noise_rad=0.0, random_initial_episode_time=False
+    )
     env = SeatedLocomotionEnv(cfg, num_envs=1, num_threads=1, seed=0)
     try:
         env.command[:] = 0.0
@@ -79,8 +80,10 @@ def test_augment_doubles_the_batch_with_mirror_images(spec):
     env = FakeEnv()
     actor = sym.mirror_table(sym.actor_layout(spec.terms, spec.n_actions), spec.joint_index)
     joints = sym.joint_mirror(spec.joint_index)
-    env.mirror_tables = {"actor": tuple(map(torch.as_tensor, actor)),
-                         "actions": (torch.as_tensor(joints[0]), torch.as_tensor(joints[1], dtype=torch.float32))}
+    env.mirror_tables = {
+        "actor": tuple(map(torch.as_tensor, actor)),
+        "actions": (torch.as_tensor(joints[0]), torch.as_tensor(joints[1], dtype=torch.float32)),
+    }
     x = torch.randn(4, ACTOR_WIDTH)
     a = torch.randn(4, 29)
     obs, act = sym.augment(env, TensorDict({"actor": x}, batch_size=[4]), a)

@@ -107,8 +107,10 @@ def test_close_while_publishing_and_receiving_does_not_hang(wire):
         except TransportError as exc:
             errors.append(exc)
 
-    threads = [threading.Thread(target=hammer, args=(robot, Topic.LOWSTATE, LOWSTATE, "robot"), daemon=True),
-               threading.Thread(target=hammer, args=(ctrl, Topic.LOWCMD, LOWCMD, "ctrl"), daemon=True)]
+    threads = [
+        threading.Thread(target=hammer, args=(robot, Topic.LOWSTATE, LOWSTATE, "robot"), daemon=True),
+        threading.Thread(target=hammer, args=(ctrl, Topic.LOWCMD, LOWCMD, "ctrl"), daemon=True),
+    ]
     for t in threads:
         t.start()
     wait_for(lambda: ctrl.latest(Topic.LOWSTATE) and counts["ctrl"] > 10, what="traffic")
@@ -128,8 +130,11 @@ def test_close_while_publishing_and_receiving_does_not_hang(wire):
 
 def test_role_topic_and_size_errors_say_what_is_allowed(wire):
     ctrl = wire.ctrl
-    with pytest.raises(ValueError, match=r"role controller does not publish rt/lowstate; it can "
-                                         r"publish: rt/lowcmd"):
+    with pytest.raises(
+        ValueError,
+        match=r"role controller does not publish rt/lowstate; it can "
+        r"publish: rt/lowcmd",
+    ):
         ctrl.publish(Topic.LOWSTATE, LOWSTATE)
     with pytest.raises(ValueError, match=r"role controller does not read rt/lowcmd"):
         ctrl.latest(Topic.LOWCMD)
@@ -150,13 +155,16 @@ def test_only_dds_carries_rpc(wire):
 
 # -- two processes: the recorded SDK bytes cross the wire unchanged ------------------------------
 
+
 @pytest.mark.parametrize("kind", ["dds", "zenoh"])
 def test_two_processes_exchange_sdk_vectors_byte_for_byte(kind, tmp_path):
     if kind == "dds":
         domain = fresh_domain()
         # CYCLONEDDS_URI pointing elsewhere must not matter: the transport passes its own config.
-        bogus_uri = ('<CycloneDDS><Domain><General><Interfaces><NetworkInterface name="eth9"/>'
-                     "</Interfaces></General></Domain></CycloneDDS>")
+        bogus_uri = (
+            '<CycloneDDS><Domain><General><Interfaces><NetworkInterface name="eth9"/>'
+            "</Interfaces></General></Domain></CycloneDDS>"
+        )
         peer_args, env = ("--kind", "dds", "--domain", str(domain)), {"CYCLONEDDS_URI": bogus_uri}
 
         def controller():
@@ -167,12 +175,28 @@ def test_two_processes_exchange_sdk_vectors_byte_for_byte(kind, tmp_path):
 
         def controller():
             return open_transport("zenoh", Role.CONTROLLER, connect=[endpoint], listen=[])
-    with PeerProcess(*peer_args, "--role", "robot", "--publish", "rt/lowstate=tests/vectors/lowstate_pattern.cdr",
-                     "--expect", "rt/lowcmd", "--out", str(tmp_path), env=env) as robot:
+
+    with PeerProcess(
+        *peer_args,
+        "--role",
+        "robot",
+        "--publish",
+        "rt/lowstate=tests/vectors/lowstate_pattern.cdr",
+        "--expect",
+        "rt/lowcmd",
+        "--out",
+        str(tmp_path),
+        env=env,
+    ) as robot:
         robot.wait_line("ready")
         with controller() as ctrl:
-            state = publish_until(ctrl, Topic.LOWCMD, LOWCMD, lambda: ctrl.latest(Topic.LOWSTATE),
-                                  f"rt/lowstate from the robot process over {kind}")
+            state = publish_until(
+                ctrl,
+                Topic.LOWCMD,
+                LOWCMD,
+                lambda: ctrl.latest(Topic.LOWSTATE),
+                f"rt/lowstate from the robot process over {kind}",
+            )
             robot.wait_line("got rt/lowcmd")
         assert robot.stop() == 0, robot.stderr
     assert state.data == LOWSTATE

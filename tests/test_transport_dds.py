@@ -18,6 +18,7 @@ LOWCMD = load_vector("lowcmd_ramp")
 
 # -- config and bad input (no network) -------------------------------------------------------------
 
+
 def test_config_names_the_interface_and_never_autodetermines():
     lo = config_xml(DdsConfig(iface="lo", domain=7))
     assert '<NetworkInterface name="lo"' in lo
@@ -32,15 +33,21 @@ def test_config_names_the_interface_and_never_autodetermines():
 
 
 def test_unknown_interface_names_it_and_lists_the_available_ones(domain):
-    with pytest.raises(TransportError, match=r"interface 'eth9' not found; available: .*\blo\b.*"
-                                             r"; pass --iface"):
+    with pytest.raises(
+        TransportError,
+        match=r"interface 'eth9' not found; available: .*\blo\b.*"
+        r"; pass --iface",
+    ):
         open_dds(Role.CONTROLLER, iface="eth9", domain=domain)
 
 
 @pytest.mark.parametrize("bad", [233, -1, 1000, "0"])
 def test_domain_out_of_range_is_a_clear_error(bad):
-    with pytest.raises(TransportError, match=rf"DDS domain {bad!r} out of range: expected an "
-                                             r"integer 0\.\.232"):
+    with pytest.raises(
+        TransportError,
+        match=rf"DDS domain {bad!r} out of range: expected an "
+        r"integer 0\.\.232",
+    ):
         open_dds(Role.CONTROLLER, iface="lo", domain=bad)
 
 
@@ -53,15 +60,32 @@ def test_bad_peer_and_receive_mode_are_clear_errors():
 
 # -- two processes ------------------------------------------------------------------------------
 
+
 def test_interop_with_the_sdk_typed_idlstruct_path(domain, tmp_path):
     """A plain typed DataWriter/DataReader (as Unitree's SDK uses) talks to our raw bytes."""
-    with PeerProcess("--kind", "sdk", "--domain", str(domain),
-                     "--publish", "rt/lowstate=tests/vectors/lowstate_remote.cdr",
-                     "--expect", "rt/lowcmd", "--out", str(tmp_path)) as sdk, \
-            open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl:
+    with (
+        PeerProcess(
+            "--kind",
+            "sdk",
+            "--domain",
+            str(domain),
+            "--publish",
+            "rt/lowstate=tests/vectors/lowstate_remote.cdr",
+            "--expect",
+            "rt/lowcmd",
+            "--out",
+            str(tmp_path),
+        ) as sdk,
+        open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl,
+    ):
         sdk.wait_line("ready")
-        state = publish_until(ctrl, Topic.LOWCMD, LOWCMD, lambda: ctrl.latest(Topic.LOWSTATE),
-                              "rt/lowstate from the typed SDK-style writer")
+        state = publish_until(
+            ctrl,
+            Topic.LOWCMD,
+            LOWCMD,
+            lambda: ctrl.latest(Topic.LOWSTATE),
+            "rt/lowstate from the typed SDK-style writer",
+        )
         sdk.wait_line("got rt/lowcmd")
         assert sdk.stop() == 0, sdk.stderr
     assert state.data == LOWSTATE_REMOTE  # typed serialize() == the recorded SDK bytes
@@ -73,19 +97,26 @@ def test_interop_with_the_sdk_typed_idlstruct_path(domain, tmp_path):
 # -- semantics in one process (two participants on one domain; the shared contract is
 #    tests/test_transport_contract.py) ----------------------------------------------------------
 
+
 def test_padding_is_invisible_to_the_reader(domain):
     imu = b"\x00\x01\x00\x00" + bytes(range(54))  # IMUState_: 58 bytes, DDS pads to 60
-    with open_dds(Role.ROBOT, iface="lo", domain=domain) as robot, \
-            open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl:
-        sample = publish_until(robot, Topic.SECONDARY_IMU, imu,
-                               lambda: ctrl.latest(Topic.SECONDARY_IMU), "rt/secondary_imu")
+    with (
+        open_dds(Role.ROBOT, iface="lo", domain=domain) as robot,
+        open_dds(Role.CONTROLLER, iface="lo", domain=domain) as ctrl,
+    ):
+        sample = publish_until(
+            robot, Topic.SECONDARY_IMU, imu, lambda: ctrl.latest(Topic.SECONDARY_IMU), "rt/secondary_imu"
+        )
     assert sample.data == imu
 
 
 def test_same_domain_in_one_process_needs_the_same_config(domain):
     with open_dds(Role.ROBOT, iface="lo", domain=domain):
-        with pytest.raises(TransportError, match=rf"DDS domain {domain} is already open in this "
-                                                 r"process with another config"):
+        with pytest.raises(
+            TransportError,
+            match=rf"DDS domain {domain} is already open in this "
+            r"process with another config",
+        ):
             open_dds(Role.CONTROLLER, iface="lo", domain=domain, peers=("127.0.0.2",))
 
 
@@ -94,4 +125,4 @@ def test_the_participant_of_a_closed_transport_is_an_error(domain):
     assert ctrl.participant is not None  # RPC runs on it while open
     ctrl.close()
     with pytest.raises(TransportError, match="closed"):
-        ctrl.participant
+        _ = ctrl.participant

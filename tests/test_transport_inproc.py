@@ -105,16 +105,22 @@ def test_close_wakes_waiters_and_is_idempotent(bus):
 def test_a_monitor_publishes_nothing(bus):
     # (the controller's role, topic and size errors: tests/test_transport_contract.py, every transport)
     monitor = bus.endpoint(Role.MONITOR)
-    with pytest.raises(ValueError, match=r"role monitor does not publish rt/lowcmd; it can "
-                                         r"publish: nothing"):
+    with pytest.raises(
+        ValueError,
+        match=r"role monitor does not publish rt/lowcmd; it can "
+        r"publish: nothing",
+    ):
         monitor.publish(Topic.LOWCMD, LOWCMD)
 
 
 def test_open_transport_factory(bus):
     with open_transport("inproc", Role.ROBOT, bus=bus) as robot:
         assert robot.role is Role.ROBOT
-    with pytest.raises(ValueError, match=r"unknown transport kind 'udp'; expected one of dds, "
-                                         r"zenoh, inproc"):
+    with pytest.raises(
+        ValueError,
+        match=r"unknown transport kind 'udp'; expected one of dds, "
+        r"zenoh, inproc",
+    ):
         open_transport("udp", Role.ROBOT)
     with pytest.raises(TypeError, match=r"bus=InprocBus\(\)"):
         open_transport("inproc", Role.ROBOT)

@@ -11,6 +11,7 @@ from g1runtime.transport import Role, TransportError
 from g1runtime.transport.zenoh import DEFAULT_ENDPOINT, ZenohConfig, open_zenoh, session_config
 from tests.support.loopback import free_port, wait_for
 
+
 def listening_addresses(port: int) -> set[str]:
     """Local addresses of TCP sockets in LISTEN state on `port` (from /proc/net/tcp{,6})."""
     found = set()
@@ -45,17 +46,23 @@ def test_listening_socket_is_bound_to_loopback_only():
     assert addresses == {"0100007F"}  # 127.0.0.1 in /proc/net/tcp's little-endian hex
 
 
-@pytest.mark.parametrize("bad, why", [
-    ("127.0.0.1:7447", "no '<protocol>/' part"),
-    ("tcp/127.0.0.1", "missing ':<port>'"),
-    ("tcp/127.0.0.1:99999", "port '99999' is not a number"),
-    ("tpc/127.0.0.1:7447", "unknown protocol 'tpc'"),
-    ("tcp/300.0.0.1:7447", "'300.0.0.1' is not an IPv4 address"),
-])
+@pytest.mark.parametrize(
+    "bad, why",
+    [
+        ("127.0.0.1:7447", "no '<protocol>/' part"),
+        ("tcp/127.0.0.1", "missing ':<port>'"),
+        ("tcp/127.0.0.1:99999", "port '99999' is not a number"),
+        ("tpc/127.0.0.1:7447", "unknown protocol 'tpc'"),
+        ("tcp/300.0.0.1:7447", "'300.0.0.1' is not an IPv4 address"),
+    ],
+)
 def test_endpoint_that_does_not_parse_is_named_with_the_expected_form(bad, why):
     expected = r"expected <protocol>/<host>:<port>, e\.g\. tcp/127\.0\.0\.1:7447"
-    with pytest.raises(TransportError, match=rf"zenoh endpoint '{bad}' does not parse: .*"
-                                             rf"{expected}") as info:
+    with pytest.raises(
+        TransportError,
+        match=rf"zenoh endpoint '{bad}' does not parse: .*"
+        rf"{expected}",
+    ) as info:
         open_zenoh(Role.CONTROLLER, connect=[bad])
     assert why in str(info.value)
 
@@ -65,5 +72,3 @@ def test_bad_mode_and_prefix_are_clear_errors():
         open_zenoh(Role.CONTROLLER, mode="router")
     with pytest.raises(TransportError, match=r"key_prefix 'g1/\*\*'"):
         open_zenoh(Role.CONTROLLER, key_prefix="g1/**")
-
-

@@ -1,4 +1,4 @@
-"""The type checker is part of the test command: mypy over the data path ([tool.mypy] in pyproject.toml)."""
+"""The type checker is part of the test command: mypy over every package ([tool.mypy] in pyproject.toml)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,10 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _mypy(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "mypy", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=300)
+    return subprocess.run([sys.executable, "-m", "mypy", *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
 
 
-def test_data_path_type_checks():
+def test_every_package_type_checks():
     result = _mypy()
     assert result.returncode == 0, f"mypy found type errors:\n{result.stdout}{result.stderr}"
     assert "Success" in result.stdout

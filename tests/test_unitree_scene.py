@@ -29,13 +29,19 @@ def _their_g1(root) -> list[str]:
         joint.armature, joint.frictionloss = 0.01, 0.2
         joint.damping = [0.05, 0.0, 0.0]
     for name in JOINT_NAMES:
-        spec.add_actuator(name=name.removesuffix("_joint"), target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT).set_to_motor()
+        spec.add_actuator(
+            name=name.removesuffix("_joint"), target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT
+        ).set_to_motor()
     s, joint, site = mujoco.mjtSensor, mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_SITE
     for kind, suffix in ((s.mjSENS_JOINTPOS, "pos"), (s.mjSENS_JOINTVEL, "vel"), (s.mjSENS_JOINTACTFRC, "torque")):
         for name in JOINT_NAMES:
             spec.add_sensor(name=f"{name.removesuffix('_joint')}_{suffix}", type=kind, objtype=joint, objname=name)
-    for name, kind in (("imu_quat", s.mjSENS_FRAMEQUAT), ("imu_gyro", s.mjSENS_GYRO), ("imu_acc", s.mjSENS_ACCELEROMETER),
-                       ("frame_pos", s.mjSENS_FRAMEPOS)):
+    for name, kind in (
+        ("imu_quat", s.mjSENS_FRAMEQUAT),
+        ("imu_gyro", s.mjSENS_GYRO),
+        ("imu_acc", s.mjSENS_ACCELEROMETER),
+        ("frame_pos", s.mjSENS_FRAMEPOS),
+    ):
         spec.add_sensor(name=name, type=kind, objtype=site, objname=PELVIS_IMU_SITE)
     g1 = root / "unitree_robots" / "g1"
     g1.mkdir(parents=True)
@@ -55,7 +61,9 @@ def written(tmp_path_factory):
 def test_it_is_written_beside_their_g1_and_keeps_their_motors_and_sensor_order(written):
     root, path, sensors, model = written
     assert path == root / "unitree_robots" / "g1" / SCENE_XML
-    assert model.nu == 29 and [model.actuator(k).name for k in range(29)] == [n.removesuffix("_joint") for n in JOINT_NAMES]
+    assert model.nu == 29 and [model.actuator(k).name for k in range(29)] == [
+        n.removesuffix("_joint") for n in JOINT_NAMES
+    ]
     assert [model.sensor(k).name for k in range(len(sensors))] == sensors  # their bridge reads sensordata by position
     assert model.body("chair_base").id > 0 and model.joint("chair_seat_hinge").id > 0
 

@@ -57,7 +57,10 @@ def fields_of(cls) -> list[tuple[str, str, int]]:
 
 @pytest.mark.parametrize(
     "module, idl_file, namespace",
-    [(unitree_hg, "unitree_hg.idl", "unitree_hg::msg::dds_"), (unitree_api, "unitree_api.idl", "unitree_api::msg::dds_")],
+    [
+        (unitree_hg, "unitree_hg.idl", "unitree_hg::msg::dds_"),
+        (unitree_api, "unitree_api.idl", "unitree_api::msg::dds_"),
+    ],
 )
 def test_types_match_idl_contract(module, idl_file, namespace):
     contract = parse_idl(IDL_DIR / idl_file)

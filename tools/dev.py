@@ -142,8 +142,12 @@ def _digest(path: Path) -> str:
 
 def _project_digest() -> str:
     """pyproject.toml and the C kernels' sources: a change to either re-installs (re-compiles) the project."""
-    sources = [lockfile.PYPROJECT, *sorted(ROOT.glob("csrc/*.h")), *sorted(ROOT.glob("firmware_msgs/*.c")),
-               *sorted(ROOT.glob("g1runtime/**/*.c"))]
+    sources = [
+        lockfile.PYPROJECT,
+        *sorted(ROOT.glob("csrc/*.h")),
+        *sorted(ROOT.glob("firmware_msgs/*.c")),
+        *sorted(ROOT.glob("g1runtime/**/*.c")),
+    ]
     return hashlib.sha256(b"".join(_digest(p).encode() for p in sources)).hexdigest()
 
 
@@ -212,12 +216,24 @@ def refresh_lock(*, keep: bool = False) -> int:
         extras = ",".join(lockfile.LOCKED_EXTRAS)
         _log(f"resolving g1runtime[{extras}] + {', '.join(lockfile.BUILD_PACKAGES)} with {', '.join(lockfile.PINS)}")
         subprocess.run(
-            _pip(python) + ["--dry-run", "--ignore-installed", "--report", str(report_path), "-c", str(constraints),
-                            f"{ROOT}[{extras}]", *lockfile.BUILD_PACKAGES, *lockfile.PINS],
-            env=_build_env(), check=True,
+            _pip(python)
+            + [
+                "--dry-run",
+                "--ignore-installed",
+                "--report",
+                str(report_path),
+                "-c",
+                str(constraints),
+                f"{ROOT}[{extras}]",
+                *lockfile.BUILD_PACKAGES,
+                *lockfile.PINS,
+            ],
+            env=_build_env(),
+            check=True,
         )
-        lock = lockfile.from_pip_report(json.loads(report_path.read_text()), target_name=lockfile.target(),
-                                        digest=lockfile.pyproject_digest())
+        lock = lockfile.from_pip_report(
+            json.loads(report_path.read_text()), target_name=lockfile.target(), digest=lockfile.pyproject_digest()
+        )
     lockfile.LOCK_PATH.write_text(lock.render())
     _log(f"wrote {lockfile.LOCK_PATH.name}: {len(lock.pins)} distributions for {lock.target}")
     return 0
@@ -229,6 +245,7 @@ def main(argv: list[str]) -> int:
         "demo": ["-m", "g1runtime.cli.demo"],
         "test": ["-m", "pytest", "-q"],
         "bench": ["-m", "g1runtime.bench.suite"],
+        "fmt": None,
         "lock": None,
     }
     if not argv or argv[0] not in commands:
@@ -242,6 +259,12 @@ def main(argv: list[str]) -> int:
     except (SetupError, lockfile.LockError, subprocess.CalledProcessError) as exc:
         print(f"[dev] setup failed: {exc}", file=sys.stderr)
         return 1
+    if name == "fmt":  # what tests/test_style.py checks, applied: the formatter, then the linter's safe fixes
+        for step in (["format", "."], ["check", "--fix", "."]):
+            status = subprocess.run([str(python), "-m", "ruff", *step], cwd=ROOT).returncode
+            if status:
+                return status
+        return 0
     if commands[name] is None:
         return 0
     return subprocess.run([str(python), *commands[name], *rest], cwd=ROOT).returncode

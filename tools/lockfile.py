@@ -75,8 +75,11 @@ def pyproject_digest(pyproject: Path = PYPROJECT) -> str:
     """sha256 over the dependency lists the lock was resolved from (dependencies + locked extras)."""
     project = _toml(pyproject)["project"]
     extras = project.get("optional-dependencies", {})
-    payload = {"dependencies": sorted(project.get("dependencies", [])),
-               **{e: sorted(extras.get(e, [])) for e in LOCKED_EXTRAS}, "pins": list(PINS)}
+    payload = {
+        "dependencies": sorted(project.get("dependencies", [])),
+        **{e: sorted(extras.get(e, [])) for e in LOCKED_EXTRAS},
+        "pins": list(PINS),
+    }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 
@@ -132,7 +135,9 @@ def parse(text: str, origin: str = "requirements.lock") -> Lock:
             continue
         m = re.fullmatch(r"([A-Za-z0-9][A-Za-z0-9._-]*)==(\S+)\s+--hash=sha256:([0-9a-f]{64})", line)
         if m is None or not section:
-            raise LockError(f"{origin}:{number}: expected 'name==version --hash=sha256:<64 hex>' in a section, got {raw!r}")
+            raise LockError(
+                f"{origin}:{number}: expected 'name==version --hash=sha256:<64 hex>' in a section, got {raw!r}"
+            )
         pins.append(Pin(m.group(1), m.group(2), m.group(3), section))
     for key in ("target", "pyproject"):
         if key not in fields:

@@ -54,8 +54,13 @@ def build(spec_path: Path = SPEC, *, name: str = "seated_hold") -> onnx.ModelPro
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)], producer_name="g1runtime")
     model.ir_version = 9
-    model.doc_string = SEATED_DOC if name == "seated_hold" else (
-        f"Posture hold '{spec.name}': always zero action (holds the spec's default pose). Not a locomotion policy.")
+    model.doc_string = (
+        SEATED_DOC
+        if name == "seated_hold"
+        else (
+            f"Posture hold '{spec.name}': always zero action (holds the spec's default pose). Not a locomotion policy."
+        )
+    )
     return attach_metadata(model, contract_metadata(spec, spec_text, run_path=f"g1runtime/{name}"))
 
 

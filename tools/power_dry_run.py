@@ -34,10 +34,10 @@ from pathlib import Path
 import numpy as np
 
 from firmware_msgs.codec import TRUTH
-from g1runtime.cli.common import POSITIVE_S, CliParser, WireOptions, add_dds_options, number
-from g1runtime.cli.stop_signals import terminate_as_interrupt
-from g1runtime.system.process import spawn, stop_process
+from g1runtime.commandline.options import POSITIVE_S, CliParser, WireOptions, add_dds_options, number
+from g1runtime.commandline.signals import terminate_as_interrupt
 from g1runtime.policy import POLICIES_DIR
+from g1runtime.system.process import spawn, stop_process
 from g1runtime.transport import Role, Topic, open_transport
 
 
@@ -82,13 +82,35 @@ def run_posture(p: Posture, *, out: Path, duration_s: float, settle_s: float, wi
     py = sys.executable
     summary_path = out / f"{p.label}_g1run.json"
     g1run_cmd = [
-        py, "-m", "g1runtime.cli.run", "--backend", "mujoco", "--lockstep", "--iface", iface, "--domain", str(domain),
-        "--headless", "--policy", str(p.policy), "--autostart", "--ramp-s", "0.5",
-        "--duration", str(settle_s + duration_s + 600.0), "--summary", str(summary_path),
-        "--sim-arg=--pose", f"--sim-arg={p.pose}", "--sim-arg=--gamepad", "--sim-arg=none",
+        py,
+        "-m",
+        "g1runtime.cli.run",
+        "--backend",
+        "mujoco",
+        "--lockstep",
+        "--iface",
+        iface,
+        "--domain",
+        str(domain),
+        "--headless",
+        "--policy",
+        str(p.policy),
+        "--autostart",
+        "--ramp-s",
+        "0.5",
+        "--duration",
+        str(settle_s + duration_s + 600.0),
+        "--summary",
+        str(summary_path),
+        "--sim-arg=--pose",
+        f"--sim-arg={p.pose}",
+        "--sim-arg=--gamepad",
+        "--sim-arg=none",
     ]
     watch = TruthWatch()
-    print(f"[{p.label}] g1run + g1sim (pose {p.pose}, policy {p.policy.name}) on dds {iface} domain {domain}", flush=True)
+    print(
+        f"[{p.label}] g1run + g1sim (pose {p.pose}, policy {p.policy.name}) on dds {iface} domain {domain}", flush=True
+    )
     with open_transport("dds", Role.MONITOR, iface=iface, domain=domain) as monitor:
         monitor.add_listener(Topic.SIM_TRUTH, watch.on_sample)
         run = spawn(g1run_cmd, stdout=(out / f"{p.label}_g1run.log").open("w"), stderr=subprocess.STDOUT)
@@ -96,12 +118,31 @@ def run_posture(p: Posture, *, out: Path, duration_s: float, settle_s: float, wi
             deadline = time.monotonic() + 120.0
             while watch.time_s < settle_s:
                 if run.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f"[{p.label}] the hold never reached {settle_s:g} s of simulated time "
-                                       f"(g1run status {run.poll()}); see {out / (p.label + '_g1run.log')}")
+                    raise RuntimeError(
+                        f"[{p.label}] the hold never reached {settle_s:g} s of simulated time "
+                        f"(g1run status {run.poll()}); see {out / (p.label + '_g1run.log')}"
+                    )
                 time.sleep(0.05)
-            log_cmd = [py, "-m", "g1runtime.cli.power", "log", "--time-source", "sim", "--duration", str(duration_s),
-                       "--label", p.label, "-o", str(out / f"{p.label}.csv"), "--iface", iface, "--domain", str(domain),
-                       "--first-sample-timeout", "30"]
+            log_cmd = [
+                py,
+                "-m",
+                "g1runtime.cli.power",
+                "log",
+                "--time-source",
+                "sim",
+                "--duration",
+                str(duration_s),
+                "--label",
+                p.label,
+                "-o",
+                str(out / f"{p.label}.csv"),
+                "--iface",
+                iface,
+                "--domain",
+                str(domain),
+                "--first-sample-timeout",
+                "30",
+            ]
             t_start = watch.time_s
             logger = spawn(log_cmd, stdin=subprocess.DEVNULL)
             try:
@@ -116,22 +157,37 @@ def run_posture(p: Posture, *, out: Path, duration_s: float, settle_s: float, wi
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     during = [f for f in summary.get("faults", []) if f["t"] <= t_end]
     z_lo, z_hi = watch.z_between(t_start, t_end)
-    return {"label": p.label, "domain": domain, "window_sim_s": [round(t_start, 2), round(t_end, 2)],
-            "pelvis_z_m": [round(z_lo, 3), round(z_hi, 3)], "faults_during_logging": during,
-            "faults_after_logging": len(summary.get("faults", [])) - len(during)}
+    return {
+        "label": p.label,
+        "domain": domain,
+        "window_sim_s": [round(t_start, 2), round(t_end, 2)],
+        "pelvis_z_m": [round(z_lo, 3), round(z_hi, 3)],
+        "faults_during_logging": during,
+        "faults_after_logging": len(summary.get("faults", [])) - len(during),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = CliParser("power_dry_run.py", __doc__)
-    ap.add_argument("--duration", type=POSITIVE_S, default=60.0, help="simulated seconds logged per posture (paper: 60)")
+    ap.add_argument(
+        "--duration", type=POSITIVE_S, default=60.0, help="simulated seconds logged per posture (paper: 60)"
+    )
     ap.add_argument("--settle", type=POSITIVE_S, default=10.0, help="simulated seconds of hold before logging starts")
-    ap.add_argument("--battery-wh", type=number(lo=0.0, lo_open=True, unit="Wh"), default=421.2,
-                    help="pack energy for the runtime extrapolation")
+    ap.add_argument(
+        "--battery-wh",
+        type=number(lo=0.0, lo_open=True, unit="Wh"),
+        default=421.2,
+        help="pack energy for the runtime extrapolation",
+    )
     add_dds_options(ap.add_argument_group("wire (DDS; it starts its own mirror per posture)"), own_mirror=True)
-    ap.add_argument("--attempts", type=number(lo=1, hi=20, integer=True), default=2,
-                    help="runs per posture if the hold falls while logging (seen once in ~10 runs under CPU load, "
-                         "when g1run counted more lockstep ticks than the mirror received commands; every "
-                         "attempt is reported and a failed one's files are kept as *_attemptN*)")
+    ap.add_argument(
+        "--attempts",
+        type=number(lo=1, hi=20, integer=True),
+        default=2,
+        help="runs per posture if the hold falls while logging (seen once in ~10 runs under CPU load, "
+        "when g1run counted more lockstep ticks than the mirror received commands; every "
+        "attempt is reported and a failed one's files are kept as *_attemptN*)",
+    )
     ap.add_argument("--out", type=Path, default=Path("runs/power_dry_run"), help="output folder")
     args = ap.parse_args(argv)
     wire = WireOptions(iface=args.iface, domain=args.domain)
@@ -145,8 +201,11 @@ def main(argv: list[str] | None = None) -> int:
             if not check["faults_during_logging"]:
                 break
             first = check["faults_during_logging"][0]
-            print(f"[{p.label}] attempt {attempt}: the hold fell ({first['kind']} at {first['t']} s simulated: "
-                  f"{first['detail']}); {'retrying' if attempt < args.attempts else 'giving up'}", flush=True)
+            print(
+                f"[{p.label}] attempt {attempt}: the hold fell ({first['kind']} at {first['t']} s simulated: "
+                f"{first['detail']}); {'retrying' if attempt < args.attempts else 'giving up'}",
+                flush=True,
+            )
             if attempt < args.attempts:
                 for name in (f"{p.label}.csv", f"{p.label}_g1run.json", f"{p.label}_g1run.log"):
                     if (args.out / name).exists():
@@ -155,22 +214,37 @@ def main(argv: list[str] | None = None) -> int:
         checks.append(check)
     for c in checks:
         (t0, t1), (z0, z1) = c["window_sim_s"], c["pelvis_z_m"]
-        print(f"[{c['label']}] (attempt {c['attempt']}) logger ran over sim t {t0}..{t1} s, pelvis z {z0}..{z1} m, "
-              f"faults while logging: {len(c['faults_during_logging'])} "
-              f"(after: {c['faults_after_logging']}, the stop sequence damps the motors)")
+        print(
+            f"[{c['label']}] (attempt {c['attempt']}) logger ran over sim t {t0}..{t1} s, pelvis z {z0}..{z1} m, "
+            f"faults while logging: {len(c['faults_during_logging'])} "
+            f"(after: {c['faults_after_logging']}, the stop sequence damps the motors)"
+        )
     print()
-    compare = spawn([
-        sys.executable, "-m", "g1runtime.cli.power", "compare", str(args.out / "standing.csv"),
-        str(args.out / "seated.csv"), "--battery-wh", str(args.battery_wh),
-        "--plot", str(args.out / "power.png"), "--json", str(args.out / "power.json"),
-    ])
+    compare = spawn(
+        [
+            sys.executable,
+            "-m",
+            "g1runtime.cli.power",
+            "compare",
+            str(args.out / "standing.csv"),
+            str(args.out / "seated.csv"),
+            "--battery-wh",
+            str(args.battery_wh),
+            "--plot",
+            str(args.out / "power.png"),
+            "--json",
+            str(args.out / "power.json"),
+        ]
+    )
     try:
         compare_status = compare.wait()
     finally:
         stop_process(compare, timeout_s=5.0)
     (args.out / "checks.json").write_text(json.dumps(checks, indent=2) + "\n")
-    print("\nSIMULATED result (battery model driven by MuJoCo torques) — not the paper's measurement, "
-          "not a robot measurement.")
+    print(
+        "\nSIMULATED result (battery model driven by MuJoCo torques) — not the paper's measurement, "
+        "not a robot measurement."
+    )
     bad = [c["label"] for c in checks if c["faults_during_logging"]]
     if bad:
         print(f"warning: faults while logging in {bad}: the hold did not stay up; the numbers are not a hold")

@@ -20,11 +20,12 @@ import time
 from pathlib import Path
 
 from g1runtime.backends import MirrorConfig, WireConfig, make_backend
-from g1runtime.cli.stop_signals import loop_stop_signals, terminate_as_interrupt
+from g1runtime.commandline.signals import terminate_as_interrupt
+from g1runtime.policy import DEFAULT_POLICY, load_policy
 from g1runtime.runtime.commands import FixedCommand
 from g1runtime.runtime.loop import ControlLoop, LoopConfig
-from g1runtime.policy import DEFAULT_POLICY, load_policy
 from g1runtime.runtime.safety import SafetyConfig
+from g1runtime.runtime.stop_signals import loop_stop_signals
 
 
 def rss_mb(pid: int | str = "self") -> float:
@@ -47,14 +48,22 @@ def main() -> int:
 
     policy = load_policy(args.policy)
     samples: list[dict] = []
-    with terminate_as_interrupt(), make_backend(MirrorConfig(wire=WireConfig(transport=args.transport), headless=True)) as backend:
+    with (
+        terminate_as_interrupt(),
+        make_backend(MirrorConfig(wire=WireConfig(transport=args.transport), headless=True)) as backend,
+    ):
         wire = backend.open()
         backend.preflight(wire, confirm=lambda _: True)
         mirror_pid = backend.mirror_process.pid
         loop = ControlLoop(
-            transport=wire, policy=policy, commands=args.command,
-            config=LoopConfig(autostart=True, duration_s=args.minutes * 60.0,
-                              safety=SafetyConfig(stale_control_periods=args.stale_periods)),
+            transport=wire,
+            policy=policy,
+            commands=args.command,
+            config=LoopConfig(
+                autostart=True,
+                duration_s=args.minutes * 60.0,
+                safety=SafetyConfig(stale_control_periods=args.stale_periods),
+            ),
         )
         next_report = {"t": 0.0}
 
@@ -63,9 +72,13 @@ def main() -> int:
                 return
             next_report["t"] += args.report_s
             sample = {
-                "t_s": round(record.t, 1), "state": record.state, "ticks": loop.ticks,
-                "missed_deadlines": loop.missed_deadlines, "faults": len(loop.faults),
-                "rss_mb": round(rss_mb(), 1), "mirror_rss_mb": round(rss_mb(mirror_pid), 1),
+                "t_s": round(record.t, 1),
+                "state": record.state,
+                "ticks": loop.ticks,
+                "missed_deadlines": loop.missed_deadlines,
+                "faults": len(loop.faults),
+                "rss_mb": round(rss_mb(), 1),
+                "mirror_rss_mb": round(rss_mb(mirror_pid), 1),
             }
             samples.append(sample)
             print(json.dumps(sample), flush=True)

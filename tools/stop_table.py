@@ -18,8 +18,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from g1runtime.cli.eval import run_all  # noqa: E402
 from g1runtime.eval import protocols, report  # noqa: E402
+from g1runtime.eval.runner import run_all  # noqa: E402
 from g1runtime.policy import POLICIES_DIR  # noqa: E402
 from g1runtime.runtime.settle import SettleConfig  # noqa: E402
 
@@ -33,16 +33,24 @@ def main() -> int:
     args = p.parse_args()
     specs = protocols.stops(str(args.policy.resolve()), None)
     settled = report.stops(run_all(specs, workers=args.workers, label="with the settle"))["rows"]
-    at_once = report.stops(run_all([dataclasses.replace(s, settle=HOLD_AT_ONCE) for s in specs],
-                                   workers=args.workers, label="hold at once"))["rows"]
+    at_once = report.stops(
+        run_all(
+            [dataclasses.replace(s, settle=HOLD_AT_ONCE) for s in specs], workers=args.workers, label="hold at once"
+        )
+    )["rows"]
     for row, before in zip(settled, at_once):
-        speed = (f"{row['yaw_rate_at_stop_radps']:+.2f} rad/s" if row["direction"].endswith("wz")
-                 else f"{row['speed_at_stop_mps']:.2f} m/s")
+        speed = (
+            f"{row['yaw_rate_at_stop_radps']:+.2f} rad/s"
+            if row["direction"].endswith("wz")
+            else f"{row['speed_at_stop_mps']:.2f} m/s"
+        )
         path = {"exit": "end of run / Ctrl-C / command channel", "disengage": "remote B"}[row["path"]]
         fell = " (fell)" if before["max_pelvis_tilt_deg"] > 45 else ""
-        print(f"| {row['direction']} | {path} | {speed} | {row['outcome']}, {row['settle_s']:.2f} s | "
-              f"{row['rolled_m']:.2f} m | {row['max_pelvis_tilt_deg']:.1f}° | {row['max_torso_tilt_deg']:.1f}° | "
-              f"{before['max_pelvis_tilt_deg']:.1f}°{fell} |")
+        print(
+            f"| {row['direction']} | {path} | {speed} | {row['outcome']}, {row['settle_s']:.2f} s | "
+            f"{row['rolled_m']:.2f} m | {row['max_pelvis_tilt_deg']:.1f}° | {row['max_torso_tilt_deg']:.1f}° | "
+            f"{before['max_pelvis_tilt_deg']:.1f}°{fell} |"
+        )
     return 0 if all(row["ok"] for row in settled) else 1
 
 

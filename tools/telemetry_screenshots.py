@@ -37,8 +37,21 @@ def run_and_grab(out: Path, rrd: Path, *, duration_s: float, every_s: float) -> 
     """A lockstep run (real time starves a mirror that renders in software) with its window grabbed."""
     from PIL import ImageGrab
 
-    cmd = [sys.executable, "-m", "g1runtime.cli.run", "--lockstep", "--policy", "policies/seated.onnx",
-           "--command", "0.4,0,0.3", "--autostart", "--duration", str(duration_s), "--rerun", f"save:{rrd}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "g1runtime.cli.run",
+        "--lockstep",
+        "--policy",
+        "policies/seated.onnx",
+        "--command",
+        "0.4,0,0.3",
+        "--autostart",
+        "--duration",
+        str(duration_s),
+        "--rerun",
+        f"save:{rrd}",
+    ]
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
     frames = []
     try:
@@ -78,11 +91,23 @@ async def _cdp_screenshot(url: str, png: Path, *, wait_s: float, size: tuple[int
     import websockets
 
     profile = tempfile.mkdtemp(prefix="chromium-")
-    chrome = subprocess.Popen(["chromium", "--headless=new", "--no-sandbox", "--use-angle=swiftshader",
-                               "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist",
-                               f"--remote-debugging-port={port}", "--remote-debugging-address=127.0.0.1",
-                               f"--user-data-dir={profile}", f"--window-size={size[0]},{size[1]}", "about:blank"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    chrome = subprocess.Popen(
+        [
+            "chromium",
+            "--headless=new",
+            "--no-sandbox",
+            "--use-angle=swiftshader",
+            "--enable-unsafe-swiftshader",
+            "--ignore-gpu-blocklist",
+            f"--remote-debugging-port={port}",
+            "--remote-debugging-address=127.0.0.1",
+            f"--user-data-dir={profile}",
+            f"--window-size={size[0]},{size[1]}",
+            "about:blank",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         for _ in range(200):
             try:
@@ -103,8 +128,9 @@ async def _cdp_screenshot(url: str, png: Path, *, wait_s: float, size: tuple[int
                     if msg.get("id") == counter:
                         return msg.get("result", msg)
 
-            await call("Emulation.setDeviceMetricsOverride", width=size[0], height=size[1], deviceScaleFactor=1,
-                       mobile=False)
+            await call(
+                "Emulation.setDeviceMetricsOverride", width=size[0], height=size[1], deviceScaleFactor=1, mobile=False
+            )
             await call("Page.navigate", url=url)
             await asyncio.sleep(wait_s)
             shot = await call("Page.captureScreenshot", format="png")
@@ -116,19 +142,40 @@ async def _cdp_screenshot(url: str, png: Path, *, wait_s: float, size: tuple[int
 
 
 def web_screenshot(cut_rrd: Path, png: Path, *, load_s: float) -> None:
-    from g1runtime.telemetry.viewer import LOOPBACK, free_loopback_port, rerun_executable, viewer_env, write_opt_out_config
+    from g1runtime.telemetry.viewer import (
+        LOOPBACK,
+        free_loopback_port,
+        rerun_executable,
+        viewer_env,
+        write_opt_out_config,
+    )
 
     work = Path(tempfile.mkdtemp(prefix="g1shot-"))
     write_opt_out_config(work / "config")
     grpc, web, cdp = free_loopback_port(), free_loopback_port(), free_loopback_port()
-    server = subprocess.Popen([rerun_executable(), "--serve-web", "--bind", LOOPBACK, "--port", str(grpc),
-                               "--web-viewer-port", str(web), str(cut_rrd), str(cut_rrd.with_suffix(".rbl"))],
-                              env=viewer_env(work / "config"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        [
+            rerun_executable(),
+            "--serve-web",
+            "--bind",
+            LOOPBACK,
+            "--port",
+            str(grpc),
+            "--web-viewer-port",
+            str(web),
+            str(cut_rrd),
+            str(cut_rrd.with_suffix(".rbl")),
+        ],
+        env=viewer_env(work / "config"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         time.sleep(3.0)
         source = urllib.parse.quote(f"rerun+http://{LOOPBACK}:{grpc}/proxy", safe="")
-        asyncio.run(_cdp_screenshot(f"http://{LOOPBACK}:{web}/?url={source}", png, wait_s=load_s, size=(1600, 900),
-                                    port=cdp))
+        asyncio.run(
+            _cdp_screenshot(f"http://{LOOPBACK}:{web}/?url={source}", png, wait_s=load_s, size=(1600, 900), port=cdp)
+        )
     finally:
         server.terminate()
         server.wait(10)

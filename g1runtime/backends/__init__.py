@@ -25,5 +25,18 @@ def make_backend(config: BackendConfig) -> Backend:
     raise TypeError(f"no backend for {type(config).__name__}")
 
 
-__all__ = ["BACKENDS", "Backend", "BackendConfig", "MirrorBackend", "MirrorConfig", "PreflightError", "RealBackend",
-           "RealConfig", "SessionExtras", "SupervisorConfig", "WireConfig", "make_backend", "wait_for_state"]
+__all__ = [
+    "BACKENDS",
+    "Backend",
+    "BackendConfig",
+    "MirrorBackend",
+    "MirrorConfig",
+    "PreflightError",
+    "RealBackend",
+    "RealConfig",
+    "SessionExtras",
+    "SupervisorConfig",
+    "WireConfig",
+    "make_backend",
+    "wait_for_state",
+]

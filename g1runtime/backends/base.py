@@ -9,18 +9,25 @@ may observe (the mirror's ground truth), and what it must stop at the end. Nothi
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
 from firmware_msgs.codec import Record, decode_lowstate
 from firmware_msgs.g1_joints import NUM_JOINTS
+from g1runtime.backends.single_writer import (
+    ForeignWriterGuard,
+    Sources,
+    StateSourceGuard,
+    WriterSession,
+    refuse_if_another_writer,
+    state_sources,
+)
+from g1runtime.backends.supervisor import Supervisor, SupervisorConfig
 from g1runtime.geometry.rotations import tilt_scalar
 from g1runtime.runtime.plausibility import PlausibilityLimits, StateBounds, check_imu, check_joints, describe
-from g1runtime.backends.single_writer import (ForeignWriterGuard, Sources, StateSourceGuard, WriterSession,
-                                             refuse_if_another_writer, state_sources)
-from g1runtime.backends.supervisor import Supervisor, SupervisorConfig
 from g1runtime.runtime.robot_profile import ROBOT, RobotProfile, crc_acceptable
 from g1runtime.transport import Role, Topic, Transport, open_transport
 
@@ -72,8 +79,14 @@ class Backend(Protocol):
 
     def open(self) -> Transport: ...
 
-    def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False,
-                  max_tilt_rad: float | None = None) -> dict:
+    def preflight(
+        self,
+        transport: Transport,
+        *,
+        confirm: Callable[[str], bool],
+        needs_torso_imu: bool = False,
+        max_tilt_rad: float | None = None,
+    ) -> dict:
         """Checks before the first command; facts for the log. Raises PreflightError.
 
         The start state must be plausible and tilted at most `max_tilt_rad` (when given), whatever
@@ -117,13 +130,18 @@ class WireBackend:
         """The controller's transport, and the supervisor started beside it: spawning a process takes a
         good part of a second, which must not lie between the pre-flight and the first command (a
         simulator's G1 slumps until then). Unarmed — no heartbeat yet — it sends nothing, ever."""
-        self._transport = open_transport(self.wire.transport, Role.CONTROLLER, tag=self.session.tag("loop"),
-                                         **self._wire_kwargs)
+        self._transport = open_transport(
+            self.wire.transport, Role.CONTROLLER, tag=self.session.tag("loop"), **self._wire_kwargs
+        )
         self._opened_at = time.monotonic()
         if self.supervisor_config.enabled and self._supervisor is None:
             try:
-                self._supervisor = Supervisor.start(transport=self.wire.transport, wire=self._other_endpoint_kwargs(),
-                                                    tag=self.session.tag("supervisor"), config=self.supervisor_config)
+                self._supervisor = Supervisor.start(
+                    transport=self.wire.transport,
+                    wire=self._other_endpoint_kwargs(),
+                    tag=self.session.tag("supervisor"),
+                    config=self.supervisor_config,
+                )
             except RuntimeError as exc:
                 raise PreflightError(str(exc)) from exc
         return self._transport
@@ -134,8 +152,9 @@ class WireBackend:
         return kwargs
 
     def monitor(self) -> Transport:
-        monitor = open_transport(self.wire.transport, Role.MONITOR, tag=self.session.tag("monitor"),
-                                 **self._other_endpoint_kwargs())
+        monitor = open_transport(
+            self.wire.transport, Role.MONITOR, tag=self.session.tag("monitor"), **self._other_endpoint_kwargs()
+        )
         self._monitors.append(monitor)
         return monitor
 
@@ -208,19 +227,27 @@ def wait_for_state(transport: Transport, timeout_s: float, profile: RobotProfile
     )
 
 
-def check_start_state(rec: Record, *, max_tilt_rad: float | None, limits: PlausibilityLimits = PlausibilityLimits()) -> float:
+def check_start_state(
+    rec: Record, *, max_tilt_rad: float | None, limits: PlausibilityLimits = PlausibilityLimits()
+) -> float:
     """The start state's pelvis tilt (degrees); PreflightError if it is implausible or tilted too far."""
     bounds = StateBounds.of(limits)
     motors, imu = rec["motor_state"], rec["imu_state"]
-    violations = check_joints(motors["q"][:NUM_JOINTS], motors["dq"][:NUM_JOINTS], motors["tau_est"][:NUM_JOINTS], bounds)
+    violations = check_joints(
+        motors["q"][:NUM_JOINTS], motors["dq"][:NUM_JOINTS], motors["tau_est"][:NUM_JOINTS], bounds
+    )
     violations += check_imu(imu["quaternion"], imu["gyroscope"], imu["accelerometer"], bounds, name="pelvis_imu")
     if violations:
-        raise PreflightError(f"the robot's state is implausible: {describe(violations)}; check the robot (a sensor "
-                             "or the link may be failing); nothing was sent")
+        raise PreflightError(
+            f"the robot's state is implausible: {describe(violations)}; check the robot (a sensor "
+            "or the link may be failing); nothing was sent"
+        )
     tilt = float(np.degrees(tilt_scalar(imu["quaternion"])))
     if max_tilt_rad is not None and tilt > np.degrees(max_tilt_rad):
-        raise PreflightError(f"the robot is tilted {tilt:.1f}° (limit {np.degrees(max_tilt_rad):.1f}°, --max-tilt-deg); "
-                             "sit it upright on the chair first; nothing was sent")
+        raise PreflightError(
+            f"the robot is tilted {tilt:.1f}° (limit {np.degrees(max_tilt_rad):.1f}°, --max-tilt-deg); "
+            "sit it upright on the chair first; nothing was sent"
+        )
     return tilt
 
 
@@ -228,6 +255,6 @@ def check_torso_imu(transport: Transport, timeout_s: float) -> None:
     if transport.wait_newer(Topic.SECONDARY_IMU, 0, timeout_s) is None:
         raise PreflightError(
             f"the policy observes the torso IMU but nothing arrives on {Topic.SECONDARY_IMU.value}; if this "
-            "robot does not publish it, set angular_velocity_source = \"torso_from_pelvis\" in the policy "
+            'robot does not publish it, set angular_velocity_source = "torso_from_pelvis" in the policy '
             "spec (computed from the pelvis IMU and the waist joints); nothing was sent"
         )

@@ -11,12 +11,19 @@ import logging
 import socket
 import subprocess
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Callable
 
-
+from g1runtime.backends.base import (
+    PreflightError,
+    SessionExtras,
+    WireBackend,
+    WireConfig,
+    check_start_state,
+    check_torso_imu,
+    wait_for_state,
+)
 from g1runtime.backends.supervisor import SupervisorConfig
-from g1runtime.backends.base import PreflightError, SessionExtras, WireBackend, WireConfig, check_start_state, check_torso_imu, wait_for_state
 from g1runtime.system.process import spawn, stop_process
 from g1runtime.transport import Topic, Transport
 from g1runtime.transport.dds_domains import private_domain
@@ -87,8 +94,14 @@ class MirrorBackend(WireBackend):
         log.info("starting the MuJoCo mirror: %s", " ".join(cmd[1:]))
         self._sim = spawn(cmd, nice=MIRROR_NICE)
 
-    def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False,
-                  max_tilt_rad: float | None = None) -> dict:
+    def preflight(
+        self,
+        transport: Transport,
+        *,
+        confirm: Callable[[str], bool],
+        needs_torso_imu: bool = False,
+        max_tilt_rad: float | None = None,
+    ) -> dict:
         if self._sim is not None and self._sim.poll() is not None:
             raise PreflightError(f"the MuJoCo mirror exited at start (status {self._sim.returncode})")
         timeout = self.config.state_timeout_s
@@ -108,8 +121,12 @@ class MirrorBackend(WireBackend):
         monitor.add_listener(Topic.SIM_TRUTH, seat_stats.on_sample)
         parts = self.session_parts(transport)
         parts["hooks"] = (*parts["hooks"], legs.on_tick)
-        return SessionExtras(telemetry_source=monitor, sim_scene=True,
-                             summary=lambda: {**seat_stats.summary(), "legs": legs.summary()}, **parts)
+        return SessionExtras(
+            telemetry_source=monitor,
+            sim_scene=True,
+            summary=lambda: {**seat_stats.summary(), "legs": legs.summary()},
+            **parts,
+        )
 
     @property
     def mirror_process(self) -> subprocess.Popen | None:

@@ -4,13 +4,19 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
-
-from g1runtime.backends.supervisor import SupervisorConfig
-from g1runtime.backends.base import PreflightError, WireBackend, WireConfig, check_start_state, check_torso_imu, wait_for_state
+from g1runtime.backends.base import (
+    PreflightError,
+    WireBackend,
+    WireConfig,
+    check_start_state,
+    check_torso_imu,
+    wait_for_state,
+)
 from g1runtime.backends.stream_check import judge_stream, measure_stream, wait_for_life
+from g1runtime.backends.supervisor import SupervisorConfig
 from g1runtime.runtime.robot_profile import ROBOT, Freshness, RobotProfile, check_peer_wire
 from g1runtime.transport import Transport
 
@@ -71,8 +77,14 @@ class RealBackend(WireBackend):
             }
         return self._open()
 
-    def preflight(self, transport: Transport, *, confirm: Callable[[str], bool], needs_torso_imu: bool = False,
-                  max_tilt_rad: float | None = None) -> dict:
+    def preflight(
+        self,
+        transport: Transport,
+        *,
+        confirm: Callable[[str], bool],
+        needs_torso_imu: bool = False,
+        max_tilt_rad: float | None = None,
+    ) -> dict:
         cfg, profile = self.config, self.config.profile
         for line in profile.relaxations():
             log.warning("robot profile %s: %s", profile.name, line)
@@ -84,26 +96,36 @@ class RealBackend(WireBackend):
             raise PreflightError(
                 "LowState_.mode_machine is 0: a G1 reports its hardware variant (4, 5 or 6); 0 is what Unitree's "
                 "Python simulator (unitree_mujoco) sends — pass --robot-profile unitree_mujoco if this is it; "
-                "nothing was sent")
+                "nothing was sent"
+            )
         facts: dict[str, object] = {"mode_machine": mode_machine, "pelvis_tilt_deg": round(tilt, 1)}
         if not profile.is_robot:
             facts["robot_profile"] = profile.name
         if profile.freshness is Freshness.CONTENT:  # a simulator may publish before its physics runs
             waited = wait_for_life(transport, LIFE_TIMEOUT_S, profile)
             if waited > 0.1:
-                log.info("the state's content began to change %.1f s after the first state (the simulator's "
-                         "physics started)", waited)
+                log.info(
+                    "the state's content began to change %.1f s after the first state (the simulator's "
+                    "physics started)",
+                    waited,
+                )
         stream = measure_stream(transport, profile.stream_window_s, profile)
         facts.update(stream.as_dict())
-        log.info("state stream: %.0f Hz over %.1f s, tick %s, content %s; freshness judged by %s",
-                 stream.rate_hz, profile.stream_window_s, "advancing" if stream.tick_advances else "not advancing",
-                 "changing" if stream.content_changes else "frozen", profile.freshness.value)
+        log.info(
+            "state stream: %.0f Hz over %.1f s, tick %s, content %s; freshness judged by %s",
+            stream.rate_hz,
+            profile.stream_window_s,
+            "advancing" if stream.tick_advances else "not advancing",
+            "changing" if stream.content_changes else "frozen",
+            profile.freshness.value,
+        )
         judge_stream(stream, profile)
         stream_checked = time.monotonic()
         if needs_torso_imu:
             check_torso_imu(transport, cfg.state_timeout_s)
-        facts["motion_switcher"] = (self._check_motion_switcher(transport) if profile.motion_switcher
-                                    else f"none (profile {profile.name})")
+        facts["motion_switcher"] = (
+            self._check_motion_switcher(transport) if profile.motion_switcher else f"none (profile {profile.name})"
+        )
         if cfg.debug_mode:
             facts["debug_mode"] = "stated by the operator (--debug-mode)"
         if not cfg.assume_yes:
@@ -118,18 +140,23 @@ class RealBackend(WireBackend):
         # The waits above (motion switcher: up to 3 s, the operator: longer) leave the first reading
         # old: read the posture again; the loop reads it once more on its first state.
         try:
-            again = check_start_state(wait_for_state(transport, cfg.state_timeout_s, profile), max_tilt_rad=max_tilt_rad)
+            again = check_start_state(
+                wait_for_state(transport, cfg.state_timeout_s, profile), max_tilt_rad=max_tilt_rad
+            )
         except PreflightError as exc:
-            raise PreflightError(f"posture re-read before the first command (pre-flight read {tilt:.1f}°): "
-                                 f"{exc}") from None
+            raise PreflightError(
+                f"posture re-read before the first command (pre-flight read {tilt:.1f}°): {exc}"
+            ) from None
         facts["pelvis_tilt_deg_before_start"] = round(again, 1)
         facts["preflight_after_stream_check_ms"] = round(1000.0 * (time.monotonic() - stream_checked), 1)
         return facts
 
     def _check_motion_switcher(self, transport: Transport) -> str:
         if not transport.supports_rpc:
-            log.warning("motion switcher not checked over %s (RPC is DDS only): make sure the robot is in "
-                        "debug mode", self.wire.transport)
+            log.warning(
+                "motion switcher not checked over %s (RPC is DDS only): make sure the robot is in debug mode",
+                self.wire.transport,
+            )
             return f"not checked ({self.wire.transport})"
         from g1runtime.transport.motion_switcher import MotionSwitcherClient
         from g1runtime.transport.rpc import RpcTimeout
@@ -143,9 +170,12 @@ class RealBackend(WireBackend):
                         "the motion switcher did not answer within 3 s, so whether a built-in controller owns the "
                         "motors is unknown: in debug mode (remote L2+R2 from zero-torque, yellow head LED) it is "
                         "silent by design — then say so with --debug-mode; otherwise check --iface and the domain; "
-                        "nothing was sent") from None
-                log.warning("motion_switcher did not answer; the operator stated debug mode (--debug-mode): no "
-                            "built-in controller owns the motors")
+                        "nothing was sent"
+                    ) from None
+                log.warning(
+                    "motion_switcher did not answer; the operator stated debug mode (--debug-mode): no "
+                    "built-in controller owns the motors"
+                )
                 return "no answer (debug mode stated by the operator)"
             if not mode:
                 return "released"

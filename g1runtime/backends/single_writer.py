@@ -56,8 +56,9 @@ def describe(writers: tuple[WriterInfo, ...]) -> str:
     return "; ".join(w.describe() for w in writers)
 
 
-def refuse_if_another_writer(transport: Transport, session: WriterSession, *, opened_at: float,
-                             settle_s: float) -> None:
+def refuse_if_another_writer(
+    transport: Transport, session: WriterSession, *, opened_at: float, settle_s: float
+) -> None:
     """RuntimeError naming them if another participant writes rt/lowcmd.
 
     Discovery needs a moment after our endpoint exists: wait until `settle_s` after `opened_at`
@@ -69,7 +70,8 @@ def refuse_if_another_writer(transport: Transport, session: WriterSession, *, op
         raise RuntimeError(
             f"another participant writes {Topic.LOWCMD.value}: {describe(foreign)}; two controllers "
             f"would fight over the motors — stop it (or pick another --domain) and start again; "
-            f"nothing was sent")
+            f"nothing was sent"
+        )
 
 
 class ForeignWriterGuard:
@@ -94,8 +96,10 @@ class ForeignWriterGuard:
         self._seen = writers
         foreign = self._session.foreign(writers)
         if foreign:
-            self._complaint = (f"ANOTHER WRITER ON {Topic.LOWCMD.value}: {describe(foreign)} — two controllers "
-                               f"fight over the motors; damping; stop the other writer")
+            self._complaint = (
+                f"ANOTHER WRITER ON {Topic.LOWCMD.value}: {describe(foreign)} — two controllers "
+                f"fight over the motors; damping; stop the other writer"
+            )
             log.critical("%s", self._complaint)
         else:
             if self._complaint is not None:
@@ -120,7 +124,8 @@ def state_sources(transport: Transport, session: WriterSession, topics: tuple[To
         what = "; ".join(f"{topic.value}: {describe(writers)}" for topic, writers in crowded.items())
         raise RuntimeError(
             f"more than one participant writes the robot's state ({what}): the loop could not tell the robot's "
-            "state from a copy; stop the other writer (or pick another --domain) and start again; nothing was sent")
+            "state from a copy; stop the other writer (or pick another --domain) and start again; nothing was sent"
+        )
     return sources
 
 
@@ -155,8 +160,10 @@ class StateSourceGuard:
             log.info("%s: its source is %s", topic.value, writers[0].describe())
         others = tuple(w for w in writers if w.writer_id not in source)
         if others:
-            complaint = (f"ANOTHER SOURCE OF {topic.value}: {describe(others)} beside the one the run started with — "
-                         "a state that cannot be trusted; stop the other writer")
+            complaint = (
+                f"ANOTHER SOURCE OF {topic.value}: {describe(others)} beside the one the run started with — "
+                "a state that cannot be trusted; stop the other writer"
+            )
             if topic not in self._complaints:
                 log.critical("%s", complaint)
             self._complaints[topic] = complaint

@@ -34,8 +34,11 @@ class StreamFacts:
     """The joints or the IMU of the last valid sample differ from the first one's."""
 
     def as_dict(self) -> dict:
-        return {"state_rate_hz": round(self.rate_hz, 1), "tick_advances": self.tick_advances,
-                "content_changes": self.content_changes}
+        return {
+            "state_rate_hz": round(self.rate_hz, 1),
+            "tick_advances": self.tick_advances,
+            "content_changes": self.content_changes,
+        }
 
 
 def wait_for_life(transport: Transport, timeout_s: float, profile: RobotProfile) -> float:
@@ -92,24 +95,34 @@ def measure_stream(transport: Transport, window_s: float, profile: RobotProfile)
     elapsed = max(time.monotonic() - start, 1e-9)
     if first is None or last is None:
         return StreamFacts(rate_hz=0.0, samples=0, tick_advances=False, content_changes=False)
-    return StreamFacts(rate_hz=(seq - seq0) / elapsed, samples=count, tick_advances=last[0] != first[0],
-                       content_changes=last[1] != first[1])
+    return StreamFacts(
+        rate_hz=(seq - seq0) / elapsed,
+        samples=count,
+        tick_advances=last[0] != first[0],
+        content_changes=last[1] != first[1],
+    )
 
 
 def judge_stream(facts: StreamFacts, profile: RobotProfile) -> None:
     """PreflightError if the stream is too slow, or not alive the way this profile recognises life."""
-    hint = "" if not profile.is_robot else (
-        "; if this is Unitree's simulator (unitree_mujoco: tick 0, ~200 Hz), pass --robot-profile unitree_mujoco")
+    hint = (
+        ""
+        if not profile.is_robot
+        else ("; if this is Unitree's simulator (unitree_mujoco: tick 0, ~200 Hz), pass --robot-profile unitree_mujoco")
+    )
     if facts.rate_hz < profile.min_state_rate_hz:
         raise PreflightError(
             f"LowState_ arrives at {facts.rate_hz:.0f} Hz, expected at least {profile.min_state_rate_hz:g} Hz "
             f"(profile {profile.name}; the G1 sends 500 Hz): check the link and the load on this machine{hint}; "
-            "nothing was sent")
+            "nothing was sent"
+        )
     if profile.freshness is Freshness.TICK and not facts.tick_advances:
         raise PreflightError(
-            f"the LowState_ tick did not advance over {facts.samples} states (a frozen robot or a re-sent state){hint}; "
-            "nothing was sent")
+            f"the LowState_ tick did not advance over {facts.samples} states (a frozen robot or a re-sent "
+            f"state){hint}; nothing was sent"
+        )
     if profile.freshness is Freshness.CONTENT and not facts.content_changes:
         raise PreflightError(
             f"{facts.samples} LowState_ samples with identical joints and IMU: the simulator's physics is not running "
-            "(unitree_mujoco: a physics thread that exited, e.g. USE_JOYSTICK=1 without a gamepad); nothing was sent")
+            "(unitree_mujoco: a physics thread that exited, e.g. USE_JOYSTICK=1 without a gamepad); nothing was sent"
+        )

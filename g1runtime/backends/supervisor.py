@@ -92,12 +92,27 @@ class Supervisor:
         self._broken = False
 
     @classmethod
-    def start(cls, *, transport: str, wire: dict, tag: str, config: SupervisorConfig,
-              ready_timeout_s: float = 20.0) -> Supervisor:
+    def start(
+        cls, *, transport: str, wire: dict, tag: str, config: SupervisorConfig, ready_timeout_s: float = 20.0
+    ) -> Supervisor:
         """Start it and wait until its writer exists; RuntimeError if it does not come up."""
-        cmd = [sys.executable, "-m", "g1runtime.backends.supervisor_process", "--transport", transport,
-               "--wire", json.dumps(wire), "--tag", tag, "--damping-s", repr(config.damping_s),
-               "--rate-hz", repr(config.rate_hz), "--kd", repr(config.damping_kd)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "g1runtime.backends.supervisor_process",
+            "--transport",
+            transport,
+            "--wire",
+            json.dumps(wire),
+            "--tag",
+            tag,
+            "--damping-s",
+            repr(config.damping_s),
+            "--rate-hz",
+            repr(config.rate_hz),
+            "--kd",
+            repr(config.damping_kd),
+        ]
         if config.lapse_s is not None:
             cmd += ["--lapse-s", repr(config.lapse_s)]
         proc = spawn(cmd, die_with_parent=False, nice=SUPERVISOR_NICE, stdout=subprocess.PIPE, text=True)
@@ -106,8 +121,10 @@ class Supervisor:
         line = said.readline() if said is not None and ready else ""
         if line.strip() != "ready":
             stop_process(proc, timeout_s=2.0, sig=signal.SIGTERM)
-            raise RuntimeError(f"the controller-death supervisor did not start (status {proc.poll()}, "
-                               f"said {line.strip()!r}); its log is above")
+            raise RuntimeError(
+                f"the controller-death supervisor did not start (status {proc.poll()}, "
+                f"said {line.strip()!r}); its log is above"
+            )
         log.info("supervisor (pid %d) watching the control loop", proc.pid)
         return cls(proc)
 

@@ -46,7 +46,7 @@ def _watch(fd: int, lapse_s: float | None, slice_s: float = 0.01) -> tuple[str |
             if len(data) % 2:  # a message split by the read: keep its first byte for the next one
                 data, pending = data[:-1], data[-1:]
             for k in range(0, len(data), 2):
-                if data[k:k + 1] == STAND_DOWN:
+                if data[k : k + 1] == STAND_DOWN:
                     return None, mode_machine
                 mode_machine = data[k + 1]
             armed, quiet = armed or len(data) > 0, 0.0
@@ -56,10 +56,17 @@ def _watch(fd: int, lapse_s: float | None, slice_s: float = 0.01) -> tuple[str |
                 return f"no heartbeat from the control loop for {quiet * 1e3:.0f} ms (hung)", mode_machine
 
 
-def _take_over(wire, encoder: LowCmdEncoder, reason: str, *, mode_machine: int, damping_s: float, rate_hz: float,
-               kd: float) -> int:
-    log.critical("TAKING OVER: %s; damping rt/lowcmd (kp 0, kd %g, mode_machine %d) at %g Hz for %g s",
-                 reason, kd, mode_machine, rate_hz, damping_s)
+def _take_over(
+    wire, encoder: LowCmdEncoder, reason: str, *, mode_machine: int, damping_s: float, rate_hz: float, kd: float
+) -> int:
+    log.critical(
+        "TAKING OVER: %s; damping rt/lowcmd (kp 0, kd %g, mode_machine %d) at %g Hz for %g s",
+        reason,
+        kd,
+        mode_machine,
+        rate_hz,
+        damping_s,
+    )
     zeros, kds = np.zeros(NUM_JOINTS), np.full(NUM_JOINTS, kd)
     frame = encoder.encode(q=zeros, dq=zeros, tau=zeros, kp=zeros, kd=kds, mode=1, mode_machine=mode_machine)
     period, sent = 1.0 / rate_hz, 0
@@ -82,8 +89,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate-hz", type=float, default=500.0)
     ap.add_argument("--kd", type=float, default=8.0)
     args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname).1s %(name)s: %(message)s",
-                        datefmt="%H:%M:%S")
+    logging.basicConfig(
+        level=logging.INFO, format="%(asctime)s %(levelname).1s %(name)s: %(message)s", datefmt="%H:%M:%S"
+    )
     fd_text, parent = os.environ.pop(LIFELINE_ENV, None), os.environ.pop(PARENT_ENV, None)
     if fd_text is None or parent is None:
         log.error("no heartbeat pipe: the supervisor is started by g1run (backends.supervisor.Supervisor.start)")
@@ -102,7 +110,9 @@ def main(argv: list[str] | None = None) -> int:
             # next control tick it would command stiffly once more. It is ended, then damped.
             log.critical("killing g1run (pid %s): its control loop is hung", parent)
             os.kill(int(parent), signal.SIGKILL)
-        return _take_over(wire, encoder, reason, mode_machine=mode_machine, damping_s=args.damping_s, rate_hz=args.rate_hz, kd=args.kd)
+        return _take_over(
+            wire, encoder, reason, mode_machine=mode_machine, damping_s=args.damping_s, rate_hz=args.rate_hz, kd=args.kd
+        )
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ from firmware_msgs import crc
 from firmware_msgs import unitree_hg as hg
 from firmware_msgs.codec import LOWSTATE, LowCmdBuffer, LowCmdEncoder, LowStateDecoder, decode_lowstate
 from g1runtime.bench.timing import per_call_us
-from g1runtime.cli.common import CliParser
+from g1runtime.commandline.options import CliParser
 
 
 def _sample_arrays(rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -96,14 +96,16 @@ def report(results: dict[str, dict[str, float]]) -> str:
     ]
     if "lowcmd_encode_crc_in_place" in results:
         enc_i, dec_i = results["lowcmd_encode_crc_in_place"], results["lowstate_decode_crc_in_place"]
-        lines.append(f"in place (the lean hot path: reused images, no per-call arrays): LowCmd_ encode + CRC "
-                     f"{enc_i['median']:.1f} [{enc_i['best']:.1f}], LowState_ decode + CRC + commit "
-                     f"{dec_i['median']:.1f} [{dec_i['best']:.1f}]")
+        lines.append(
+            f"in place (the lean hot path: reused images, no per-call arrays): LowCmd_ encode + CRC "
+            f"{enc_i['median']:.1f} [{enc_i['best']:.1f}], LowState_ decode + CRC + commit "
+            f"{dec_i['median']:.1f} [{dec_i['best']:.1f}]"
+        )
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    
+
     CliParser(prog="g1bench codec", description=__doc__.splitlines()[0]).parse_args(argv)
     print(report(run()))
     return 0

@@ -32,7 +32,7 @@ import random
 import subprocess
 import sys
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -40,15 +40,24 @@ from g1runtime.bench.timing import print_and_save
 from g1runtime.system.rt import StallMonitor, sleep_until
 
 PERIOD_S = 0.02
-CONDITIONS = ("hot", "cache_cold", "physics", "sleep_20ms", "resend_2ms", "spin_0.5ms", "rehearse", "dds_receiver",
-              "gc_frozen")
+CONDITIONS = (
+    "hot",
+    "cache_cold",
+    "physics",
+    "sleep_20ms",
+    "resend_2ms",
+    "spin_0.5ms",
+    "rehearse",
+    "dds_receiver",
+    "gc_frozen",
+)
 
 
 def record(ticks: int) -> list[tuple[bytes, bytes]]:
     """(LowState_, IMUState_) bytes answering each of `ticks` lockstep control ticks (autostart)."""
     from g1runtime.policy import DEFAULT_POLICY, load_policy
     from g1runtime.runtime.commands import FixedCommand
-    from g1runtime.runtime.loop import ControlLoop, LoopConfig
+    from g1runtime.runtime.loop import ControlLoop
     from g1runtime.sim.mirror import Mirror, MirrorConfig
     from g1runtime.sim.physics import SeatedG1Sim
     from g1runtime.transport import InprocBus, Role, Topic
@@ -60,8 +69,12 @@ def record(ticks: int) -> list[tuple[bytes, bytes]]:
     monitor.add_listener(Topic.SECONDARY_IMU, lambda s: imu.__setitem__(0, s.data))
     monitor.add_listener(Topic.LOWSTATE, lambda s: frames.append((s.data, imu[0])))
     mirror = Mirror(SeatedG1Sim.from_config(), bus.endpoint(Role.ROBOT), MirrorConfig(lockstep=True))
-    loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=load_policy(DEFAULT_POLICY),
-                       commands=FixedCommand((0.3, 0.0, 0.0)), config=_loop_config(ticks * PERIOD_S, lockstep=True))
+    loop = ControlLoop(
+        transport=bus.endpoint(Role.CONTROLLER),
+        policy=load_policy(DEFAULT_POLICY),
+        commands=FixedCommand((0.3, 0.0, 0.0)),
+        config=_loop_config(ticks * PERIOD_S, lockstep=True),
+    )
     mirror.start()
     loop.run()
     mirror.close()
@@ -72,8 +85,12 @@ def _loop_config(duration_s: float, **kw):
     from g1runtime.runtime.loop import LoopConfig
     from g1runtime.runtime.state_machine import StateMachineConfig
 
-    return LoopConfig(autostart=True, duration_s=duration_s, **kw,
-                      state_machine=StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.1, damping_exit_s=0.0))
+    return LoopConfig(
+        autostart=True,
+        duration_s=duration_s,
+        **kw,
+        state_machine=StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.1, damping_exit_s=0.0),
+    )
 
 
 class Replay:
@@ -89,9 +106,12 @@ class Replay:
         bus = InprocBus()
         self._robot = bus.endpoint(Role.ROBOT)
         self.frames = frames
-        self.loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=load_policy(DEFAULT_POLICY),
-                                commands=FixedCommand((0.3, 0.0, 0.0)),
-                                config=_loop_config(len(frames) * PERIOD_S, lockstep=True, **loop_kw))
+        self.loop = ControlLoop(
+            transport=bus.endpoint(Role.CONTROLLER),
+            policy=load_policy(DEFAULT_POLICY),
+            commands=FixedCommand((0.3, 0.0, 0.0)),
+            config=_loop_config(len(frames) * PERIOD_S, lockstep=True, **loop_kw),
+        )
         self._k = 0
         self._feed()
         self.loop.start()
@@ -140,7 +160,7 @@ def run_condition(name: str, frames, ticks: int, loop_kw: dict) -> np.ndarray:
         deadline += PERIOD_S
         if name == "cache_cold":
             _sweep(sweep)
-        elif sim is not None:
+        elif sim is not None and substeps is not None:
             sim.step(substeps)
         elif name == "resend_2ms":
             for j in range(1, 10):
@@ -179,8 +199,12 @@ def publish_states(domain: int, seconds: float) -> None:
             time.sleep(max(t - time.monotonic(), 0.0))
 
 
-def run(ticks: int = 300, paths: tuple[str, ...] | None = None,
-        conditions: tuple[str, ...] = CONDITIONS, progress: Callable[[str], None] = lambda s: None) -> dict:
+def run(
+    ticks: int = 300,
+    paths: tuple[str, ...] | None = None,
+    conditions: tuple[str, ...] = CONDITIONS,
+    progress: Callable[[str], None] = lambda s: None,
+) -> dict:
     """Every condition × hot path; returns {condition: {path: {p50, p99, max}}, "stalls": …}."""
     from g1runtime.runtime.loop import HOT_PATHS
     from g1runtime.transport import Role
@@ -204,10 +228,15 @@ def run(ticks: int = 300, paths: tuple[str, ...] | None = None,
                 for path in paths:
                     us = run_condition(name, frames, ticks, {"hot_path": path})
                     onnx = us[:, 2][us[:, 2] > 0]
-                    row[path] = {"wall": _percentiles(us[:, 0]), "cpu": _percentiles(us[:, 1]),
-                                 "onnx": _percentiles(onnx) if onnx.size else None}
-                    progress(f"{name:13s} {path:9s} wall {_fmt(row[path]['wall'])}   cpu {_fmt(row[path]['cpu'])}   "
-                             f"onnx {_fmt(row[path]['onnx']) if onnx.size else '-'}")
+                    row[path] = {
+                        "wall": _percentiles(us[:, 0]),
+                        "cpu": _percentiles(us[:, 1]),
+                        "onnx": _percentiles(onnx) if onnx.size else None,
+                    }
+                    progress(
+                        f"{name:13s} {path:9s} wall {_fmt(row[path]['wall'])}   cpu {_fmt(row[path]['cpu'])}   "
+                        f"onnx {_fmt(row[path]['onnx']) if onnx.size else '-'}"
+                    )
                 results["conditions"][name] = row
             finally:
                 if receiver is not None:
@@ -221,28 +250,42 @@ def run(ticks: int = 300, paths: tuple[str, ...] | None = None,
 
 
 def _percentiles(us: np.ndarray) -> dict[str, float]:
-    return {"p50": round(float(np.percentile(us, 50)), 1), "p99": round(float(np.percentile(us, 99)), 1),
-            "max": round(float(us.max()), 1)}
+    return {
+        "p50": round(float(np.percentile(us, 50)), 1),
+        "p99": round(float(np.percentile(us, 99)), 1),
+        "max": round(float(us.max()), 1),
+    }
 
 
-def _fmt(d: dict) -> str:
+def _fmt(d: dict | None) -> str:
+    if d is None:
+        return "     -      -      -"
     return f"{d['p50']:6.0f} {d['p99']:6.0f} {d['max']:6.0f}"
 
 
 def report(results: dict) -> str:
     conditions = results["conditions"]
     paths = list(next(iter(conditions.values())))
-    lines = [f"tick compute by surroundings, µs ({results['ticks']} ticks each; p50 p99 max; "
-             "wall = the loop's tick compute, cpu = the thread's CPU time in it, onnx = ONNX Runtime's call in it)",
-             "  condition    " + "".join(f"{p + ' wall':>22s}{p + ' cpu':>22s}{p + ' onnx':>22s}" for p in paths)]
+    lines = [
+        f"tick compute by surroundings, µs ({results['ticks']} ticks each; p50 p99 max; "
+        "wall = the loop's tick compute, cpu = the thread's CPU time in it, onnx = ONNX Runtime's call in it)",
+        "  condition    " + "".join(f"{p + ' wall':>22s}{p + ' cpu':>22s}{p + ' onnx':>22s}" for p in paths),
+    ]
     for name, row in conditions.items():
-        lines.append(f"  {name:12s} " + "".join(
-            f"{_fmt(row[p]['wall']):>22s}{_fmt(row[p]['cpu']):>22s}{_fmt(row[p]['onnx']) if row[p]['onnx'] else '-':>22s}"
-            for p in paths))
+        lines.append(
+            f"  {name:12s} "
+            + "".join(
+                f"{_fmt(row[p]['wall']):>22s}{_fmt(row[p]['cpu']):>22s}"
+                f"{_fmt(row[p]['onnx']) if row[p]['onnx'] else '-':>22s}"
+                for p in paths
+            )
+        )
     s = results["stalls"]
-    lines.append(f"  machine stalls > {s['threshold_ms']:.0f} ms: {s['stall_share_pct']}% of {s['wall_s']} s "
-                 f"({s['stalls']} stalls, largest {s['largest_stall_ms']} ms); 1 ms sleep overshoot "
-                 f"p50/p99 {s['wakeup_overshoot_us']['p50']}/{s['wakeup_overshoot_us']['p99']} µs")
+    lines.append(
+        f"  machine stalls > {s['threshold_ms']:.0f} ms: {s['stall_share_pct']}% of {s['wall_s']} s "
+        f"({s['stalls']} stalls, largest {s['largest_stall_ms']} ms); 1 ms sleep overshoot "
+        f"p50/p99 {s['wakeup_overshoot_us']['p50']}/{s['wakeup_overshoot_us']['p99']} µs"
+    )
     return "\n".join(lines)
 
 

@@ -23,22 +23,22 @@ Then a per-call breakdown of the wire part (µs): fill, CRC, gather, publish, IM
 from __future__ import annotations
 
 import timeit
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from firmware_msgs.codec import LOWSTATE, LowCmdEncoder
 from firmware_msgs.crc import crc_of_image
 from firmware_msgs.g1_joints import KD_MJLAB, KP_MJLAB
-from g1runtime.cli.common import CliParser
+from g1runtime.bench.sim import physics_cases, settle
+from g1runtime.bench.timing import time_repeats
+from g1runtime.commandline.options import CliParser
 from g1runtime.sim.mirror import Mirror, MirrorConfig
 from g1runtime.sim.model import SEATED
 from g1runtime.sim.physics import SeatedG1Sim
 from g1runtime.sim.wire import StateWriter
 from g1runtime.transport import InprocBus, Role, Topic
-from g1runtime.bench.sim import physics_cases, settle
-from g1runtime.bench.timing import time_repeats
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -65,8 +65,10 @@ def run(cfg: BenchConfig) -> None:
     mirror = Mirror(sim, robot, MirrorConfig(lockstep=True, gamepad_device=None))
     mirror.start()  # seated, motors disabled: give it the hold command through the wire
     zeros = np.zeros(29)
-    ctrl.publish(Topic.LOWCMD, LowCmdEncoder().encode(q=SEATED.joint_array(), dq=zeros, tau=zeros, kp=KP_MJLAB,
-                                                      kd=KD_MJLAB, mode_machine=5))
+    ctrl.publish(
+        Topic.LOWCMD,
+        LowCmdEncoder().encode(q=SEATED.joint_array(), dq=zeros, tau=zeros, kp=KP_MJLAB, kd=KD_MJLAB, mode_machine=5),
+    )
     restore = settle(sim, cfg.settle_s)
     data = sim.data
     writer = StateWriter(sim, mode_machine=5)
@@ -95,8 +97,15 @@ def run(cfg: BenchConfig) -> None:
             mirror.advance(1)
             mirror.publish_state()
 
-    cases = [("raw", raw), ("pd", pd), ("pd+robot_state", pd_state), ("pd+encode", pd_encode),
-             ("pd+publish", pd_publish), ("pd+publish+imu", pd_publish_imu), ("mirror", full)]
+    cases = [
+        ("raw", raw),
+        ("pd", pd),
+        ("pd+robot_state", pd_state),
+        ("pd+encode", pd_encode),
+        ("pd+publish", pd_publish),
+        ("pd+publish+imu", pd_publish_imu),
+        ("mirror", full),
+    ]
     sim_s = n * sim.timestep_s
     print(f"{n} steps × {cfg.repeats} repeats, dt {sim.timestep_s * 1e3:g} ms, contacts {data.ncon}, one core")
     print(f"{'case':<16} {'best RTF':>9} {'median RTF':>11} {'µs/step (best)':>15}")
@@ -111,8 +120,12 @@ def run(cfg: BenchConfig) -> None:
     sim.step(1)
     rec = writer.lowstate
     print("\nwire part per published state (µs, best of 5):")
-    fill = _us(lambda: (writer._fill_imu(writer._pelvis_dst, writer._pelvis),
-                        [dst.__setitem__(slice(None), src) for src, dst in writer._dst_motor]))
+    fill = _us(
+        lambda: (
+            writer._fill_imu(writer._pelvis_dst, writer._pelvis),
+            [dst.__setitem__(slice(None), src) for src, dst in writer._dst_motor],
+        )
+    )
     crc = _us(lambda: crc_of_image(rec.image))
     encode = _us(lambda: LOWSTATE.encode(rec))
     data_bytes = LOWSTATE.encode(rec)
@@ -125,10 +138,13 @@ def run(cfg: BenchConfig) -> None:
     print(f"  inproc publish (1 subscriber)  {publish:6.1f}")
     print(f"  torso IMU fill + encode        {imu:6.1f}")
     print(f"  virtual remote sample          {remote_sample:6.1f}")
-    print(f"\nper step: PD {best_us['pd'] - best_us['raw']:.1f} µs over raw mj_step; LowState_ on the wire "
-          f"{best_us['pd+publish'] - best_us['pd']:.1f} µs; + torso IMU "
-          f"{best_us['pd+publish+imu'] - best_us['pd+publish']:.1f} µs; work integral + battery/thermal/BMS/truth amortised "
-          f"{best_us['mirror'] - best_us['pd+publish+imu']:.1f} µs")
+    print(
+        f"\nper step: PD {best_us['pd'] - best_us['raw']:.1f} µs over raw mj_step; LowState_ on the wire "
+        f"{best_us['pd+publish'] - best_us['pd']:.1f} µs; + torso IMU "
+        f"{best_us['pd+publish+imu'] - best_us['pd+publish']:.1f} µs; "
+        "work integral + battery/thermal/BMS/truth amortised "
+        f"{best_us['mirror'] - best_us['pd+publish+imu']:.1f} µs"
+    )
     mirror.close()
 
 

@@ -18,14 +18,14 @@ every ~9 s, which lands in single repeats). Real-time factor = simulated time / 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import mujoco
 import numpy as np
 
 from g1runtime.bench.timing import time_repeats
-from g1runtime.cli.common import CliParser
+from g1runtime.commandline.options import CliParser
 from g1runtime.sim.model import CONTROL_DECIMATION, SEATED, SceneConfig, SolverConfig
 from g1runtime.sim.motors import MotorCommand
 from g1runtime.sim.physics import SeatedG1Sim
@@ -94,17 +94,25 @@ def run(cfg: BenchConfig) -> None:
             sim.step(CONTROL_DECIMATION)
             sim.truth()
 
-    cases = (("raw mj_step", raw, n), ("pd every step", pd, n), ("pd + robot_state every step", pd_state, n),
-             ("step(4) + truth() per policy step", control, n_control * CONTROL_DECIMATION))
-    print(f"scene: nq={model.nq} nv={model.nv} nu={model.nu} ngeom={model.ngeom}, "
-          f"contacts when seated={data.ncon}, cone={cfg.cone}, jacobian={cfg.jacobian}, "
-          f"dt={sim.timestep_s * 1e3:.1f} ms, mujoco {mujoco.__version__}")
+    cases = (
+        ("raw mj_step", raw, n),
+        ("pd every step", pd, n),
+        ("pd + robot_state every step", pd_state, n),
+        ("step(4) + truth() per policy step", control, n_control * CONTROL_DECIMATION),
+    )
+    print(
+        f"scene: nq={model.nq} nv={model.nv} nu={model.nu} ngeom={model.ngeom}, "
+        f"contacts when seated={data.ncon}, cone={cfg.cone}, jacobian={cfg.jacobian}, "
+        f"dt={sim.timestep_s * 1e3:.1f} ms, mujoco {mujoco.__version__}"
+    )
     for name, body, steps in cases:
         walls = time_repeats(restore, body, cfg.repeats)
         sim_s = steps * sim.timestep_s
         best, median = sim_s / walls.min(), sim_s / np.median(walls)
-        print(f"{name:36s} real-time factor best {best:6.1f}x  median {median:6.1f}x  "
-              f"({np.median(walls) / steps * 1e6:6.1f} us per physics step, median)")
+        print(
+            f"{name:36s} real-time factor best {best:6.1f}x  median {median:6.1f}x  "
+            f"({np.median(walls) / steps * 1e6:6.1f} us per physics step, median)"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:

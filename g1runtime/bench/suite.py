@@ -44,8 +44,8 @@ import numpy as np
 
 from g1runtime.bench import codec as codec_bench
 from g1runtime.bench.timing import print_and_save
-from g1runtime.cli.common import DEFAULT_IFACE, POSITIVE_S, CliParser, add_dds_options, configure_logging
-from g1runtime.cli.stop_signals import terminate_as_interrupt
+from g1runtime.commandline.options import DEFAULT_IFACE, POSITIVE_S, CliParser, add_dds_options, configure_logging
+from g1runtime.commandline.signals import terminate_as_interrupt
 
 log = logging.getLogger("g1bench")
 
@@ -62,17 +62,20 @@ AFTER_REALTIME = {"spin_s": 0.0005, "rehearse_s": 0.001}
 def _after() -> dict:
     from g1runtime.system.rt import RealtimeConfig
 
-    return {"hot_path": "lean", "realtime": RealtimeConfig(**AFTER_REALTIME)}
+    return {
+        "hot_path": "lean",
+        "realtime": RealtimeConfig(spin_s=AFTER_REALTIME["spin_s"], rehearse_s=AFTER_REALTIME["rehearse_s"]),
+    }
 
 
 def lockstep(seconds: float = 20.0, **loop_kw) -> dict:
     """Closed loop in one process: the numbers of the loop itself, free of OS scheduling."""
-    from g1runtime.runtime.loop import ControlLoop, LoopConfig
-    from g1runtime.runtime.commands import FixedCommand
     from g1runtime.policy import DEFAULT_POLICY, load_policy
+    from g1runtime.runtime.commands import FixedCommand
+    from g1runtime.runtime.loop import ControlLoop, LoopConfig
+    from g1runtime.runtime.state_machine import StateMachineConfig
     from g1runtime.sim.mirror import Mirror, MirrorConfig
     from g1runtime.sim.physics import SeatedG1Sim
-    from g1runtime.runtime.state_machine import StateMachineConfig
     from g1runtime.transport import InprocBus, Role
 
     sim = SeatedG1Sim.from_config()
@@ -80,9 +83,16 @@ def lockstep(seconds: float = 20.0, **loop_kw) -> dict:
     ctrl = bus.endpoint(Role.CONTROLLER)
     mirror = Mirror(sim, bus.endpoint(Role.ROBOT), MirrorConfig(lockstep=True))
     loop = ControlLoop(
-        transport=ctrl, policy=load_policy(DEFAULT_POLICY), commands=FixedCommand((0.3, 0.0, 0.0)),
-        config=LoopConfig(lockstep=True, autostart=True, duration_s=seconds, **loop_kw,
-                          state_machine=StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.1, damping_exit_s=0.0)),
+        transport=ctrl,
+        policy=load_policy(DEFAULT_POLICY),
+        commands=FixedCommand((0.3, 0.0, 0.0)),
+        config=LoopConfig(
+            lockstep=True,
+            autostart=True,
+            duration_s=seconds,
+            **loop_kw,
+            state_machine=StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.1, damping_exit_s=0.0),
+        ),
     )
     mirror.start()
     t0 = time.perf_counter()
@@ -122,27 +132,39 @@ def mirror_lockstep(steps: int = 2000) -> dict:
     return {"control_periods_per_s": round(steps / wall, 1), "realtime_factor": round(steps * 0.02 / wall, 1)}
 
 
-def realtime(transport: str, seconds: float, *, iface: str = DEFAULT_IFACE, domain: int | None = None,
-             **loop_kw) -> dict:
+def realtime(
+    transport: str, seconds: float, *, iface: str = DEFAULT_IFACE, domain: int | None = None, **loop_kw
+) -> dict:
     """g1run's own path against a g1sim subprocess on loopback (DDS: `domain`, None = a private one)."""
     from g1runtime.backends import MirrorConfig, WireConfig, make_backend
+    from g1runtime.policy import DEFAULT_POLICY, load_policy
     from g1runtime.runtime.commands import FixedCommand
     from g1runtime.runtime.loop import ControlLoop, LoopConfig
-    from g1runtime.policy import DEFAULT_POLICY, load_policy
 
     policy = load_policy(DEFAULT_POLICY)
-    wire_config = WireConfig(transport=transport, iface=iface, domain=domain) if transport == "dds" else \
-        WireConfig(transport=transport)
+    wire_config = (
+        WireConfig(transport=transport, iface=iface, domain=domain)
+        if transport == "dds"
+        else WireConfig(transport=transport)
+    )
     with make_backend(MirrorConfig(wire=wire_config, headless=True)) as backend:
         wire = backend.open()
         backend.preflight(wire, confirm=lambda _: True)
-        loop = ControlLoop(transport=wire, policy=policy, commands=FixedCommand(),
-                           config=LoopConfig(autostart=True, duration_s=seconds, **loop_kw))
+        loop = ControlLoop(
+            transport=wire,
+            policy=policy,
+            commands=FixedCommand(),
+            config=LoopConfig(autostart=True, duration_s=seconds, **loop_kw),
+        )
         loop.run()
     s = loop.summary()
     return {
         "state_to_command_us": s["state_to_command_us"],
-        "period_err_us": {k.removeprefix("period_err_").removesuffix("_us"): v for k, v in s["loop"].items() if k.startswith("period_err")},
+        "period_err_us": {
+            k.removeprefix("period_err_").removesuffix("_us"): v
+            for k, v in s["loop"].items()
+            if k.startswith("period_err")
+        },
         "missed_deadlines": s["loop"]["missed_deadlines"],
         "tick_compute_us": s["tick_compute_us"],
         "control_ticks": s["ticks"],
@@ -191,12 +213,16 @@ def report(results: dict) -> str:
         ]
     if "mirror" in results:
         mi = results["mirror"]
-        lines += [f"mirror alone, lockstep: {mi['control_periods_per_s']:.0f} control periods/s = "
-                  f"{mi['realtime_factor']:.1f}× real time", ""]
+        lines += [
+            f"mirror alone, lockstep: {mi['control_periods_per_s']:.0f} control periods/s = "
+            f"{mi['realtime_factor']:.1f}× real time",
+            "",
+        ]
     for kind in ("dds", "zenoh"):
         for when, r in results.get(f"realtime_{kind}", {}).items():
             lines += [
-                f"real time over {kind}, {when} (g1run + g1sim on loopback, {r['duration_s']:.0f} s, {r['control_ticks']} ticks)",
+                f"real time over {kind}, {when} (g1run + g1sim on loopback, {r['duration_s']:.0f} s, "
+                f"{r['control_ticks']} ticks)",
                 f"  state → command p50/p99/max  {_fmt(r['state_to_command_us'])} µs   (goal p99 ≤ 1000 µs)",
                 f"  50 Hz period error p50/p99/max {_fmt(r['period_err_us'])} µs   (goal p99 ≤ 500 µs idle)",
                 f"  missed deadlines {r['missed_deadlines']}, faults {r['faults'] or 'none'}",
@@ -204,15 +230,19 @@ def report(results: dict) -> str:
                 "",
             ]
     for when, g in results.get("goals", {}).items():
-        lines.append(f"goals, {when}: lockstep tick p99 {g['lockstep_tick_p99_us']} µs; real-time tick p99 "
-                     f"{g.get('realtime_tick_p99_us')} µs = {g.get('realtime_over_lockstep_p99')}× lockstep; "
-                     f"state → command p99 {g.get('state_to_command_p99_us')} µs")
+        lines.append(
+            f"goals, {when}: lockstep tick p99 {g['lockstep_tick_p99_us']} µs; real-time tick p99 "
+            f"{g.get('realtime_tick_p99_us')} µs = {g.get('realtime_over_lockstep_p99')}× lockstep; "
+            f"state → command p99 {g.get('state_to_command_p99_us')} µs"
+        )
     if "stalls" in results:
         st = results["stalls"]
-        lines.append(f"machine stalls (sleep overshoot > {st['threshold_ms']:.0f} ms, measured apart): "
-                     f"{st['stall_share_pct']}% of {st['wall_s']} s, {st['stalls']} stalls, largest "
-                     f"{st['largest_stall_ms']} ms; 1 ms sleep overshoot p50/p99 "
-                     f"{st['wakeup_overshoot_us']['p50']}/{st['wakeup_overshoot_us']['p99']} µs")
+        lines.append(
+            f"machine stalls (sleep overshoot > {st['threshold_ms']:.0f} ms, measured apart): "
+            f"{st['stall_share_pct']}% of {st['wall_s']} s, {st['stalls']} stalls, largest "
+            f"{st['largest_stall_ms']} ms; 1 ms sleep overshoot p50/p99 "
+            f"{st['wakeup_overshoot_us']['p50']}/{st['wakeup_overshoot_us']['p99']} µs"
+        )
     return "\n".join(lines)
 
 
@@ -223,14 +253,17 @@ def main(argv: list[str] | None = None) -> int:
         configure_logging(quiet=True)
         return int(section.main(argv[1:]) or 0)
     p = CliParser("g1bench", __doc__)
-    p.add_argument("--duration", type=POSITIVE_S, default=30.0, help="seconds of each real-time DDS run (before, after)")
+    p.add_argument(
+        "--duration", type=POSITIVE_S, default=30.0, help="seconds of each real-time DDS run (before, after)"
+    )
     p.add_argument("--zenoh-duration", type=POSITIVE_S, default=10.0, help="seconds of each real-time zenoh run")
     p.add_argument("--skip-realtime", action="store_true", help="only the in-process sections")
     add_dds_options(p.add_argument_group("wire of the real-time DDS run (it starts its own mirror)"), own_mirror=True)
     p.add_argument("--json", help="also write the numbers here")
     if argv and not argv[0].startswith("-"):
-        p.error(f"unknown section {argv[0]!r}; expected one of {', '.join(SECTIONS)}, or options only for "
-                "the default set")
+        p.error(
+            f"unknown section {argv[0]!r}; expected one of {', '.join(SECTIONS)}, or options only for the default set"
+        )
     args = p.parse_args(argv)
     configure_logging(quiet=True)
     try:
@@ -252,8 +285,10 @@ def _run(args) -> int:
         if not args.skip_realtime:
             wire = {"iface": args.iface, "domain": args.domain}
             for kind, seconds in (("dds", args.duration), ("zenoh", args.zenoh_duration)):
-                results[f"realtime_{kind}"] = {"before": realtime(kind, seconds, **wire, **BEFORE),
-                                               "after": realtime(kind, seconds, **wire, **_after())}
+                results[f"realtime_{kind}"] = {
+                    "before": realtime(kind, seconds, **wire, **BEFORE),
+                    "after": realtime(kind, seconds, **wire, **_after()),
+                }
     results["stalls"] = stalls.summary()
     results["goals"] = goals(results)
     results["after_config"] = {"hot_path": "lean", "realtime": AFTER_REALTIME}

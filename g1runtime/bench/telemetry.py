@@ -8,7 +8,6 @@ Prints, never asserts (timings on a shared VM are noisy). All Rerun output goes 
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import threading
 import time
@@ -19,7 +18,7 @@ import rerun as rr
 
 from firmware_msgs.codec import IMUSTATE, LOWSTATE, decode_lowcmd
 from g1runtime.bench.timing import percentiles_us, single_calls_ns
-from g1runtime.cli.common import CliParser
+from g1runtime.commandline.options import CliParser
 from g1runtime.runtime.loop import TickRecord
 from g1runtime.sim.model import SEATED
 from g1runtime.telemetry import Telemetry, TelemetryConfig
@@ -29,9 +28,21 @@ from g1runtime.telemetry.scene import SceneGeometry
 
 def record(t: float) -> TickRecord:
     q = SEATED.joint_array()
-    return TickRecord(t=t, state="POLICY", q=q, dq=np.zeros(29), tau_est=np.zeros(29), q_target=q, command=np.zeros(3),
-                      gravity=np.array([0.0, 0.0, -1.0]), tilt_rad=0.01, period_err_us=5.0, compute_us=300.0,
-                      inference_us=80.0, faults=0)
+    return TickRecord(
+        t=t,
+        state="POLICY",
+        q=q,
+        dq=np.zeros(29),
+        tau_est=np.zeros(29),
+        q_target=q,
+        command=np.zeros(3),
+        gravity=np.array([0.0, 0.0, -1.0]),
+        tilt_rad=0.01,
+        period_err_us=5.0,
+        compute_us=300.0,
+        inference_us=80.0,
+        faults=0,
+    )
 
 
 class NullSink:
@@ -66,8 +77,10 @@ def bench_hook(n: int) -> None:
     stalled = StalledSink()
     tel = Telemetry(stalled, config=TelemetryConfig(queue_size=64))
     mean, p50, p99 = _hook_us(lambda: tel.submit(rec), n)
-    print(f"hook with the sink stalled (drops): mean {mean:.2f} µs, p50 {p50:.2f}, p99 {p99:.2f}  "
-          f"(dropped {tel.dropped} of {tel.submitted})")
+    print(
+        f"hook with the sink stalled (drops): mean {mean:.2f} µs, p50 {p50:.2f}, p99 {p99:.2f}  "
+        f"(dropped {tel.dropped} of {tel.submitted})"
+    )
     stalled.release.set()
     tel.close()
 
@@ -84,8 +97,10 @@ def bench_worker(n: int, tmp: Path) -> None:
         time.sleep(0.005)
     dt = time.perf_counter() - t0
     tel.close()
-    print(f"worker throughput (RerunSink → .rrd): {n / dt:,.0f} ticks/s ({dt / n * 1e6:.1f} µs per tick, "
-          f"{tel.batches} batches, largest {tel.max_backlog})")
+    print(
+        f"worker throughput (RerunSink → .rrd): {n / dt:,.0f} ticks/s ({dt / n * 1e6:.1f} µs per tick, "
+        f"{tel.batches} batches, largest {tel.max_backlog})"
+    )
 
     # At 50 Hz with a 50 ms batch interval a batch holds ~2.5 ticks: the worker's real per-tick cost.
     stream = rr.RecordingStream("bench_small_batches")
@@ -94,8 +109,15 @@ def bench_worker(n: int, tmp: Path) -> None:
     from g1runtime.telemetry.pipeline import Batch
 
     for size in (1, 3, 5, 50):
-        batch = Batch(ticks=tuple(recs[:size]), tick_wall_ns=np.full(size, time.time_ns(), dtype=np.int64),
-                      battery=(), truth=(), scene=None, scene_wall_ns=0, dropped=0)
+        batch = Batch(
+            ticks=tuple(recs[:size]),
+            tick_wall_ns=np.full(size, time.time_ns(), dtype=np.int64),
+            battery=(),
+            truth=(),
+            scene=None,
+            scene_wall_ns=0,
+            dropped=0,
+        )
         for _ in range(10):  # warm-up
             sink.write(batch)
         stream.flush()
@@ -105,8 +127,10 @@ def bench_worker(n: int, tmp: Path) -> None:
             sink.write(batch)
         stream.flush()  # Rerun encodes and writes on its own threads: count their CPU too
         dt, cpu = (time.perf_counter() - t0) / reps, (time.process_time() - c0) / reps
-        print(f"  RerunSink.write, batch of {size:2d} ticks: {dt * 1e3:.2f} ms wall, {cpu * 1e3:.2f} ms CPU per batch "
-              f"({cpu / size * 1e6:.0f} µs CPU per tick)")
+        print(
+            f"  RerunSink.write, batch of {size:2d} ticks: {dt * 1e3:.2f} ms wall, {cpu * 1e3:.2f} ms CPU per batch "
+            f"({cpu / size * 1e6:.0f} µs CPU per tick)"
+        )
     sink.close(5.0)
 
 
@@ -116,21 +140,29 @@ def bench_scene(tmp: Path) -> None:
     reps = 300
     t0 = time.perf_counter()
     for _ in range(reps):
-        pose = scene.pose(t_s=0.0, q_motor_rad=q, pelvis_pos_m=np.array([-0.06, 0, 0.45]),
-                          pelvis_quat_wxyz=np.array([1.0, 0, 0, 0]), chair_pos_m=np.zeros(3),
-                          chair_quat_wxyz=np.array([1.0, 0, 0, 0]), seat_hinge_rad=0.0)
+        pose = scene.pose(
+            t_s=0.0,
+            q_motor_rad=q,
+            pelvis_pos_m=np.array([-0.06, 0, 0.45]),
+            pelvis_quat_wxyz=np.array([1.0, 0, 0, 0]),
+            chair_pos_m=np.zeros(3),
+            chair_quat_wxyz=np.array([1.0, 0, 0, 0]),
+            seat_hinge_rad=0.0,
+        )
     dt_pose = (time.perf_counter() - t0) / reps
     stream = rr.RecordingStream("bench_scene")
     stream.save(tmp / "scene.rrd")
     sink = RerunSink(stream, scene=scene)
     t0 = time.perf_counter()
     for _ in range(reps):
-        sink._write_scene(pose, time.time_ns())
+        sink._write_scene(pose, time.time_ns())  # type: ignore[attr-defined]
     dt_log = (time.perf_counter() - t0) / reps
     sink.close(5.0)
     n_geoms = sum(s.geom_ids.size for s in scene.shapes.values())
-    print(f"3D scene ({n_geoms} primitives): pose {dt_pose * 1e6:.0f} µs + log {dt_log * 1e6:.0f} µs per frame "
-          f"(10 Hz: {(dt_pose + dt_log) * 10 * 100:.2f} % of a core)")
+    print(
+        f"3D scene ({n_geoms} primitives): pose {dt_pose * 1e6:.0f} µs + log {dt_log * 1e6:.0f} µs per frame "
+        f"(10 Hz: {(dt_pose + dt_log) * 10 * 100:.2f} % of a core)"
+    )
 
 
 def bench_rerun_styles(tmp: Path) -> None:
@@ -152,9 +184,12 @@ def bench_rerun_styles(tmp: Path) -> None:
     chunk = 50
     values = np.tile(q, (chunk, 1))
     t0 = time.perf_counter()
-    for k in range(ticks // chunk):
-        stream.send_columns("columns/q", indexes=[rr.TimeColumn("loop_time", duration=0.02 * np.arange(chunk))],
-                            columns=rr.Scalars.columns(scalars=values.reshape(-1)).partition(np.full(chunk, 29)))
+    for _ in range(ticks // chunk):
+        stream.send_columns(
+            "columns/q",
+            indexes=[rr.TimeColumn("loop_time", duration=0.02 * np.arange(chunk))],
+            columns=rr.Scalars.columns(scalars=values.reshape(-1)).partition(np.full(chunk, 29)),
+        )
     columns = (time.perf_counter() - t0) / ticks
     stream.flush()
     print("one (29,) signal per tick:")
@@ -196,9 +231,9 @@ class _EchoRobot:
 
 def bench_loop(seconds: float, tmp: Path) -> None:
     """A real-time 50 Hz ControlLoop against an in-memory robot, without and with Rerun telemetry."""
+    from g1runtime.policy import DEFAULT_POLICY, load_policy
     from g1runtime.runtime.commands import FixedCommand
     from g1runtime.runtime.loop import ControlLoop, LoopConfig
-    from g1runtime.policy import DEFAULT_POLICY, load_policy
     from g1runtime.transport.base import Role
     from g1runtime.transport.inproc import InprocBus
 
@@ -207,14 +242,19 @@ def bench_loop(seconds: float, tmp: Path) -> None:
         bus = InprocBus()
         robot = _EchoRobot(bus)
         tel = None
-        hooks = ()
+        hooks: tuple = ()
         if label != "no hook":
             stream = rr.RecordingStream("bench_loop")
             stream.save(tmp / "loop.rrd")
             tel = Telemetry(RerunSink(stream))
             hooks = (tel.submit,)
-        loop = ControlLoop(transport=bus.endpoint(Role.CONTROLLER), policy=policy, commands=FixedCommand((0, 0, 0)),
-                           hooks=hooks, config=LoopConfig(autostart=True, duration_s=seconds))
+        loop = ControlLoop(
+            transport=bus.endpoint(Role.CONTROLLER),
+            policy=policy,
+            commands=FixedCommand((0, 0, 0)),
+            hooks=hooks,
+            config=LoopConfig(autostart=True, duration_s=seconds),
+        )
         robot.publish()
         loop.run()
         s = loop.summary()
@@ -223,9 +263,11 @@ def bench_loop(seconds: float, tmp: Path) -> None:
             tel.close()
             extra = f", telemetry logged {tel.logged_ticks}/{tel.submitted} ticks, dropped {tel.dropped}"
         lp = s["loop"]
-        print(f"real-time loop, {label:22s}: period error p50 {lp['period_err_p50_us']} µs, p99 "
-              f"{lp['period_err_p99_us']} µs, max {lp['period_err_max_us']} µs; tick compute p99 "
-              f"{s['tick_compute_us']['p99']} µs; missed {lp['missed_deadlines']}{extra}")
+        print(
+            f"real-time loop, {label:22s}: period error p50 {lp['period_err_p50_us']} µs, p99 "
+            f"{lp['period_err_p99_us']} µs, max {lp['period_err_max_us']} µs; tick compute p99 "
+            f"{s['tick_compute_us']['p99']} µs; missed {lp['missed_deadlines']}{extra}"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -233,8 +275,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=20000, help="records for the hook and worker benchmarks")
     ap.add_argument("--loop-s", type=float, default=10.0, help="seconds of each real-time loop run (0: skip)")
     args = ap.parse_args(argv)
-    with tempfile.TemporaryDirectory(prefix="bench_telemetry_") as tmp:
-        tmp = Path(tmp)
+    with tempfile.TemporaryDirectory(prefix="bench_telemetry_") as tmp_name:
+        tmp = Path(tmp_name)
         bench_hook(args.n)
         bench_worker(min(args.n, 5000), tmp)
         bench_scene(tmp)

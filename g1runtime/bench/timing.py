@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -22,7 +22,8 @@ def per_call_us(fn: Callable[[], object], *, calls: int = 2000, batches: int = 1
 
 
 def single_calls_ns(fn: Callable[[], object], n: int) -> np.ndarray:
-    """(n,) int64 ns of `fn()` timed one call at a time (includes ~0.1 µs of timer overhead): the jitter, not the mean."""
+    """(n,) int64 ns of `fn()` timed one call at a time (includes ~0.1 µs of timer overhead): the
+    jitter, not the mean."""
     samples = np.empty(n, dtype=np.int64)
     for k in range(n):
         t0 = time.perf_counter_ns()

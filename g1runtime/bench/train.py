@@ -60,7 +60,9 @@ def _env_config(stepping: str):
     from g1runtime.train.config import DomainRandomizationConfig, EnvConfig
 
     # DR on: the paper's task, per-env models and pushes (the stepping paths differ most there).
-    return dataclasses.replace(EnvConfig(), stepping=stepping, domain_randomization=DomainRandomizationConfig(enabled=True))
+    return dataclasses.replace(
+        EnvConfig(), stepping=stepping, domain_randomization=DomainRandomizationConfig(enabled=True)
+    )
 
 
 def env_rates(cfg: TrainBenchConfig) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
@@ -71,16 +73,18 @@ def env_rates(cfg: TrainBenchConfig) -> tuple[dict[str, list[float]], dict[str, 
     from g1runtime.train.env import SeatedLocomotionEnv
 
     torch.set_num_threads(cfg.threads)
-    envs = {m: SeatedLocomotionEnv(_env_config(m), num_envs=cfg.envs, num_threads=cfg.threads, seed=cfg.seed)
-            for m in MODES}
+    envs = {
+        m: SeatedLocomotionEnv(_env_config(m), num_envs=cfg.envs, num_threads=cfg.threads, seed=cfg.seed) for m in MODES
+    }
     rng = np.random.default_rng(cfg.seed)
     rates: dict[str, list[float]] = {m: [] for m in MODES}
     cpu_rates: dict[str, list[float]] = {m: [] for m in MODES}
     try:
         for _ in range(cfg.repeats):
             for mode, env in envs.items():
-                actions = [torch.from_numpy(rng.normal(0, 0.2, (cfg.envs, 29)).astype(np.float32))
-                           for _ in range(cfg.steps)]
+                actions = [
+                    torch.from_numpy(rng.normal(0, 0.2, (cfg.envs, 29)).astype(np.float32)) for _ in range(cfg.steps)
+                ]
                 t0, c0 = time.perf_counter(), time.process_time()
                 for a in actions:
                     env.step(a)
@@ -105,17 +109,24 @@ def trainer_rates(cfg: TrainBenchConfig) -> tuple[dict[str, list[float]], dict[s
     {mode: {"collect_s": median, "learn_s": median}}) per timed PPO iteration (SY on, checks off)."""
     from g1runtime.train.config import TrainConfig
     from g1runtime.train.run_record import read_metrics
-    from g1runtime.train.train import Trainer
+    from g1runtime.train.trainer import Trainer
 
     base = TrainConfig()
     rates: dict[str, list[float]] = {}
     cpu_rates: dict[str, list[float]] = {}
     split: dict[str, dict] = {}
     for mode in MODES:
-        tc = dataclasses.replace(base, num_envs=cfg.envs, num_threads=cfg.threads, seed=cfg.seed,
-                                 iterations=cfg.iterations + 1, checkpoint_interval_iterations=10_000,
-                                 run_checks=False, env=_env_config(mode),
-                                 ppo=_ppo_config(base.ppo, mode))
+        tc = dataclasses.replace(
+            base,
+            num_envs=cfg.envs,
+            num_threads=cfg.threads,
+            seed=cfg.seed,
+            iterations=cfg.iterations + 1,
+            checkpoint_interval_iterations=10_000,
+            run_checks=False,
+            env=_env_config(mode),
+            ppo=_ppo_config(base.ppo, mode),
+        )
         with tempfile.TemporaryDirectory(prefix=f"g1bench-train-{mode}-") as run_dir:
             trainer = Trainer(tc, Path(run_dir))
             try:
@@ -130,7 +141,11 @@ def trainer_rates(cfg: TrainBenchConfig) -> tuple[dict[str, list[float]], dict[s
 
 
 def _summary(values: list[float]) -> dict:
-    return {"best": round(max(values), 1), "median": round(float(np.median(values)), 1), "all": [round(v, 1) for v in values]}
+    return {
+        "best": round(max(values), 1),
+        "median": round(float(np.median(values)), 1),
+        "all": [round(v, 1) for v in values],
+    }
 
 
 def run(cfg: TrainBenchConfig | None = None) -> dict:
@@ -154,8 +169,10 @@ def run(cfg: TrainBenchConfig | None = None) -> dict:
 
 def print_report(result: dict) -> None:
     cfg = result["config"]
-    print(f"trainer speed, {cfg['envs']} envs, {cfg['threads']} threads, DR on; control steps per wall second "
-          "and per process CPU second (the CPU figure is what a crowded machine cannot distort)")
+    print(
+        f"trainer speed, {cfg['envs']} envs, {cfg['threads']} threads, DR on; control steps per wall second "
+        "and per process CPU second (the CPU figure is what a crowded machine cannot distort)"
+    )
     print(f"{'':34s}{'reference':>22s}{'batched':>22s}{'speed-up':>10s}")
     for name, label in (("env", "env.step alone"), ("trainer", "PPO iterations end to end")):
         for unit, suffix in (("s", ""), ("cpu_s", "_cpu")):
@@ -163,7 +180,8 @@ def print_report(result: dict) -> None:
             if not row:
                 continue
             cells = "".join(f"{row[m]['median']:>10.0f} (best {row[m]['best']:>5.0f})" for m in MODES)
-            print(f"{label + (' / CPU s' if unit == 'cpu_s' else ' / s'):34s}{cells}{result[f'{name}{suffix}_speedup']:>9.2f}x")
+            title = label + (" / CPU s" if unit == "cpu_s" else " / s")
+            print(f"{title:34s}{cells}{result[f'{name}{suffix}_speedup']:>9.2f}x")
     split = result.get("trainer_iteration_split_s")
     if split:
         cells = "".join(f"{split[m]['collect_s']:>9.2f} + {split[m]['learn_s']:<10.2f}  " for m in MODES)
@@ -181,8 +199,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path, help="also write the result here")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    result = run(TrainBenchConfig(envs=args.envs, threads=args.threads, steps=args.steps, repeats=args.repeats,
-                                  iterations=args.iterations))
+    result = run(
+        TrainBenchConfig(
+            envs=args.envs, threads=args.threads, steps=args.steps, repeats=args.repeats, iterations=args.iterations
+        )
+    )
     print_report(result)
     if args.json is not None:
         args.json.write_text(json.dumps(result, indent=2))

@@ -42,7 +42,7 @@ import numpy as np
 
 from firmware_msgs import unitree_hg as hg
 from firmware_msgs.codec import LOWSTATE, LowCmdEncoder
-from g1runtime.cli.common import CliParser
+from g1runtime.commandline.options import CliParser
 from g1runtime.system.process import spawn
 from g1runtime.transport.base import Role, Topic, TransportError
 
@@ -54,8 +54,15 @@ _COUNTER = struct.Struct("<Q")  # framed bytes 4..12
 def _ping_template() -> bytes:
     """A LowCmd_ (1004 B): mode 1, q = 0.01·i, kp 60, kd 1 on the 29 motors, mode_machine 5, CRC filled."""
     n = 29
-    return LowCmdEncoder().encode(q=0.01 * np.arange(n), dq=np.zeros(n), tau=np.zeros(n), kp=np.full(n, 60.0),
-                                  kd=np.ones(n), mode=1, mode_machine=5)
+    return LowCmdEncoder().encode(
+        q=0.01 * np.arange(n),
+        dq=np.zeros(n),
+        tau=np.zeros(n),
+        kp=np.full(n, 60.0),
+        kd=np.ones(n),
+        mode=1,
+        mode_machine=5,
+    )
 
 
 def _pong_template() -> bytes:
@@ -70,8 +77,18 @@ def _pong_template() -> bytes:
 
 def _peer_command(case: str, args) -> list[str]:
     """The robot side: this module again, in a child process on the same interpreter."""
-    return [sys.executable, "-m", "g1runtime.bench.transport", "--peer",
-            "--case", case, "--domain", str(args.domain), "--port", str(args.port)]
+    return [
+        sys.executable,
+        "-m",
+        "g1runtime.bench.transport",
+        "--peer",
+        "--case",
+        case,
+        "--domain",
+        str(args.domain),
+        "--port",
+        str(args.port),
+    ]
 
 
 def _cpu_s() -> float:
@@ -83,8 +100,7 @@ def _stats_us(values_ns) -> str:
     arr = np.asarray(values_ns, dtype=np.float64) / 1e3
     if arr.size == 0:
         return "n=0"
-    return (f"p50 {np.percentile(arr, 50):7.1f}  p99 {np.percentile(arr, 99):8.1f}  "
-            f"max {arr.max():9.1f} µs")
+    return f"p50 {np.percentile(arr, 50):7.1f}  p99 {np.percentile(arr, 99):8.1f}  max {arr.max():9.1f} µs"
 
 
 def _free_port() -> int:
@@ -148,6 +164,7 @@ def _with_counter(template: bytearray, counter: int) -> bytes:
 # ------------------------------------------------------------------------------------------------
 # robot side (--peer)
 
+
 def run_stalled_reader_peer(args) -> None:
     """A reliable reader of rt/lowcmd that takes nothing (the controller freezes this process)."""
     from cyclonedds.qos import Policy, Qos
@@ -157,8 +174,11 @@ def run_stalled_reader_peer(args) -> None:
 
     with _open("dds", Role.ROBOT, args) as wire:
         dp = wire.participant
-        qos = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.History.KeepLast(1),
-                  Policy.Durability.Volatile)
+        qos = Qos(
+            Policy.Reliability.Reliable(duration(milliseconds=100)),
+            Policy.History.KeepLast(1),
+            Policy.Durability.Volatile,
+        )
         reader = DataReader(dp, DdsTopic(dp, Topic.LOWCMD.value, hg.LowCmd_), qos)
         print("ready", flush=True)
         for _ in sys.stdin:
@@ -172,8 +192,7 @@ def run_peer(args) -> None:
         return
     pong_tmpl = bytearray(_pong_template())
     with _open(args.case, Role.ROBOT, args) as wire:
-        typed = _TypedWriter(wire, Topic.LOWSTATE, hg.LowState_, bytes(pong_tmpl)) \
-            if args.case == "dds-typed" else None
+        typed = _TypedWriter(wire, Topic.LOWSTATE, hg.LowState_, bytes(pong_tmpl)) if args.case == "dds-typed" else None
         pub_ns: list[int] = []
         wake_ns: list[int] = []
         skipped = [0]
@@ -222,9 +241,12 @@ def run_peer(args) -> None:
             elif cmd == "stop":
                 measuring.clear()
                 cpu = (_cpu_s() - cpu0) / max(1e-9, time.monotonic() - wall0)
-                print(f"stats cpu={cpu * 100:.1f}% publish({len(pub_ns)}) {_stats_us(pub_ns)}"
-                      f"|loop wake-up after receive {_stats_us(wake_ns)}; pings overwritten "
-                      f"before the loop took them (keep-last-1): {skipped[0]}", flush=True)
+                print(
+                    f"stats cpu={cpu * 100:.1f}% publish({len(pub_ns)}) {_stats_us(pub_ns)}"
+                    f"|loop wake-up after receive {_stats_us(wake_ns)}; pings overwritten "
+                    f"before the loop took them (keep-last-1): {skipped[0]}",
+                    flush=True,
+                )
         stop.set()
         worker.join(timeout=2)
 
@@ -232,11 +254,13 @@ def run_peer(args) -> None:
 # ------------------------------------------------------------------------------------------------
 # controller side
 
+
 def run_stalled_reader(args) -> None:
     ping = _ping_template()
     n = int(args.rate_hz * min(args.duration_s, 4.0))
     print(f"\n== dds-stalled-reader: publish-call cost, {n} writes at {args.rate_hz:g} Hz per phase")
     with _open("dds", Role.CONTROLLER, args) as wire:
+
         def phase(label: str) -> None:
             cost = []
             t0 = time.monotonic()
@@ -249,8 +273,10 @@ def run_stalled_reader(args) -> None:
             print(f"  {label:34s} {_stats_us(cost)}  (> 10 ms: {slow})", flush=True)
 
         phase("no reader")
-        peer = spawn(_peer_command("dds-stalled-reader", args), stdin=subprocess.PIPE,
-                      stdout=subprocess.PIPE, text=True)
+        peer = spawn(
+            _peer_command("dds-stalled-reader", args), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+        )
+        assert peer.stdout is not None and peer.stdin is not None  # both piped
         try:
             if peer.stdout.readline().strip() != "ready":
                 print("  reliable-reader peer did not start", flush=True)
@@ -278,6 +304,7 @@ def run_case(case: str, args) -> None:
         run_stalled_reader(args)
         return
     peer = spawn(_peer_command(case, args), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    assert peer.stdout is not None and peer.stdin is not None  # both piped
     try:
         if peer.stdout.readline().strip() != "ready":
             print(f"{case}: peer did not start", flush=True)
@@ -302,8 +329,7 @@ def _ping_pong(case: str, args, peer) -> None:
     base = 1 << 40  # warm-up counters stay below, measured ones above
 
     with _open(case, Role.CONTROLLER, args) as wire:
-        typed = _TypedWriter(wire, Topic.LOWCMD, hg.LowCmd_, bytes(ping_tmpl)) \
-            if case == "dds-typed" else None
+        typed = _TypedWriter(wire, Topic.LOWCMD, hg.LowCmd_, bytes(ping_tmpl)) if case == "dds-typed" else None
 
         def on_pong(sample) -> None:
             k = _counter_of(sample.data)
@@ -372,13 +398,16 @@ def _ping_pong(case: str, args, peer) -> None:
     print(f"\n== {case}: {n} pings at {args.rate_hz:g} Hz over {args.duration_s:g} s")
     print(f"  RTT all          {_stats_us(rtt)}")
     print(f"  RTT <=10 ms      {_stats_us(calm)}   (samples >10 ms: {stalls})")
-    print(f"  loss             {loss} of {n_sent} sent ({100.0 * loss / max(1, n_sent):.2f} %); "
-          f"{n - n_sent} ticks skipped because the sender woke > half a period late")
-    print(f"  controller publish ({'typed LowCmd_' if typed else 'raw LowCmd_ bytes'}) "
-          f"{_stats_us(pub_ns[sent])}   cpu={cpu * 100:.1f}%")
+    print(
+        f"  loss             {loss} of {n_sent} sent ({100.0 * loss / max(1, n_sent):.2f} %); "
+        f"{n - n_sent} ticks skipped because the sender woke > half a period late"
+    )
+    print(
+        f"  controller publish ({'typed LowCmd_' if typed else 'raw LowCmd_ bytes'}) "
+        f"{_stats_us(pub_ns[sent])}   cpu={cpu * 100:.1f}%"
+    )
     pong_stats, _, wake_stats = peer_stats.removeprefix("stats ").partition("|")
-    print(f"  robot pong ({'typed LowState_' if case == 'dds-typed' else 'raw LowState_ bytes'}) "
-          f"{pong_stats}")
+    print(f"  robot pong ({'typed LowState_' if case == 'dds-typed' else 'raw LowState_ bytes'}) {pong_stats}")
     print(f"  robot {wake_stats}", flush=True)
 
 
@@ -400,8 +429,11 @@ def main(argv: list[str] | None = None) -> int:
     for case in cases:
         if case not in CASES:
             ap.error(f"unknown case {case!r}; expected some of {', '.join(CASES)}")
-    print(f"transport benchmark: python {sys.version.split()[0]}, {os.cpu_count()} CPUs, "
-          f"loopback; the VM stalls ~100-150 ms every ~9 s (counted as >10 ms)", flush=True)
+    print(
+        f"transport benchmark: python {sys.version.split()[0]}, {os.cpu_count()} CPUs, "
+        f"loopback; the VM stalls ~100-150 ms every ~9 s (counted as >10 ms)",
+        flush=True,
+    )
     for case in cases:
         run_case(case, args)
     return 0

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from g1runtime.cli import run
-from g1runtime.cli.common import EXIT_USAGE, CliParser
+from g1runtime.commandline.options import EXIT_USAGE, CliParser
 from g1runtime.policy import POLICIES_DIR
 
 DEFAULT_OUT = Path("runs/demo")
@@ -38,9 +38,12 @@ def _leg_name(command: list[float]) -> tuple[str, int | None]:
 def report(summary: dict, out: Path, policy: Path) -> str:
     """The run in words, for someone who has never seen the project."""
     sim = summary.get("sim", {})
-    lines = [f"g1demo: {policy} drove the seated G1's chair in the MuJoCo mirror, through the same loop, wire",
-             "(CycloneDDS on loopback) and safety checks as on the robot.", "",
-             f"  {'leg':<12}{'asked':>16}{'the chair did (mean)':>24}{'error (RMSE)':>15}"]
+    lines = [
+        f"g1demo: {policy} drove the seated G1's chair in the MuJoCo mirror, through the same loop, wire",
+        "(CycloneDDS on loopback) and safety checks as on the robot.",
+        "",
+        f"  {'leg':<12}{'asked':>16}{'the chair did (mean)':>24}{'error (RMSE)':>15}",
+    ]
     for leg in sim.get("legs", []):
         name, axis = _leg_name(leg["command"])
         if leg["mean_twist"] is None:
@@ -56,20 +59,31 @@ def report(summary: dict, out: Path, policy: Path) -> str:
     lines.append("  (after 1 s of each leg; the policy was trained for ±0.6 m/s: see the README's policy section)")
     lines.append("")
     if "chair_path_m" in sim:
-        lines.append(f"  The chair rolled {sim['chair_path_m']:.1f} m in all and ended {sim['chair_net_m']:.1f} m from "
-                     f"where it started; the robot stayed seated (the pelvis moved at most "
-                     f"{1000 * sim['pelvis_seat_dist_max_m']:.0f} mm on the seat, tilted at most "
-                     f"{sim['pelvis_tilt_max_deg']:.1f}°).")
+        lines.append(
+            f"  The chair rolled {sim['chair_path_m']:.1f} m in all and ended {sim['chair_net_m']:.1f} m from "
+            f"where it started; the robot stayed seated (the pelvis moved at most "
+            f"{1000 * sim['pelvis_seat_dist_max_m']:.0f} mm on the seat, tilted at most "
+            f"{sim['pelvis_tilt_max_deg']:.1f}°)."
+        )
     for stop in summary.get("stops", []):
-        settle = (f"settled {stop['outcome']} in {stop['settle_s']:.1f} s with the policy, then the hold and damping"
-                  if stop["kind"] == "settle" else "was cut to damping")
+        settle = (
+            f"settled {stop['outcome']} in {stop['settle_s']:.1f} s with the policy, then the hold and damping"
+            if stop["kind"] == "settle"
+            else "was cut to damping"
+        )
         lines.append(f"  Stop ({stop['reason']}): the chair {settle} — the same stop as remote B or Ctrl-C.")
     faults = summary.get("faults", [])
-    lines.append("  Faults: none." if not faults else
-                 "  Faults: " + "; ".join(f"{f['kind']} at {f['t']:.1f} s ({f['detail']})" for f in faults))
-    lines += ["", f"  Telemetry: {out / 'demo.rrd'}  (open it: .venv/bin/g1view {out / 'demo.rrd'})",
-              f"  Summary:   {out / 'summary.json'}",
-              "  Next: the README's 'Before the real robot'; g1eval --protocol checks for a policy of your own."]
+    lines.append(
+        "  Faults: none."
+        if not faults
+        else "  Faults: " + "; ".join(f"{f['kind']} at {f['t']:.1f} s ({f['detail']})" for f in faults)
+    )
+    lines += [
+        "",
+        f"  Telemetry: {out / 'demo.rrd'}  (open it: .venv/bin/g1view {out / 'demo.rrd'})",
+        f"  Summary:   {out / 'summary.json'}",
+        "  Next: the README's 'Before the real robot'; g1eval --protocol checks for a policy of your own.",
+    ]
     return "\n".join(lines)
 
 
@@ -85,9 +99,23 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     summary_path = args.out / "summary.json"
     summary_path.unlink(missing_ok=True)
-    status = run.main_with(run.parse_args([
-        "--backend", "mujoco", "--policy", str(args.policy), "--autostart", "--command-schedule", "tour",
-        "--rerun", f"save:{args.out / 'demo.rrd'}", "--summary", str(summary_path)]))
+    status = run.main_with(
+        run.parse_args(
+            [
+                "--backend",
+                "mujoco",
+                "--policy",
+                str(args.policy),
+                "--autostart",
+                "--command-schedule",
+                "tour",
+                "--rerun",
+                f"save:{args.out / 'demo.rrd'}",
+                "--summary",
+                str(summary_path),
+            ]
+        )
+    )
     if summary_path.is_file():
         shown = Path(os.path.relpath(args.policy)) if args.policy.is_absolute() else args.policy
         print(report(json.loads(summary_path.read_text()), args.out, shown), flush=True)

@@ -20,52 +20,42 @@ import argparse
 import contextlib
 import json
 import logging
-import multiprocessing
 import os
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from g1runtime.cli.common import EXIT_ERROR, EXIT_OK, EXIT_USAGE, CliParser, add_verbose, configure_logging, number, progress
+from g1runtime.commandline.options import (
+    EXIT_ERROR,
+    EXIT_OK,
+    EXIT_USAGE,
+    CliParser,
+    add_verbose,
+    configure_logging,
+    number,
+)
+from g1runtime.commandline.signals import terminate_as_interrupt
 from g1runtime.eval import protocols, report
 from g1runtime.eval.conditions import CONDITIONS
-from g1runtime.eval.ray_backend import LOCAL, RayAuthError, RayBackendError, RayNotInstalled, RaySession, RolloutFailed, ray_session
-from g1runtime.eval.rollout import RolloutResult, RolloutSpec, run_rollout
+from g1runtime.eval.ray_backend import (
+    LOCAL,
+    RayAuthError,
+    RayBackendError,
+    RayNotInstalled,
+    RaySession,
+    RolloutFailed,
+    ray_session,
+)
+from g1runtime.eval.runner import run_all
 from g1runtime.policy import DEFAULT_POLICY, PolicyError, load_policy
-from g1runtime.cli.stop_signals import terminate_as_interrupt
-from g1runtime.system.process import die_with_parent
 
 log = logging.getLogger("g1eval")
 
 PROTOCOLS = ("checks", "random", "grid", "direction", "stops", "all")
-
-
-def run_all(specs: list[RolloutSpec], *, workers: int | None, label: str,
-            ray: RaySession | None = None) -> list[RolloutResult]:
-    """Run rollouts on `workers` processes (1: in this process; None: one per core), or as tasks on
-    `ray` with at most `workers` in flight (None: no cap); with progress (see cli.common), in the
-    order of `specs`."""
-    results: list[RolloutResult] = []
-    processes = workers if workers is not None else os.cpu_count() or 1
-    with progress(len(specs), label, unit="rollouts") as bar:
-        if ray is not None:
-            results = ray.run(specs, max_in_flight=workers, on_result=lambda _: bar.advance())
-        elif processes <= 1:
-            for spec in specs:
-                results.append(run_rollout(spec))
-                bar.advance()
-        else:
-            ctx = multiprocessing.get_context("spawn")
-            # Workers are forked by this (main) thread: PDEATHSIG ends them when g1eval dies, whatever kills it.
-            with ctx.Pool(processes, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
-                for result in pool.imap_unordered(run_rollout, specs):
-                    results.append(result)
-                    bar.advance()
-    order = {s.label: k for k, s in enumerate(specs)}
-    return sorted(results, key=lambda r: order[r.spec.label])
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -114,34 +104,71 @@ def parse_args(argv: list[str] | None = None) -> EvalConfig:
     p.add_argument("--spec", type=Path, help="policy spec TOML (default: beside the ONNX, or embedded in it)")
     p.add_argument("--protocol", choices=PROTOCOLS, default="checks", help="what to run")
     p.add_argument("--n", type=number(lo=1, hi=100000, integer=True), default=20, help="random-command rollouts")
-    p.add_argument("--max-speed", type=number(lo=0.0, lo_open=True, hi=5.0, unit="m/s"),
-                   help="|vx|,|vy| range of random commands and grids (default: the policy's ranges); beyond "
-                   "the policy's contract the loop clamps what it sends, and random commands are scored against "
-                   "what was requested (e.g. 1.0: the paper's full range for any policy)")
-    p.add_argument("--check-magnitude", type=number(lo=0.0, lo_open=True, hi=5.0), default=0.3,
-                   help="command of the directional checks (m/s, rad/s)")
+    p.add_argument(
+        "--max-speed",
+        type=number(lo=0.0, lo_open=True, hi=5.0, unit="m/s"),
+        help="|vx|,|vy| range of random commands and grids (default: the policy's ranges); beyond "
+        "the policy's contract the loop clamps what it sends, and random commands are scored against "
+        "what was requested (e.g. 1.0: the paper's full range for any policy)",
+    )
+    p.add_argument(
+        "--check-magnitude",
+        type=number(lo=0.0, lo_open=True, hi=5.0),
+        default=0.3,
+        help="command of the directional checks (m/s, rad/s)",
+    )
     p.add_argument("--grid-step", type=number(lo=0.01, hi=5.0, unit="m/s"), default=0.25, help="grid spacing")
-    p.add_argument("--speeds", type=_speeds, default=(0.5, 1.0), help="direction/speed protocol speeds, m/s, comma-separated")
-    p.add_argument("--randomize-chair", action="store_true",
-                   help="chair parameters from the paper's DR ranges, per rollout seed (every protocol)")
-    p.add_argument("--conditions", choices=CONDITIONS, default="nominal",
-                   help="nominal, or paper: Table III scene, velocity pushes and actor observation noise kept, "
-                        "as the paper's random-command evaluation (every protocol)")
-    p.add_argument("--workers", type=number(lo=1, hi=256, integer=True),
-                   help="rollout processes (default: one per core); with --ray, the most rollouts in flight at "
-                        "once, and the local Ray's CPUs (default: every CPU Ray has)")
-    p.add_argument("--ray", nargs="?", const=LOCAL, metavar="ADDRESS",
-                   help="run rollouts as Ray tasks: alone, on a Ray started on this machine (loopback only, stopped "
-                        "with g1eval); with ADDRESS (host:port, auto), on that cluster (pip install 'g1runtime[ray]')")
+    p.add_argument(
+        "--speeds", type=_speeds, default=(0.5, 1.0), help="direction/speed protocol speeds, m/s, comma-separated"
+    )
+    p.add_argument(
+        "--randomize-chair",
+        action="store_true",
+        help="chair parameters from the paper's DR ranges, per rollout seed (every protocol)",
+    )
+    p.add_argument(
+        "--conditions",
+        choices=CONDITIONS,
+        default="nominal",
+        help="nominal, or paper: Table III scene, velocity pushes and actor observation noise kept, "
+        "as the paper's random-command evaluation (every protocol)",
+    )
+    p.add_argument(
+        "--workers",
+        type=number(lo=1, hi=256, integer=True),
+        help="rollout processes (default: one per core); with --ray, the most rollouts in flight at "
+        "once, and the local Ray's CPUs (default: every CPU Ray has)",
+    )
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const=LOCAL,
+        metavar="ADDRESS",
+        help="run rollouts as Ray tasks: alone, on a Ray started on this machine (loopback only, stopped "
+        "with g1eval); with ADDRESS (host:port, auto), on that cluster (pip install 'g1runtime[ray]')",
+    )
     p.add_argument("--seed", type=number(lo=0, integer=True), default=0, help="seed of commands and noise")
     p.add_argument("--out", type=Path, default=Path("runs/eval"), help="report folder")
     add_verbose(p)
     a = p.parse_args(argv)
     workers = a.workers if a.workers is not None or a.ray else os.cpu_count() or 1
-    return EvalConfig(policy=a.policy, spec=a.spec, protocol=a.protocol, n=a.n, max_speed=a.max_speed,
-                      check_magnitude=a.check_magnitude, grid_step=a.grid_step, speeds=tuple(a.speeds),
-                      randomize_chair=a.randomize_chair, conditions=a.conditions, workers=workers, ray=a.ray,
-                      seed=a.seed, out=a.out, verbose=a.verbose)
+    return EvalConfig(
+        policy=a.policy,
+        spec=a.spec,
+        protocol=a.protocol,
+        n=a.n,
+        max_speed=a.max_speed,
+        check_magnitude=a.check_magnitude,
+        grid_step=a.grid_step,
+        speeds=tuple(a.speeds),
+        randomize_chair=a.randomize_chair,
+        conditions=a.conditions,
+        workers=workers,
+        ray=a.ray,
+        seed=a.seed,
+        out=a.out,
+        verbose=a.verbose,
+    )
 
 
 def run(cfg: EvalConfig) -> int:
@@ -155,14 +182,21 @@ def run(cfg: EvalConfig) -> int:
     lower, upper = spec.commands.lower(), spec.commands.upper()
     if cfg.max_speed is not None:
         if cfg.max_speed > min(-lower[0], upper[0], -lower[1], upper[1]):
-            log.warning("--max-speed %.2f exceeds the policy's contract (vx %s, vy %s): the loop clamps what it "
-                        "sends; random commands are scored against what was requested", cfg.max_speed,
-                        spec.commands.vx_mps, spec.commands.vy_mps)
+            log.warning(
+                "--max-speed %.2f exceeds the policy's contract (vx %s, vy %s): the loop clamps what it "
+                "sends; random commands are scored against what was requested",
+                cfg.max_speed,
+                spec.commands.vx_mps,
+                spec.commands.vy_mps,
+            )
         lower[:2], upper[:2] = -cfg.max_speed, cfg.max_speed
     cfg.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    backend = (ray_session(cfg.ray, num_cpus=cfg.workers if cfg.ray == LOCAL else None, verbose=cfg.verbose)
-               if cfg.ray else contextlib.nullcontext())
+    backend = (
+        ray_session(cfg.ray, num_cpus=cfg.workers if cfg.ray == LOCAL else None, verbose=cfg.verbose)
+        if cfg.ray
+        else contextlib.nullcontext()
+    )
     try:
         with backend as session:
             summary = _evaluate(cfg, session, lower, upper)
@@ -187,9 +221,13 @@ def _evaluate(cfg: EvalConfig, ray: RaySession | None, lower: np.ndarray, upper:
     # files must be at the same path on every node).
     policy, spec_path = str(cfg.policy.resolve()), str(cfg.spec.resolve()) if cfg.spec else None
     wanted = PROTOCOLS[:-1] if cfg.protocol == "all" else (cfg.protocol,)
-    summary: dict = {"policy": str(cfg.policy), "ranges": {"lower": lower.tolist(), "upper": upper.tolist()},
-                     "conditions": cfg.conditions, "randomize_chair": cfg.randomize_chair}
-    scene = {"randomize_chair": cfg.randomize_chair, "conditions": cfg.conditions}
+    summary: dict = {
+        "policy": str(cfg.policy),
+        "ranges": {"lower": lower.tolist(), "upper": upper.tolist()},
+        "conditions": cfg.conditions,
+        "randomize_chair": cfg.randomize_chair,
+    }
+    scene: dict[str, Any] = {"randomize_chair": cfg.randomize_chair, "conditions": cfg.conditions}
     sim_s, wall_s = 0.0, 0.0
 
     def rollouts(specs, label):
@@ -201,28 +239,42 @@ def _evaluate(cfg: EvalConfig, ray: RaySession | None, lower: np.ndarray, upper:
         return results
 
     if "checks" in wanted:
-        summary["checks"] = report.checks(rollouts(
-            protocols.checks(policy, spec_path, magnitude=cfg.check_magnitude, seed=cfg.seed, **scene), "checks"))
+        summary["checks"] = report.checks(
+            rollouts(
+                protocols.checks(policy, spec_path, magnitude=cfg.check_magnitude, seed=cfg.seed, **scene), "checks"
+            )
+        )
     if "random" in wanted:
         specs = protocols.random_command(policy, spec_path, n=cfg.n, lower=lower, upper=upper, seed=cfg.seed, **scene)
         summary["random_command"] = report.random_command(rollouts(specs, "random"))
     if "grid" in wanted:
         vx = np.arange(lower[0], upper[0] + 1e-9, cfg.grid_step)
-        for plane, second in (("vx-vy", np.arange(lower[1], upper[1] + 1e-9, cfg.grid_step)),
-                              ("vx-wz", np.linspace(lower[2], upper[2], 5))):
-            specs = protocols.fixed_grid(policy, spec_path, plane=plane, values_x=vx, values_y=second, seed=cfg.seed,
-                                         **scene)
+        for plane, second in (
+            ("vx-vy", np.arange(lower[1], upper[1] + 1e-9, cfg.grid_step)),
+            ("vx-wz", np.linspace(lower[2], upper[2], 5)),
+        ):
+            specs = protocols.fixed_grid(
+                policy, spec_path, plane=plane, values_x=vx, values_y=second, seed=cfg.seed, **scene
+            )
             g = report.grid(rollouts(specs, f"grid {plane}"), plane=plane, values_x=vx, values_y=second)
             summary[f"grid_{plane}"] = g
             report.plot_grid(g, cfg.out / f"grid_{plane}.png")
     if "direction" in wanted:
-        summary["direction_speed"] = report.direction_speed(rollouts(
-            protocols.direction_speed(policy, spec_path, speeds=cfg.speeds, seed=cfg.seed, **scene), "direction"))
+        summary["direction_speed"] = report.direction_speed(
+            rollouts(
+                protocols.direction_speed(policy, spec_path, speeds=cfg.speeds, seed=cfg.seed, **scene), "direction"
+            )
+        )
     if "stops" in wanted:
         speed = min(0.5, -lower[0], upper[0], -lower[1], upper[1])
-        summary["stops"] = report.stops(rollouts(
-            protocols.stops(policy, spec_path, speed=speed, yaw_rate=min(0.5, -lower[2], upper[2]), seed=cfg.seed,
-                            **scene), "stops"))
+        summary["stops"] = report.stops(
+            rollouts(
+                protocols.stops(
+                    policy, spec_path, speed=speed, yaw_rate=min(0.5, -lower[2], upper[2]), seed=cfg.seed, **scene
+                ),
+                "stops",
+            )
+        )
     summary["speed"] = {
         "backend": "pool" if ray is None else f"ray {ray.address}",
         "workers": cfg.workers,

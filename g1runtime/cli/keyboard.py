@@ -7,7 +7,7 @@ import os
 import select
 import sys
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 log = logging.getLogger(__name__)
 
@@ -18,7 +18,7 @@ class KeyReader:
     def __init__(self, on_key: Callable[[str], None]):
         self._on_key = on_key
         self._stop = threading.Event()
-        self._saved = None
+        self._saved: list | None = None
         self._thread: threading.Thread | None = None
 
     def start(self) -> bool:

@@ -11,7 +11,7 @@ import argparse
 import logging
 from dataclasses import dataclass
 
-from g1runtime.runtime.observations import ImuSource
+from g1runtime.policy.observations import ImuSource
 from g1runtime.runtime.robot_profile import PROFILES, ROBOT, RobotProfile
 from g1runtime.runtime.safety import SafetyConfig
 
@@ -35,25 +35,36 @@ class PeerSettings:
 
 def add_arguments(p: argparse.ArgumentParser, number) -> None:
     """`number(lo=, hi=, unit=)`: run.py's ranged-number argparse type."""
-    p.add_argument("--imu-source", choices=[s.value for s in ImuSource],
-                   help="which IMU feeds base_ang_vel: 'torso_from_pelvis' computes the torso IMU from the pelvis IMU "
-                        "and the waist (for robots/simulators without rt/secondary_imu); default: the policy's contract")
-    p.add_argument("--robot-profile", choices=sorted(name for name in PROFILES if name != ROBOT.name),
-                   help="a simulator peer whose LowState_ differs from the G1's (unitree_mujoco: crc, tick and "
-                        "mode_machine 0, ~200 Hz); --backend real on a loopback --iface and a --domain other "
-                        "than 0 only; each relaxed check is logged at start")
+    p.add_argument(
+        "--imu-source",
+        choices=[s.value for s in ImuSource],
+        help="which IMU feeds base_ang_vel: 'torso_from_pelvis' computes the torso IMU from the pelvis IMU "
+        "and the waist (for robots/simulators without rt/secondary_imu); default: the policy's contract",
+    )
+    p.add_argument(
+        "--robot-profile",
+        choices=sorted(name for name in PROFILES if name != ROBOT.name),
+        help="a simulator peer whose LowState_ differs from the G1's (unitree_mujoco: crc, tick and "
+        "mode_machine 0, ~200 Hz); --backend real on a loopback --iface and a --domain other "
+        "than 0 only; each relaxed check is logged at start",
+    )
     lo, hi = DAMPING_KD_RANGE
-    p.add_argument("--damping-kd", type=number(lo=lo, hi=hi, unit="N·m·s/rad"),
-                   help=f"kd of the damping frame (kp 0) after a fault and at the end ({lo:g}..{hi:g}; default "
-                        f"{SafetyConfig().damping_kd:g}, or the robot profile's)")
+    p.add_argument(
+        "--damping-kd",
+        type=number(lo=lo, hi=hi, unit="N·m·s/rad"),
+        help=f"kd of the damping frame (kp 0) after a fault and at the end ({lo:g}..{hi:g}; default "
+        f"{SafetyConfig().damping_kd:g}, or the robot profile's)",
+    )
 
 
 def settings(args: argparse.Namespace, p: argparse.ArgumentParser) -> PeerSettings:
     """Resolve the options; `p.error` (one line, exit 2) for a profile used where it must not be."""
     profile = PROFILES[args.robot_profile] if args.robot_profile else ROBOT
     if not profile.is_robot and args.backend != "real":
-        p.error(f"--robot-profile {profile.name} is for --backend real against that simulator "
-                "(the mirror plays it with g1sim --peer-profile)")
+        p.error(
+            f"--robot-profile {profile.name} is for --backend real against that simulator "
+            "(the mirror plays it with g1sim --peer-profile)"
+        )
     defaults = SafetyConfig()
     damping = args.damping_kd if args.damping_kd is not None else (profile.damping_kd or defaults.damping_kd)
     passive = profile.passive_kd if profile.passive_kd is not None else defaults.passive_kd

@@ -20,12 +20,13 @@ import math
 import sys
 import time
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import TextIO
 
 from g1runtime import power
-from g1runtime.cli.common import (
+from g1runtime.backends.single_writer import StateSourceGuard, WriterSession, state_sources
+from g1runtime.commandline.options import (
     POSITIVE_S,
     CliParser,
     add_verbose,
@@ -34,9 +35,8 @@ from g1runtime.cli.common import (
     number,
     wire_options,
 )
-from g1runtime.backends.single_writer import StateSourceGuard, WriterSession, state_sources
-from g1runtime.transport import Role, Topic, TransportError, open_transport
 from g1runtime.system.process import watch_lifeline
+from g1runtime.transport import Role, Topic, TransportError, open_transport
 
 log = logging.getLogger("g1power")
 
@@ -120,8 +120,9 @@ class Progress:
         frac = min(max(elapsed_s / self._total, 0.0), 1.0)
         filled = int(round(frac * self._width))
         mean = f"{mean_w:7.2f} W" if n else "    — W"
-        line = (f"[{'#' * filled}{'.' * (self._width - filled)}] {elapsed_s:6.1f}/{self._total:g} s"
-                f"  n={n:<5d} mean {mean}")
+        line = (
+            f"[{'#' * filled}{'.' * (self._width - filled)}] {elapsed_s:6.1f}/{self._total:g} s  n={n:<5d} mean {mean}"
+        )
         if self._tty:
             self._stream.write("\r" + line + ("\n" if final else ""))
         else:
@@ -151,9 +152,12 @@ def run_log(cfg: LogConfig, *, stderr: TextIO = sys.stderr) -> int:
         first = recorder.get(cfg.first_sample_timeout_s)
         if not first:
             clock = " stamped by sim/truth (is the other end the mirror?)" if cfg.time_source == "sim" else ""
-            print(f"g1power log: error: no BmsState_ on {Topic.BMS.value}{clock} within {cfg.first_sample_timeout_s:g} s "
-                  f"({cfg.wire_description()}); check that the robot or the mirror runs and the --iface/--domain "
-                  "(g1sim: lo, domain 1 by default; the G1: its NIC, domain 0); nothing was written", file=stderr)
+            print(
+                f"g1power log: error: no BmsState_ on {Topic.BMS.value}{clock} within {cfg.first_sample_timeout_s:g} s "
+                f"({cfg.wire_description()}); check that the robot or the mirror runs and the --iface/--domain "
+                "(g1sim: lo, domain 1 by default; the G1: its NIC, domain 0); nothing was written",
+                file=stderr,
+            )
             return EXIT_ERROR
         session = WriterSession.new()  # nothing of ours writes: every writer is another participant
         time.sleep(max(0.0, opened_at + SOURCE_SETTLE_S - time.monotonic()))  # discovery of every writer
@@ -165,32 +169,57 @@ def run_log(cfg: LogConfig, *, stderr: TextIO = sys.stderr) -> int:
         guard = StateSourceGuard(wire, session, sources)
         cfg.output.parent.mkdir(parents=True, exist_ok=True)
         progress = Progress(stderr, cfg.duration_s)
-        t_note = ("receive time since the first sample, monotonic clock" if cfg.time_source == "wall" else
-                  "the mirror's simulated time (sim/truth) since the first sample")
+        t_note = (
+            "receive time since the first sample, monotonic clock"
+            if cfg.time_source == "wall"
+            else "the mirror's simulated time (sim/truth) since the first sample"
+        )
         with cfg.output.open("w", newline="") as stream:
-            writer = power.PowerCsvWriter(stream, label=cfg.label, metadata={
-                "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                "source": f"{Topic.BMS.value} over {cfg.wire_description()}",
-                "convention": "power_w = voltage_v * current_a, positive while discharging "
-                              f"(firmware_msgs.bms; discharge_sign={cfg.discharge_sign})",
-                "t_s": t_note,
-            })
+            writer = power.PowerCsvWriter(
+                stream,
+                label=cfg.label,
+                metadata={
+                    "started_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+                    "source": f"{Topic.BMS.value} over {cfg.wire_description()}",
+                    "convention": "power_w = voltage_v * current_a, positive while discharging "
+                    f"(firmware_msgs.bms; discharge_sign={cfg.discharge_sign})",
+                    "t_s": t_note,
+                },
+            )
             result = power.record_trial(
-                recorder, writer, first=first, duration_s=cfg.duration_s, max_samples=cfg.max_samples,
-                stall_timeout_s=cfg.first_sample_timeout_s, check_source=guard.check,
-                on_progress=lambda elapsed, n, mean: progress.update(elapsed, n, mean))
+                recorder,
+                writer,
+                first=first,
+                duration_s=cfg.duration_s,
+                max_samples=cfg.max_samples,
+                stall_timeout_s=cfg.first_sample_timeout_s,
+                check_source=guard.check,
+                on_progress=lambda elapsed, n, mean: progress.update(elapsed, n, mean),
+            )
             progress.update(min(result.elapsed_s, cfg.duration_s), writer.n, writer.mean_w, final=True)
             gaps, median = power.find_gaps([s.t_s for s in result.samples])
-            writer.finish({"samples": str(writer.n), "mean_w": f"{writer.mean_w:.3f}", "gaps": str(len(gaps)),
-                           "interrupted": str(result.interrupted).lower(), "stalled": str(result.stalled).lower(),
-                           **({"second_source": result.source_problem} if result.source_problem else {})})
+            writer.finish(
+                {
+                    "samples": str(writer.n),
+                    "mean_w": f"{writer.mean_w:.3f}",
+                    "gaps": str(len(gaps)),
+                    "interrupted": str(result.interrupted).lower(),
+                    "stalled": str(result.stalled).lower(),
+                    **({"second_source": result.source_problem} if result.source_problem else {}),
+                }
+            )
     verdict = "interrupted: " if result.interrupted else ""
-    print(f"{verdict}{writer.n} samples over {result.elapsed_s:.1f} s ({cfg.time_source} time) → {cfg.output}; "
-          f"mean {writer.mean_w:.2f} W (label {cfg.label})", file=stderr)
+    print(
+        f"{verdict}{writer.n} samples over {result.elapsed_s:.1f} s ({cfg.time_source} time) → {cfg.output}; "
+        f"mean {writer.mean_w:.2f} W (label {cfg.label})",
+        file=stderr,
+    )
     print(power.format_gaps(gaps, median), file=stderr)
     if result.stalled:
-        print(f"warning: the sample stream stopped for more than {cfg.first_sample_timeout_s:g} s; "
-              "the file ends there", file=stderr)
+        print(
+            f"warning: the sample stream stopped for more than {cfg.first_sample_timeout_s:g} s; the file ends there",
+            file=stderr,
+        )
     if recorder.malformed:
         print(f"warning: {recorder.malformed} malformed samples were dropped", file=stderr)
     if result.source_problem:
@@ -226,19 +255,34 @@ def _parser() -> CliParser:
     lg.add_argument("-o", "--output", type=Path, required=True, help="CSV file to write")
     lg.add_argument("--label", help="trial name (default: the output file's stem)")
     lg.add_argument("--duration", type=POSITIVE_S, default=60.0, help="seconds after the first sample")
-    lg.add_argument("--time-source", choices=power.TIME_SOURCES, default="wall",
-                    help="wall: receive time; sim: a lockstep mirror's simulated time (sim/truth)")
+    lg.add_argument(
+        "--time-source",
+        choices=power.TIME_SOURCES,
+        default="wall",
+        help="wall: receive time; sim: a lockstep mirror's simulated time (sim/truth)",
+    )
     lg.add_argument("--samples", type=number(lo=1, integer=True), help="stop after this many samples")
     add_wire_options(lg, listen=False)
-    lg.add_argument("--discharge-sign", type=int, choices=(1, -1), default=1,
-                    help="-1 if the BMS reports discharge as negative current")
-    lg.add_argument("--first-sample-timeout", type=POSITIVE_S, default=10.0, help="seconds to wait for the first sample")
+    lg.add_argument(
+        "--discharge-sign",
+        type=int,
+        choices=(1, -1),
+        default=1,
+        help="-1 if the BMS reports discharge as negative current",
+    )
+    lg.add_argument(
+        "--first-sample-timeout", type=POSITIVE_S, default=10.0, help="seconds to wait for the first sample"
+    )
     add_verbose(lg)
     cp = sub.add_parser("compare", help="compare two recorded trials")
     cp.add_argument("first", type=Path, help="e.g. standing.csv")
     cp.add_argument("second", type=Path, help="e.g. seated.csv (deltas are second − first)")
-    cp.add_argument("--battery-wh", type=number(lo=0.0, lo_open=True, unit="Wh"), default=power.PAPER_BATTERY_WH,
-                    help="pack energy for the runtime extrapolation")
+    cp.add_argument(
+        "--battery-wh",
+        type=number(lo=0.0, lo_open=True, unit="Wh"),
+        default=power.PAPER_BATTERY_WH,
+        help="pack energy for the runtime extrapolation",
+    )
     cp.add_argument("--plot", type=Path, help="write a PNG of power over time")
     cp.add_argument("--json", type=Path, dest="json_path", help="write the numbers as JSON")
     return p
@@ -252,13 +296,22 @@ def parse_args(argv: list[str] | None = None) -> LogConfig | CompareConfig:
         if args.command == "log":
             wire = wire_options(args)
             return LogConfig(
-                output=args.output, label=args.label or args.output.stem, duration_s=args.duration,
-                max_samples=args.samples, time_source=args.time_source, transport=wire.transport, iface=wire.iface,
-                domain=wire.domain, zenoh_connect=wire.zenoh_connect, zenoh_mode=wire.zenoh_mode,
-                discharge_sign=args.discharge_sign, first_sample_timeout_s=args.first_sample_timeout,
+                output=args.output,
+                label=args.label or args.output.stem,
+                duration_s=args.duration,
+                max_samples=args.samples,
+                time_source=args.time_source,
+                transport=wire.transport,
+                iface=wire.iface,
+                domain=wire.resolved_domain(),
+                zenoh_connect=wire.zenoh_connect,
+                zenoh_mode=wire.zenoh_mode,
+                discharge_sign=args.discharge_sign,
+                first_sample_timeout_s=args.first_sample_timeout,
             )
-        return CompareConfig(first=args.first, second=args.second, battery_wh=args.battery_wh,
-                             plot=args.plot, json_path=args.json_path)
+        return CompareConfig(
+            first=args.first, second=args.second, battery_wh=args.battery_wh, plot=args.plot, json_path=args.json_path
+        )
     except ValueError as exc:
         p.error(str(exc))
         raise  # unreachable: p.error exits

@@ -8,7 +8,7 @@ earlier loop. SCHED_FIFO stays `--rt-priority` (it needs privileges).
 from __future__ import annotations
 
 import argparse
-from typing import Callable
+from collections.abc import Callable
 
 from g1runtime.runtime.hot_path import HOT_PATHS
 from g1runtime.system.rt import RealtimeConfig
@@ -24,20 +24,40 @@ def _cpu_list(text: str) -> tuple[int, ...]:
 def add_arguments(p: argparse.ArgumentParser, ranged: Callable[..., Callable[[str], float]]) -> None:
     """--hot-path, --spin-us, --rehearse-us, --cpus, --supervisor-damping-s (`ranged`: g1run's
     checked-number type)."""
-    p.add_argument("--hot-path", choices=HOT_PATHS, default="lean",
-                   help="how a tick computes its numbers: lean (buffers allocated once, default) or reference "
-                        "(the earlier code; the same commands, bit for bit)")
-    p.add_argument("--spin-us", type=ranged(lo=0, hi=5000, unit="µs", integer=True), default=500,
-                   help="spin (GIL released each turn) this long before each state window and poll inside it, "
-                        "instead of sleeping and blocking (0..5000 µs, default 500; 0: sleep)")
-    p.add_argument("--rehearse-us", type=ranged(lo=0, hi=10000, unit="µs", integer=True), default=1000,
-                   help="run the tick's heavy steps once, results discarded, this long before each state window, "
-                        "so the tick finds them in cache (0..10000 µs, default 1000; 0: off)")
-    p.add_argument("--cpus", type=_cpu_list, metavar="N[,N...]",
-                   help="pin the control loop to these CPUs (e.g. 3 on the robot's computer, away from the DDS threads)")
-    p.add_argument("--supervisor-damping-s", type=ranged(lo=0.05, hi=30.0, unit="s"), default=2.0, metavar="S",
-                   help="after g1run dies or hangs, its supervisor process damps the robot this long "
-                        "(0.05..30 s, default 2)")
+    p.add_argument(
+        "--hot-path",
+        choices=HOT_PATHS,
+        default="lean",
+        help="how a tick computes its numbers: lean (buffers allocated once, default) or reference "
+        "(the earlier code; the same commands, bit for bit)",
+    )
+    p.add_argument(
+        "--spin-us",
+        type=ranged(lo=0, hi=5000, unit="µs", integer=True),
+        default=500,
+        help="spin (GIL released each turn) this long before each state window and poll inside it, "
+        "instead of sleeping and blocking (0..5000 µs, default 500; 0: sleep)",
+    )
+    p.add_argument(
+        "--rehearse-us",
+        type=ranged(lo=0, hi=10000, unit="µs", integer=True),
+        default=1000,
+        help="run the tick's heavy steps once, results discarded, this long before each state window, "
+        "so the tick finds them in cache (0..10000 µs, default 1000; 0: off)",
+    )
+    p.add_argument(
+        "--cpus",
+        type=_cpu_list,
+        metavar="N[,N...]",
+        help="pin the control loop to these CPUs (e.g. 3 on the robot's computer, away from the DDS threads)",
+    )
+    p.add_argument(
+        "--supervisor-damping-s",
+        type=ranged(lo=0.05, hi=30.0, unit="s"),
+        default=2.0,
+        metavar="S",
+        help="after g1run dies or hangs, its supervisor process damps the robot this long (0.05..30 s, default 2)",
+    )
 
 
 def loop_fields(p: argparse.ArgumentParser, args: argparse.Namespace) -> dict:

@@ -16,10 +16,10 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from g1runtime.cli.common import CliParser, add_verbose, configure_logging
+from g1runtime.commandline.options import CliParser, add_verbose, configure_logging
 from g1runtime.policy import PolicyError
-from g1runtime.record import ReplayResult, RecordingError, read_recording, replay
-from g1runtime.runtime.observations import ImuSource
+from g1runtime.policy.observations import ImuSource
+from g1runtime.record import RecordingError, ReplayResult, read_recording, replay
 
 log = logging.getLogger("g1replay")
 
@@ -49,15 +49,23 @@ def parse_args(argv: list[str] | None = None) -> ReplayConfig:
     p.add_argument("--policy", type=Path, help="another ONNX policy to run over the recorded states")
     p.add_argument("--spec", type=Path, help="spec TOML for --policy")
     p.add_argument("--imu-source", choices=[s.value for s in ImuSource], help="as g1run --imu-source, for --policy")
-    p.add_argument("--rerun", default="off", metavar="save:PATH.rrd|off", help="write the replayed ticks to a Rerun file")
+    p.add_argument(
+        "--rerun", default="off", metavar="save:PATH.rrd|off", help="write the replayed ticks to a Rerun file"
+    )
     p.add_argument("--report", type=Path, help="write the result as JSON here")
     add_verbose(p)
     args = p.parse_args(argv)
     configure_logging(args.verbose, quiet=True)
     if (args.spec is not None or args.imu_source is not None) and args.policy is None:
         p.error("--spec and --imu-source go with --policy (the recorded policy replays as it ran)")
-    return ReplayConfig(recording=args.recording, policy=args.policy, spec=args.spec, rerun=args.rerun,
-                        report_path=args.report, imu_source=ImuSource(args.imu_source) if args.imu_source else None)
+    return ReplayConfig(
+        recording=args.recording,
+        policy=args.policy,
+        spec=args.spec,
+        rerun=args.rerun,
+        report_path=args.report,
+        imu_source=ImuSource(args.imu_source) if args.imu_source else None,
+    )
 
 
 def _as_dict(result: ReplayResult) -> dict:
@@ -82,8 +90,10 @@ def _print_other(result: ReplayResult) -> None:
     print("                               vs the recorded targets        safety changed its targets")
     print("joint                          max |Δ| rad  rms rad  at tick   in ticks  by at most rad")
     for name, s in sorted(result.joint_stats.items(), key=lambda kv: -kv[1]["max_abs_rad"]):
-        print(f"  {name:<28} {s['max_abs_rad']:>10.4f} {s['rms_rad']:>8.4f} {s['tick_of_max']:>8}"
-              f"   {s['safety_ticks']:>8}  {s['safety_max_rad']:>13.4f}")
+        print(
+            f"  {name:<28} {s['max_abs_rad']:>10.4f} {s['rms_rad']:>8.4f} {s['tick_of_max']:>8}"
+            f"   {s['safety_ticks']:>8}  {s['safety_max_rad']:>13.4f}"
+        )
     print(f"safety clamps would have changed targets in {len(result.interventions)} ticks", end="")
     if result.interventions:
         k, t, (lim, eff, step) = result.interventions[0]
@@ -131,8 +141,10 @@ def main_with(config: ReplayConfig) -> int:
     if result.mismatch is not None:
         print(f"g1replay: NOT bit-exact: {result.mismatch}", file=sys.stderr)
         return EXIT_MISMATCH
-    print(f"bit-exact: {result.ticks_replayed} ticks, {result.commands_compared} LowCmd_ messages identical "
-          f"(targets, gains, states and faults too); faults {result.faults or 'none'}")
+    print(
+        f"bit-exact: {result.ticks_replayed} ticks, {result.commands_compared} LowCmd_ messages identical "
+        f"(targets, gains, states and faults too); faults {result.faults or 'none'}"
+    )
     return EXIT_OK
 
 

@@ -28,12 +28,12 @@ from g1runtime.backends import PreflightError, make_backend
 from g1runtime.cli import run_args
 from g1runtime.cli.keyboard import KeyReader
 from g1runtime.cli.run_args import RunConfig
-from g1runtime.cli.stop_signals import loop_stop_signals
 from g1runtime.policy import PolicyError, load_policy
 from g1runtime.runtime.commands import CommandSchedule, CommandSource, KeyboardCommand, RemoteSticks, ZenohCommand
 from g1runtime.runtime.estop import ZenohEstop
 from g1runtime.runtime.loop import ControlLoop, LoopError
 from g1runtime.runtime.state_machine import Event
+from g1runtime.runtime.stop_signals import loop_stop_signals
 from g1runtime.system.process import watch_lifeline
 from g1runtime.telemetry import TelemetryError, open_telemetry
 from g1runtime.transport import TransportError
@@ -43,6 +43,7 @@ log = logging.getLogger("g1run")
 KEY_EVENTS = {"r": Event.START, "p": Event.ENGAGE, "h": Event.DISENGAGE, " ": Event.ESTOP, "q": Event.EXIT}
 
 EXIT_OK, EXIT_FAULT, EXIT_REFUSED = 0, 1, 2
+
 
 def parse_args(argv: list[str] | None = None) -> RunConfig:
     """The command line → RunConfig (run_args.py holds the options)."""
@@ -85,6 +86,7 @@ class _CombinedCommand:
 
 def _first_command_after(preflight_done: float, summary: dict):
     """A loop hook: how long after the pre-flight the first command went out (the robot waits unpowered)."""
+
     def hook(record) -> None:
         if "first_command_after_preflight_ms" not in summary:
             summary["first_command_after_preflight_ms"] = ms = round(1000.0 * (time.monotonic() - preflight_done), 1)
@@ -95,7 +97,7 @@ def _first_command_after(preflight_done: float, summary: dict):
 
 def _stop_at_the_end_of(schedule: CommandSchedule, loop: ControlLoop):
     """A loop hook: the orderly stop (EXIT: the chair settles first) once the schedule is over."""
-    asked = []
+    asked: list[float] = []
 
     def hook(record) -> None:
         if not asked and schedule.finished(record.t):
@@ -116,8 +118,12 @@ def _log_outcome(summary: dict) -> None:
     """The summary line; after a fault, the fault and what tunes it come last."""
     log.info(
         "ended in %s after %.1f s: %d ticks, %d faults, %d missed deadlines, tick p99 %s µs",
-        summary["final_state"], summary["duration_s"], summary["ticks"], len(summary["faults"]),
-        summary["loop"]["missed_deadlines"], summary["tick_compute_us"]["p99"],
+        summary["final_state"],
+        summary["duration_s"],
+        summary["ticks"],
+        len(summary["faults"]),
+        summary["loop"]["missed_deadlines"],
+        summary["tick_compute_us"]["p99"],
     )
     if summary["faults"]:
         first = summary["faults"][0]
@@ -148,10 +154,20 @@ def _session(config: RunConfig, loop_ref: dict) -> int:
     spec = policy.spec
     if config.rt_priority is not None:
         _set_rt_priority(config.rt_priority)
-    log.info("policy %s: %d obs → %d actions, %s (%s)", spec.name, spec.obs_width, spec.n_actions,
-             ", ".join(t.name for t in spec.terms), ", ".join(spec.sources))
-    log.info("IMU: base_ang_vel ← %s, projected_gravity ← %s (%s)", spec.ang_vel_source.value,
-             spec.gravity_source.value, spec.imu_origin)
+    log.info(
+        "policy %s: %d obs → %d actions, %s (%s)",
+        spec.name,
+        spec.obs_width,
+        spec.n_actions,
+        ", ".join(t.name for t in spec.terms),
+        ", ".join(spec.sources),
+    )
+    log.info(
+        "IMU: base_ang_vel ← %s, projected_gravity ← %s (%s)",
+        spec.ang_vel_source.value,
+        spec.gravity_source.value,
+        spec.imu_origin,
+    )
     keyboard = KeyboardCommand()
     zenoh_command = None
     estop = None
@@ -163,17 +179,29 @@ def _session(config: RunConfig, loop_ref: dict) -> int:
     try:
         try:
             if config.command_zenoh_key:
-                zenoh_command = ZenohCommand(config.command_zenoh_key, listen=config.command_zenoh_listen,
-                                             on_stop=lambda: _request_exit(loop_ref, f"stop on zenoh key "
-                                                                           f"{config.command_zenoh_key}"))
-                log.info("command from zenoh key %s (%s)", config.command_zenoh_key, ", ".join(config.command_zenoh_listen))
+                zenoh_command = ZenohCommand(
+                    config.command_zenoh_key,
+                    listen=config.command_zenoh_listen,
+                    on_stop=lambda: _request_exit(loop_ref, f"stop on zenoh key {config.command_zenoh_key}"),
+                )
+                log.info(
+                    "command from zenoh key %s (%s)", config.command_zenoh_key, ", ".join(config.command_zenoh_listen)
+                )
             if config.estop_zenoh_key:
                 estop = ZenohEstop(config.estop_zenoh_key, listen=config.estop_zenoh_listen)
-                log.info("remote e-stop on zenoh key %s (%s): keep-alive within %.2f s, or damping",
-                         config.estop_zenoh_key, ", ".join(config.estop_zenoh_listen), config.loop.estop_timeout_s)
+                log.info(
+                    "remote e-stop on zenoh key %s (%s): keep-alive within %.2f s, or damping",
+                    config.estop_zenoh_key,
+                    ", ".join(config.estop_zenoh_listen),
+                    config.loop.estop_timeout_s,
+                )
             transport = backend.open()
-            facts = backend.preflight(transport, confirm=_confirm, needs_torso_imu=spec.needs_torso_imu,
-                                      max_tilt_rad=config.loop.safety.max_tilt_rad)
+            facts = backend.preflight(
+                transport,
+                confirm=_confirm,
+                needs_torso_imu=spec.needs_torso_imu,
+                max_tilt_rad=config.loop.safety.max_tilt_rad,
+            )
             summary["preflight"] = facts
             preflight_done = time.monotonic()
             extras = backend.extras(transport)
@@ -187,7 +215,10 @@ def _session(config: RunConfig, loop_ref: dict) -> int:
             return refuse("interrupted during pre-flight; nothing was sent")
         schedule = CommandSchedule(config.schedule) if config.schedule is not None else None
         commands: CommandSource = (
-            config.command or schedule or zenoh_command or _CombinedCommand(RemoteSticks(ranges=spec.commands), keyboard)
+            config.command
+            or schedule
+            or zenoh_command
+            or _CombinedCommand(RemoteSticks(ranges=spec.commands), keyboard)
         )
         if telemetry.viewer_url:
             log.info("Rerun viewer: %s", telemetry.viewer_url)
@@ -196,14 +227,30 @@ def _session(config: RunConfig, loop_ref: dict) -> int:
             from g1runtime.record import Recorder, RecordError, SessionInfo
 
             try:
-                recorder = Recorder(config.record, session=SessionInfo(
-                    backend=backend.name, policy_path=Path(config.policy), spec_path=config.spec, policy=policy,
-                    loop=config.loop, imu_source=config.imu_source, preflight=summary.get("preflight", {})))
+                recorder = Recorder(
+                    config.record,
+                    session=SessionInfo(
+                        backend=backend.name,
+                        policy_path=Path(config.policy),
+                        spec_path=config.spec,
+                        policy=policy,
+                        loop=config.loop,
+                        imu_source=config.imu_source,
+                        preflight=summary.get("preflight", {}),
+                    ),
+                )
             except (RecordError, OSError) as exc:
                 return refuse(str(exc))
             transport, hooks = recorder.wrap(transport), (*hooks, recorder.on_tick)
-        loop = ControlLoop(transport=transport, policy=policy, commands=commands, config=config.loop, hooks=hooks,
-                           estop=estop, guards=extras.guards)
+        loop = ControlLoop(
+            transport=transport,
+            policy=policy,
+            commands=commands,
+            config=config.loop,
+            hooks=hooks,
+            estop=estop,
+            guards=extras.guards,
+        )
         loop_ref["loop"] = loop
         loop.hooks = (*loop.hooks, _first_command_after(preflight_done, summary))
         if schedule is not None:
@@ -219,17 +266,24 @@ def _session(config: RunConfig, loop_ref: dict) -> int:
         keys = KeyReader(on_key)
         keyboard_on = keys.start()
         if keyboard_on:
-            log.info("keys: r ramp in (or re-arm after a fault), p policy, h hold, space damping, q quit; "
-                     "w/s a/d j/l command, z zero")
+            log.info(
+                "keys: r ramp in (or re-arm after a fault), p policy, h hold, space damping, q quit; "
+                "w/s a/d j/l command, z zero"
+            )
         if not config.loop.autostart:
-            log.info("waiting in PASSIVE: press start on the remote%s to ramp in, then A%s to engage the policy "
-                     "(--autostart does both)", " (or key r)" if keyboard_on else "",
-                     " (or key p)" if keyboard_on else "")
+            log.info(
+                "waiting in PASSIVE: press start on the remote%s to ramp in, then A%s to engage the policy "
+                "(--autostart does both)",
+                " (or key r)" if keyboard_on else "",
+                " (or key p)" if keyboard_on else "",
+            )
         try:
             loop.run()
         except LoopError as exc:
             log.error("refusing to start: %s", exc)
-            _write_summary(config.summary_path, {**summary, **loop.summary(), "final_state": "REFUSED", "error": str(exc)})
+            _write_summary(
+                config.summary_path, {**summary, **loop.summary(), "final_state": "REFUSED", "error": str(exc)}
+            )
             return EXIT_REFUSED
         except KeyboardInterrupt:
             log.warning("interrupted four times: exiting at once (damping was sent)")

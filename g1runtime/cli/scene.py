@@ -13,17 +13,27 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from g1runtime.cli.common import EXIT_OK, EXIT_USAGE, CliParser
+from g1runtime.commandline.options import EXIT_OK, EXIT_USAGE, CliParser
 
-CONFIG_LINES = ('ROBOT = "g1"', 'ROBOT_SCENE = "../unitree_robots/g1/scene_29dof_seated.xml"', "DOMAIN_ID = 1",
-                'INTERFACE = "lo"', "USE_JOYSTICK = 0")
+CONFIG_LINES = (
+    'ROBOT = "g1"',
+    'ROBOT_SCENE = "../unitree_robots/g1/scene_29dof_seated.xml"',
+    "DOMAIN_ID = 1",
+    'INTERFACE = "lo"',
+    "USE_JOYSTICK = 0",
+)
 """What simulate_python/config.py needs for g1run (`--robot-profile unitree_mujoco --domain 1 --iface lo`)."""
 
 
 def main(argv: list[str] | None = None) -> int:
     p = CliParser("g1scene", __doc__)
-    p.add_argument("--unitree-mujoco", type=Path, required=True, metavar="DIR",
-                   help="a unitree_mujoco checkout (or its unitree_robots/g1 directory)")
+    p.add_argument(
+        "--unitree-mujoco",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="a unitree_mujoco checkout (or its unitree_robots/g1 directory)",
+    )
     args = p.parse_args(argv)
     from g1runtime.sim.unitree_scene import SceneError, write_seated_scene
 

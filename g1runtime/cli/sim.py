@@ -19,7 +19,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from g1runtime.cli.common import (
+from g1runtime.commandline.options import (
     EXIT_ERROR,
     EXIT_OK,
     EXIT_USAGE,
@@ -34,8 +34,8 @@ from g1runtime.cli.common import (
 )
 from g1runtime.sim.mirror import Mirror, MirrorConfig
 from g1runtime.sim.model import POSES, SceneConfig
-from g1runtime.system.process import watch_lifeline
 from g1runtime.sim.peer_profile import PEER_PROFILES, ROBOT_QUIRKS
+from g1runtime.system.process import watch_lifeline
 from g1runtime.transport.base import Role, TransportError
 
 log = logging.getLogger("g1sim")
@@ -63,28 +63,63 @@ def parse_args(argv: list[str] | None = None) -> SimConfig:
     ap = CliParser("g1sim", __doc__)
     add_wire_options(ap)
     ap.add_argument("--headless", action="store_true", help="no viewer window")
-    ap.add_argument("--duration", type=POSITIVE_S, default=None, metavar="S",
-                    help="stop after S seconds of wall time (default: until SIGINT/SIGTERM)")
-    ap.add_argument("--state-rate-hz", type=number(lo=1.0, hi=2000.0, unit="Hz"), default=None,
-                    help="LowState_ rate in real time (default 500, or the peer profile's)")
-    ap.add_argument("--seed", type=number(lo=0, integer=True), default=None,
-                    help="seed for the starting joint noise (default: none)")
-    ap.add_argument("--lockstep", action="store_true",
-                    help="advance one control period per LowCmd_ (evaluation, faster than real time)")
+    ap.add_argument(
+        "--duration",
+        type=POSITIVE_S,
+        default=None,
+        metavar="S",
+        help="stop after S seconds of wall time (default: until SIGINT/SIGTERM)",
+    )
+    ap.add_argument(
+        "--state-rate-hz",
+        type=number(lo=1.0, hi=2000.0, unit="Hz"),
+        default=None,
+        help="LowState_ rate in real time (default 500, or the peer profile's)",
+    )
+    ap.add_argument(
+        "--seed",
+        type=number(lo=0, integer=True),
+        default=None,
+        help="seed for the starting joint noise (default: none)",
+    )
+    ap.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="advance one control period per LowCmd_ (evaluation, faster than real time)",
+    )
     ap.add_argument("--pose", choices=sorted(POSES), default="seated", help="starting pose")
-    ap.add_argument("--start-limp", action="store_true",
-                    help="motors disabled until the first LowCmd_ (default: they hold the start pose)")
-    ap.add_argument("--remote", default="", metavar="SCRIPT",
-                    help='scripted remote, e.g. "start@1,A@3,select@10" (KEY[+KEY]@T[:DUR], lx|ly|rx|ry=V@T)')
-    ap.add_argument("--builtin-mode", default="", metavar="NAME",
-                    help="pretend built-in motion mode NAME owns the robot until ReleaseMode (DDS only)")
-    ap.add_argument("--mode-machine", type=number(lo=0, hi=255, integer=True), default=None,
-                    help="LowState_.mode_machine to report (default 5, or the peer profile's)")
-    ap.add_argument("--peer-profile", choices=sorted(PEER_PROFILES),
-                    help="play another peer than the G1: unitree_mujoco = crc, tick and mode_machine 0, 200 Hz, no "
-                         "rt/secondary_imu, no motion-switcher answer, PD torque computed once per LowCmd_ and held")
-    ap.add_argument("--gamepad", default="/dev/input/js0", metavar="DEV",
-                    help="joystick device for the remote, 'none' to disable")
+    ap.add_argument(
+        "--start-limp",
+        action="store_true",
+        help="motors disabled until the first LowCmd_ (default: they hold the start pose)",
+    )
+    ap.add_argument(
+        "--remote",
+        default="",
+        metavar="SCRIPT",
+        help='scripted remote, e.g. "start@1,A@3,select@10" (KEY[+KEY]@T[:DUR], lx|ly|rx|ry=V@T)',
+    )
+    ap.add_argument(
+        "--builtin-mode",
+        default="",
+        metavar="NAME",
+        help="pretend built-in motion mode NAME owns the robot until ReleaseMode (DDS only)",
+    )
+    ap.add_argument(
+        "--mode-machine",
+        type=number(lo=0, hi=255, integer=True),
+        default=None,
+        help="LowState_.mode_machine to report (default 5, or the peer profile's)",
+    )
+    ap.add_argument(
+        "--peer-profile",
+        choices=sorted(PEER_PROFILES),
+        help="play another peer than the G1: unitree_mujoco = crc, tick and mode_machine 0, 200 Hz, no "
+        "rt/secondary_imu, no motion-switcher answer, PD torque computed once per LowCmd_ and held",
+    )
+    ap.add_argument(
+        "--gamepad", default="/dev/input/js0", metavar="DEV", help="joystick device for the remote, 'none' to disable"
+    )
     ap.add_argument("--robot-xml", type=Path, default=None, metavar="PATH", help="robot MJCF instead of the built-in")
     add_verbose(ap)
     args = ap.parse_args(argv)
@@ -95,13 +130,25 @@ def parse_args(argv: list[str] | None = None) -> SimConfig:
     mode_machine = args.mode_machine if args.mode_machine is not None else peer.get("mode_machine", 5)
     try:
         mirror = MirrorConfig(
-            quirks=quirks, state_rate_hz=state_rate_hz, mode_machine=mode_machine, lockstep=args.lockstep,
-            pose=args.pose, hold_start_pose=not args.start_limp, seed=args.seed, remote_script=args.remote,
-            builtin_mode=args.builtin_mode, headless=args.headless,
+            quirks=quirks,
+            state_rate_hz=state_rate_hz,
+            mode_machine=mode_machine,
+            lockstep=args.lockstep,
+            pose=args.pose,
+            hold_start_pose=not args.start_limp,
+            seed=args.seed,
+            remote_script=args.remote,
+            builtin_mode=args.builtin_mode,
+            headless=args.headless,
             gamepad_device=None if args.gamepad == "none" else args.gamepad,
         )
-        return SimConfig(wire=wire_options(args), robot_xml=args.robot_xml, duration_s=args.duration,
-                         verbose=args.verbose, mirror=mirror)
+        return SimConfig(
+            wire=wire_options(args),
+            robot_xml=args.robot_xml,
+            duration_s=args.duration,
+            verbose=args.verbose,
+            mirror=mirror,
+        )
     except ValueError as exc:
         ap.error(str(exc))
         raise  # unreachable: ap.error exits
@@ -130,6 +177,7 @@ def run(config: SimConfig) -> int:
     status = EXIT_OK
     try:
         with wire, Mirror(sim, wire, config.mirror) as mirror:
+
             def stop(signum, _frame):
                 log.info("%s: stopping", signal.Signals(signum).name)
                 mirror.request_stop()
@@ -140,10 +188,15 @@ def run(config: SimConfig) -> int:
             finally:
                 for s, handler in previous.items():
                     signal.signal(s, handler)
-            log.info("stopped after %.1f s simulated: %d states, %d commands applied, %d ignored or rejected; "
-                     "at most %d controller(s) wrote rt/lowcmd at once", stats.sim_time_s, stats.states_published,
-                     stats.commands_applied, stats.commands_received - stats.commands_applied,
-                     stats.lowcmd_controllers_max)
+            log.info(
+                "stopped after %.1f s simulated: %d states, %d commands applied, %d ignored or rejected; "
+                "at most %d controller(s) wrote rt/lowcmd at once",
+                stats.sim_time_s,
+                stats.states_published,
+                stats.commands_applied,
+                stats.commands_received - stats.commands_applied,
+                stats.lowcmd_controllers_max,
+            )
     except (ValueError, TransportError) as exc:
         log.error("%s", exc)
         status = EXIT_USAGE

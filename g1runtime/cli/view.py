@@ -21,7 +21,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from g1runtime.cli.common import EXIT_ERROR, EXIT_OK, CliParser, add_verbose, configure_logging, number
+from g1runtime.commandline.options import EXIT_ERROR, EXIT_OK, CliParser, add_verbose, configure_logging, number
 
 log = logging.getLogger("g1view")
 
@@ -51,12 +51,15 @@ def parse_args(argv: list[str] | None = None) -> ViewConfig:
     kind = p.add_mutually_exclusive_group()
     kind.add_argument("--web", action="store_true", help="the web viewer (default without a display)")
     kind.add_argument("--native", action="store_true", help="the native viewer (default with a display)")
-    p.add_argument("--web-port", type=number(lo=1024, hi=65535, integer=True), help="web viewer port (default: a free one)")
+    p.add_argument(
+        "--web-port", type=number(lo=1024, hi=65535, integer=True), help="web viewer port (default: a free one)"
+    )
     add_verbose(p)
     a = p.parse_args(argv)
     try:
-        return ViewConfig(path=a.path, web=True if a.web else False if a.native else None, web_port=a.web_port,
-                          verbose=a.verbose)
+        return ViewConfig(
+            path=a.path, web=True if a.web else False if a.native else None, web_port=a.web_port, verbose=a.verbose
+        )
     except ValueError as exc:
         p.error(str(exc))
         raise  # unreachable: p.error exits
@@ -67,8 +70,17 @@ def viewer_command(cfg: ViewConfig, *, web: bool, grpc_port: int, web_port: int)
     from g1runtime.telemetry.viewer import LOOPBACK, rerun_executable
 
     if web:
-        return [rerun_executable(), "--serve-web", "--bind", LOOPBACK, "--port", str(grpc_port),
-                "--web-viewer-port", str(web_port), str(cfg.path)]
+        return [
+            rerun_executable(),
+            "--serve-web",
+            "--bind",
+            LOOPBACK,
+            "--port",
+            str(grpc_port),
+            "--web-viewer-port",
+            str(web_port),
+            str(cfg.path),
+        ]
     return [rerun_executable(), "--bind", LOOPBACK, "--port", str(grpc_port), str(cfg.path)]
 
 

@@ -4,7 +4,7 @@ random-command evaluation keeps the training-time disturbances, Sec. IV).
 "paper" gives each rollout, from its seed: a Table III scene (chair, sole friction, torso CoM;
 g1runtime.train.sims.randomized_model), velocity pushes on the pelvis every 2–5 s, and the actor's
 observation noise with a per-rollout joint-encoder bias. The ranges are the trainer's own
-(g1runtime.train.config: DomainRandomizationConfig, NoiseConfig), so training and evaluation
+(g1runtime.sim.randomization: DomainRandomizationConfig, NoiseConfig), so training and evaluation
 cannot drift apart.
 
 Where the noise goes. The runtime builds its observation from LowState_, so the noise is put on
@@ -79,8 +79,7 @@ def build_sim(conditions: str, *, seed: int, randomize_chair: bool) -> SeatedG1S
     if conditions not in CONDITIONS:
         raise ValueError(f"conditions={conditions!r}; expected one of {CONDITIONS}")
     if conditions == "paper":
-        from g1runtime.train.config import DomainRandomizationConfig, NoiseConfig
-        from g1runtime.train.sims import randomized_model
+        from g1runtime.sim.randomization import DomainRandomizationConfig, NoiseConfig, randomized_model
 
         dr, noise = DomainRandomizationConfig(enabled=True), NoiseConfig(enabled=True)
         model = randomized_model(dr, np.random.default_rng([seed, 0xD0]))

@@ -15,8 +15,9 @@ No dashboard, no usage stats (`RAY_USAGE_STATS_ENABLED=0`). Ray 2.61 authenticat
 with a token (RAY_AUTH_MODE=token, its default); a bare `ray.init()` would write a new token to
 ~/.ray/auth_token, which outlives the run. Our local Ray lives and dies with g1eval, so it gets a
 token made for it alone, in the environment its processes inherit (RAY_AUTH_TOKEN), and nothing is
-left in the home directory; a token the user set (RAY_AUTH_TOKEN, RAY_AUTH_TOKEN_PATH) is kept. The session refuses to run if the node
-still came up on another address (a `ray` imported earlier in this process, before the setting).
+left in the home directory; a token the user set (RAY_AUTH_TOKEN, RAY_AUTH_TOKEN_PATH) is kept.
+The session refuses to run if the node still came up on another address (a `ray` imported
+earlier in this process, before the setting).
 That local Ray shares its fate with this process: `ray.shutdown()` runs in a `finally` (Ctrl-C,
 SIGTERM as KeyboardInterrupt: ray.init's own SIGTERM handler, an exit(1), is put back to the
 caller's), Ray starts GCS and raylet with PR_SET_PDEATHSIG, and a reaper (g1runtime.system.reaper)
@@ -68,8 +69,10 @@ class RayAuthError(RayBackendError):
     """The cluster wants a token this machine does not have (or another one)."""
 
 
-TOKEN_HINT = ("copy the head's token (`ray get-auth-token` on the head) to ~/.ray/auth_token here, or point "
-              "RAY_AUTH_TOKEN_PATH at a file holding it (README: Evaluation at scale)")
+TOKEN_HINT = (
+    "copy the head's token (`ray get-auth-token` on the head) to ~/.ray/auth_token here, or point "
+    "RAY_AUTH_TOKEN_PATH at a file holding it (README: Evaluation at scale)"
+)
 
 
 class RolloutFailed(RuntimeError):
@@ -124,8 +127,13 @@ class RaySession:
         """CPUs the Ray cluster has (what limits concurrent rollouts when nothing else does)."""
         return int(self._ray.cluster_resources().get("CPU", 0))
 
-    def run(self, specs: Sequence[RolloutSpec], *, max_in_flight: int | None = None,
-            on_result: Callable[[RolloutResult], None] = lambda r: None) -> list[RolloutResult]:
+    def run(
+        self,
+        specs: Sequence[RolloutSpec],
+        *,
+        max_in_flight: int | None = None,
+        on_result: Callable[[RolloutResult], None] = lambda r: None,
+    ) -> list[RolloutResult]:
         """Run `specs` as tasks, at most `max_in_flight` at once (None: all submitted, Ray schedules
         them on its CPUs); `on_result` after each; results in completion order."""
         ray = self._ray
@@ -198,8 +206,10 @@ def _init(ray: Any, address: str, *, num_cpus: int | None, verbose: bool) -> Non
         what = "could not start a local Ray" if address == LOCAL else f"could not connect to Ray at {address!r}"
         if isinstance(exc, ray.exceptions.AuthenticationError):
             invalid = "incorrect" in str(exc) or "invalid" in str(exc).lower()
-            raise RayAuthError(f"{what}: the cluster uses token authentication and this machine has "
-                               f"{'another' if invalid else 'no'} token; {TOKEN_HINT}") from None
+            raise RayAuthError(
+                f"{what}: the cluster uses token authentication and this machine has "
+                f"{'another' if invalid else 'no'} token; {TOKEN_HINT}"
+            ) from None
         raise RayBackendError(f"{what}: {_one_line(str(exc))}") from None
     finally:
         if sigterm is not None:  # ray.init takes SIGTERM (an exit(1) handler): give it back to the caller's stop path
@@ -221,9 +231,14 @@ def ray_session(address: str = LOCAL, *, num_cpus: int | None = None, verbose: b
             if confined and not is_loopback(node_ip):
                 raise RayBackendError(
                     f"Ray came up on {node_ip}, not on loopback: `ray` was imported in this process before "
-                    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 was set; run g1eval in a fresh process")
-            log.info("Ray %s: %s CPUs, node %s", "started on this machine" if address == LOCAL else f"at {address}",
-                     ray.cluster_resources().get("CPU", 0), node_ip)
+                    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 was set; run g1eval in a fresh process"
+                )
+            log.info(
+                "Ray %s: %s CPUs, node %s",
+                "started on this machine" if address == LOCAL else f"at {address}",
+                ray.cluster_resources().get("CPU", 0),
+                node_ip,
+            )
             yield RaySession(ray, address=address)
         finally:
             ray.shutdown()

@@ -50,15 +50,17 @@ def random_command(results: list[RolloutResult]) -> dict:
     }
 
 
-def grid(results: list[RolloutResult], *, plane: str, values_x: np.ndarray, values_y: np.ndarray, warmup_s: float = 2.0) -> dict:
+def grid(
+    results: list[RolloutResult], *, plane: str, values_x: np.ndarray, values_y: np.ndarray, warmup_s: float = 2.0
+) -> dict:
     """Summed axis-wise RMSE per cell (mean over repeats), in the plane's two axes."""
     axes = (0, 1) if plane == "vx-vy" else (0, 2)
     err = np.full((len(values_x), len(values_y)), np.nan)
     cells: dict[tuple[int, int], list[float]] = {}
     for r in results:
-        _, _, i, j, _ = r.spec.label.split("/")
+        _, _, row, col, _ = r.spec.label.split("/")
         rmse = m.tracking_rmse(r.series.window(warmup_s))
-        cells.setdefault((int(i), int(j)), []).append(float(rmse[axes[0]] + rmse[axes[1]]))
+        cells.setdefault((int(row), int(col)), []).append(float(rmse[axes[0]] + rmse[axes[1]]))
     for (i, j), v in cells.items():
         err[i, j] = np.mean(v)
     step_x = float(np.diff(values_x).mean()) if len(values_x) > 1 else 1.0
@@ -82,7 +84,9 @@ def direction_speed(results: list[RolloutResult], *, warmup_s: float = 5.0) -> d
         groups.setdefault((name, speed), []).append(r)
     for (name, speed), rs in sorted(groups.items()):
         windows = [r.series.window(warmup_s) for r in rs]
-        planar = [np.sqrt(np.mean(np.sum((w.measured[:, :2] - w.command[:, :2]) ** 2, axis=1))) for w in windows if len(w)]
+        planar = [
+            np.sqrt(np.mean(np.sum((w.measured[:, :2] - w.command[:, :2]) ** 2, axis=1))) for w in windows if len(w)
+        ]
         fractions = [m.contact_fractions(w) for w in windows]
         forces = [m.mean_foot_forces(w) for w in windows]
         table[f"{name}@{speed}"] = {
@@ -105,7 +109,9 @@ def _zero_check(r: RolloutResult, w) -> dict:
     rms = m.tracking_rmse(w)  # the command is zero: the RMS of the motion itself
     worst = int(np.nanargmax(rms)) if len(w) else 0
     return {
-        "requested": 0.0, "command": 0.0, "axis": AXES[worst],
+        "requested": 0.0,
+        "command": 0.0,
+        "axis": AXES[worst],
         "rmse_axis": round(float(rms[worst]), 4),
         "rmse_all": [round(float(v), 4) for v in rms],
         "mean_response": round(float(np.mean(w.measured[:, worst])) if len(w) else float("nan"), 4),
@@ -155,75 +161,126 @@ def stops(results: list[RolloutResult]) -> dict:
         stop = r.extra.get("stop", {})
         loop = stop.get("loop") or {}
         tilt = stop.get("max_pelvis_tilt_deg", float("nan"))
-        ok = (not r.faults and r.terminated is None and loop.get("outcome") == "at rest"
-              and tilt <= STOP_TILT_LIMIT_DEG)
-        rows.append({"direction": direction, "path": path, "command": list(r.spec.segments[-1][1]),
-                     "speed_at_stop_mps": stop.get("speed_at_stop_mps"),
-                     "yaw_rate_at_stop_radps": stop.get("yaw_rate_at_stop_radps"),
-                     "max_pelvis_tilt_deg": tilt, "max_torso_tilt_deg": stop.get("max_torso_tilt_deg"),
-                     "rolled_m": stop.get("rolled_m"), "outcome": loop.get("outcome"),
-                     "settle_s": loop.get("settle_s"), "faults": list(r.faults), "terminated": r.terminated, "ok": ok})
-    return {"tilt_limit_deg": STOP_TILT_LIMIT_DEG, "all_ok": all(row["ok"] for row in rows),
-            "worst_pelvis_tilt_deg": max((row["max_pelvis_tilt_deg"] for row in rows), default=float("nan")),
-            "rows": rows}
+        ok = not r.faults and r.terminated is None and loop.get("outcome") == "at rest" and tilt <= STOP_TILT_LIMIT_DEG
+        rows.append(
+            {
+                "direction": direction,
+                "path": path,
+                "command": list(r.spec.segments[-1][1]),
+                "speed_at_stop_mps": stop.get("speed_at_stop_mps"),
+                "yaw_rate_at_stop_radps": stop.get("yaw_rate_at_stop_radps"),
+                "max_pelvis_tilt_deg": tilt,
+                "max_torso_tilt_deg": stop.get("max_torso_tilt_deg"),
+                "rolled_m": stop.get("rolled_m"),
+                "outcome": loop.get("outcome"),
+                "settle_s": loop.get("settle_s"),
+                "faults": list(r.faults),
+                "terminated": r.terminated,
+                "ok": ok,
+            }
+        )
+    return {
+        "tilt_limit_deg": STOP_TILT_LIMIT_DEG,
+        "all_ok": all(row["ok"] for row in rows),
+        "worst_pelvis_tilt_deg": max((row["max_pelvis_tilt_deg"] for row in rows), default=float("nan")),
+        "rows": rows,
+    }
 
 
 def markdown(summary: dict) -> str:
     """The results as markdown tables."""
-    lines = [f"# g1eval: {summary['policy']}", "",
-             f"Conditions: {summary.get('conditions', 'nominal')}"
-             f"{', randomized chair' if summary.get('randomize_chair') else ''}.", ""]
+    lines = [
+        f"# g1eval: {summary['policy']}",
+        "",
+        f"Conditions: {summary.get('conditions', 'nominal')}"
+        f"{', randomized chair' if summary.get('randomize_chair') else ''}.",
+        "",
+    ]
     if "random_command" in summary:
         rc = summary["random_command"]
         lines += [
-            f"## Random command ({rc['rollouts']} rollouts, ranges {summary.get('ranges')})", "",
-            "| RMSE vx [m/s] | RMSE vy [m/s] | RMSE wz [rad/s] | timeout success [%] | seat-relative RMS [m] | torso-tilt RMS [rad] |",
+            f"## Random command ({rc['rollouts']} rollouts, ranges {summary.get('ranges')})",
+            "",
+            "| RMSE vx [m/s] | RMSE vy [m/s] | RMSE wz [rad/s] | timeout success [%] | seat-relative RMS [m] "
+            "| torso-tilt RMS [rad] |",
             "|---|---|---|---|---|---|",
             f"| {rc['tracking_rmse']['vx']:.4f} | {rc['tracking_rmse']['vy']:.4f} | {rc['tracking_rmse']['wz']:.4f} | "
-            f"{rc['timeout_success_pct']:.2f} | {rc['seat_relative_rms_m']:.4f} | {rc['torso_tilt_rms_rad']:.4f} |", "",
+            f"{rc['timeout_success_pct']:.2f} | {rc['seat_relative_rms_m']:.4f} | {rc['torso_tilt_rms_rad']:.4f} |",
+            "",
             "RMSE against the requested commands; the policy's contract clamped "
             f"{rc['clamped_pct']:.2f} % of the ticks (against what was sent: vx {rc['tracking_rmse_sent']['vx']:.4f}, "
-            f"vy {rc['tracking_rmse_sent']['vy']:.4f}, wz {rc['tracking_rmse_sent']['wz']:.4f}).", "",
+            f"vy {rc['tracking_rmse_sent']['vy']:.4f}, wz {rc['tracking_rmse_sent']['wz']:.4f}).",
+            "",
         ]
     if "checks" in summary:
-        lines += ["## Directional checks (RMSE over the last 8 s)", "",
-                  "| command | RMSE on axis | mean response | right direction (zero: kept still) | seated |",
-                  "|---|---|---|---|---|"]
+        lines += [
+            "## Directional checks (RMSE over the last 8 s)",
+            "",
+            "| command | RMSE on axis | mean response | right direction (zero: kept still) | seated |",
+            "|---|---|---|---|---|",
+        ]
         for name, c in summary["checks"].items():
             label = f"zero (worst axis {c['axis']})" if name == "zero" else f"{name} = {c['command']:+.2f}"
-            lines.append(f"| {label} | {c['rmse_axis']:.3f} | {c['mean_response']:+.3f} | "
-                         f"{'yes' if c['right_direction'] else 'NO'} | {'yes' if c['success'] else 'NO'} |")
+            lines.append(
+                f"| {label} | {c['rmse_axis']:.3f} | {c['mean_response']:+.3f} | "
+                f"{'yes' if c['right_direction'] else 'NO'} | {'yes' if c['success'] else 'NO'} |"
+            )
         lines.append("")
     if "direction_speed" in summary:
-        lines += ["## Direction and speed (after 5 s warm-up)", "",
-                  "| command | RMSE [m/s] | CoT | single [%] | flight [%] | T [N] | N [N] |", "|---|---|---|---|---|---|---|"]
+        lines += [
+            "## Direction and speed (after 5 s warm-up)",
+            "",
+            "| command | RMSE [m/s] | CoT | single [%] | flight [%] | T [N] | N [N] |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for name, d in summary["direction_speed"].items():
-            lines.append(f"| {name} | {d['tracking_rmse_mps']:.3f} | {d['cot']:.3f} | {d['single_pct']:.1f} | "
-                         f"{d['flight_pct']:.1f} | {d['tangential_n']:.1f} | {d['normal_n']:.1f} |")
+            lines.append(
+                f"| {name} | {d['tracking_rmse_mps']:.3f} | {d['cot']:.3f} | {d['single_pct']:.1f} | "
+                f"{d['flight_pct']:.1f} | {d['tangential_n']:.1f} | {d['normal_n']:.1f} |"
+            )
         lines.append("")
     if "stops" in summary:
         st = summary["stops"]
-        lines += [f"## Stops from motion (pass: settled at rest, no fault, pelvis tilt <= {st['tilt_limit_deg']:g}°)", "",
-                  "| direction | stop | speed at stop | settle | outcome | rolled after [m] | max pelvis tilt [°] | "
-                  "max torso tilt [°] | pass |", "|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            f"## Stops from motion (pass: settled at rest, no fault, pelvis tilt <= {st['tilt_limit_deg']:g}°)",
+            "",
+            "| direction | stop | speed at stop | settle | outcome | rolled after [m] | max pelvis tilt [°] | "
+            "max torso tilt [°] | pass |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         for row in st["rows"]:
-            speed = (f"{row['yaw_rate_at_stop_radps']:+.2f} rad/s" if row["direction"].endswith("wz")
-                     else f"{row['speed_at_stop_mps']:.2f} m/s") if row["speed_at_stop_mps"] is not None else "-"
+            speed = (
+                (
+                    f"{row['yaw_rate_at_stop_radps']:+.2f} rad/s"
+                    if row["direction"].endswith("wz")
+                    else f"{row['speed_at_stop_mps']:.2f} m/s"
+                )
+                if row["speed_at_stop_mps"] is not None
+                else "-"
+            )
             settle = "-" if row["settle_s"] is None else f"{row['settle_s']:.2f} s"
-            lines.append(f"| {row['direction']} | {row['path']} | {speed} | {settle} | {row['outcome'] or '-'} | "
-                         f"{row['rolled_m'] if row['rolled_m'] is not None else '-'} | {row['max_pelvis_tilt_deg']} | "
-                         f"{row['max_torso_tilt_deg']} | {'yes' if row['ok'] else 'NO'} |")
+            lines.append(
+                f"| {row['direction']} | {row['path']} | {speed} | {settle} | {row['outcome'] or '-'} | "
+                f"{row['rolled_m'] if row['rolled_m'] is not None else '-'} | {row['max_pelvis_tilt_deg']} | "
+                f"{row['max_torso_tilt_deg']} | {'yes' if row['ok'] else 'NO'} |"
+            )
         lines.append("")
     for key in ("grid_vx-vy", "grid_vx-wz"):
         if key in summary:
             g = summary[key]
             area = dict(zip(g["command_area"]["thresholds"], g["command_area"]["area"]))
-            lines += [f"## Fixed-command grid {g['plane']}: command area at error < 0.3: {area.get(0.3, float('nan'))}", ""]
+            lines += [
+                f"## Fixed-command grid {g['plane']}: command area at error < 0.3: {area.get(0.3, float('nan'))}",
+                "",
+            ]
     if "speed" in summary:
         s = summary["speed"]
         workers = "every CPU Ray has" if s["workers"] is None else f"{s['workers']} workers"
-        lines += [f"Lockstep speed: {s['realtime_factor_per_worker']:.1f}× real time per worker, "
-                  f"{workers} ({s.get('backend', 'pool')}), {s['wall_s']:.1f} s wall.", ""]
+        lines += [
+            f"Lockstep speed: {s['realtime_factor_per_worker']:.1f}× real time per worker, "
+            f"{workers} ({s.get('backend', 'pool')}), {s['wall_s']:.1f} s wall.",
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -238,8 +295,9 @@ def plot_grid(g: dict, path: Path) -> None:
     x, y = g["values_x"], g["values_y"]
     hx = (x[1] - x[0]) / 2 if len(x) > 1 else 0.5  # cells centred on the commanded values
     hy = (y[1] - y[0]) / 2 if len(y) > 1 else 0.5
-    im = ax.imshow(err.T, origin="lower", cmap="viridis", extent=(x[0] - hx, x[-1] + hx, y[0] - hy, y[-1] + hy),
-                   aspect="auto")
+    im = ax.imshow(
+        err.T, origin="lower", cmap="viridis", extent=(x[0] - hx, x[-1] + hx, y[0] - hy, y[-1] + hy), aspect="auto"
+    )
     ax.set_xlabel("vx command [m/s]")
     ax.set_ylabel("vy command [m/s]" if g["plane"] == "vx-vy" else "wz command [rad/s]")
     ax.set_title(f"summed tracking RMSE, {g['plane']}")

@@ -24,9 +24,9 @@ import numpy as np
 from firmware_msgs.codec import TRUTH
 from g1runtime.eval.conditions import build_sim
 from g1runtime.eval.metrics import SEAT_LOSS_TERMINATION_S, TILT_TERMINATION_RAD, Series
+from g1runtime.policy import LoadedPolicy, load_policy
 from g1runtime.runtime.commands import CommandSchedule
 from g1runtime.runtime.loop import ControlLoop, LoopConfig, TickRecord
-from g1runtime.policy import LoadedPolicy, load_policy
 from g1runtime.runtime.safety import SafetyConfig
 from g1runtime.runtime.settle import SettleConfig
 from g1runtime.runtime.state_machine import Event, State, StateMachineConfig
@@ -99,13 +99,27 @@ class RolloutResult:
 class _Recorder:
     """Loop hook: samples truth while the policy drives; stops the loop on a termination."""
 
-    _FIELDS = ("t", "requested", "command", "measured", "pelvis_xy", "seat_xy", "torso_tilt", "chair_tilt", "seat_contact",
-               "foot_contact", "foot_normal_n", "foot_tangential_n", "positive_work_j")
+    _FIELDS = (
+        "t",
+        "requested",
+        "command",
+        "measured",
+        "pelvis_xy",
+        "seat_xy",
+        "torso_tilt",
+        "chair_tilt",
+        "seat_contact",
+        "foot_contact",
+        "foot_normal_n",
+        "foot_tangential_n",
+        "positive_work_j",
+    )
 
-    def __init__(self, monitor, loop: ControlLoop, schedule: CommandSchedule, dt_s: float, *,
-                 duration_s: float, stop: str):
+    def __init__(
+        self, monitor, loop: ControlLoop, schedule: CommandSchedule, dt_s: float, *, duration_s: float, stop: str
+    ):
         self._monitor, self._loop, self._schedule = monitor, loop, schedule
-        self.rows = {k: [] for k in self._FIELDS}
+        self.rows: dict[str, list] = {k: [] for k in self._FIELDS}
         self.terminated: str | None = None
         self._lost = 0
         self._lost_limit = int(np.ceil(SEAT_LOSS_TERMINATION_S / dt_s - 1e-9))
@@ -130,7 +144,7 @@ class _Recorder:
         if record.state != State.POLICY.value:
             return
         r = self.rows
-        r["t"].append(round(record.t - self._loop.sm.policy_since(), 9))  # lockstep ticks: exact grid
+        r["t"].append(round(record.t - start, 9))  # lockstep ticks: exact grid
         r["requested"].append(self._schedule.command(record.t, None).copy())
         r["command"].append(record.command.copy())
         r["measured"].append(truth["pelvis_twist_heading"].astype(np.float64))
@@ -172,8 +186,13 @@ class _Recorder:
         xy = truth["pelvis_pos_m"][:2].astype(np.float64)
         if not stop:  # the twist over the last 0.5 s driven: a push-and-glide gait's rate swings within a stride
             recent = np.mean(self.rows["measured"][-25:], axis=0) if self.rows["measured"] else np.zeros(3)
-            stop.update(speed_at_stop_mps=float(np.linalg.norm(recent[:2])), yaw_rate_at_stop_radps=float(recent[2]),
-                        xy0=xy, max_pelvis_tilt_rad=0.0, max_torso_tilt_rad=0.0)
+            stop.update(
+                speed_at_stop_mps=float(np.linalg.norm(recent[:2])),
+                yaw_rate_at_stop_radps=float(recent[2]),
+                xy0=xy,
+                max_pelvis_tilt_rad=0.0,
+                max_torso_tilt_rad=0.0,
+            )
         stop["max_pelvis_tilt_rad"] = max(stop["max_pelvis_tilt_rad"], float(truth["pelvis_tilt_rad"]))
         stop["max_torso_tilt_rad"] = max(stop["max_torso_tilt_rad"], float(truth["torso_tilt_rad"]))
         stop["rolled_m"] = float(np.linalg.norm(xy - stop["xy0"]))
@@ -196,11 +215,21 @@ class _Recorder:
         }
 
     def series(self) -> Series:
-        empty = {"requested": (0, 3), "command": (0, 3), "measured": (0, 3), "pelvis_xy": (0, 2), "seat_xy": (0, 2),
-                 "foot_contact": (0, 2), "foot_normal_n": (0, 2), "foot_tangential_n": (0, 2)}
-        return Series(**{
-            k: np.array(v) if v else np.zeros(empty.get(k, (0,))) for k, v in self.rows.items()
-        })
+        empty = {
+            "requested": (0, 3),
+            "command": (0, 3),
+            "measured": (0, 3),
+            "pelvis_xy": (0, 2),
+            "seat_xy": (0, 2),
+            "foot_contact": (0, 2),
+            "foot_normal_n": (0, 2),
+            "foot_tangential_n": (0, 2),
+        }
+        return Series(**{k: np.array(v) if v else np.zeros(empty.get(k, (0,))) for k, v in self.rows.items()})
+
+
+def _or_nan(value: float | None) -> float:
+    return float("nan") if value is None else value
 
 
 def _watch_after_exit(loop: ControlLoop, monitor, recorder: _Recorder, ticks: int) -> None:
@@ -273,13 +302,14 @@ def run_rollout(spec: RolloutSpec) -> RolloutResult:
         state_machine=_EVAL_STATE_MACHINE if spec.stop == "cut" else _STOP_STATE_MACHINE,
         safety=SafetyConfig(max_tilt_rad=TILT_TERMINATION_RAD),
         first_state_timeout_s=2.0,
-        **({"settle": spec.settle} if spec.settle is not None else {}),
+        settle=spec.settle if spec.settle is not None else SettleConfig(),
     )
     loop = ControlLoop(transport=controller, policy=policy, commands=None, config=config)  # type: ignore[arg-type]
     schedule = CommandSchedule(spec.segments, loop.sm)
     loop.commands = schedule
-    recorder = _Recorder(monitor, loop, schedule, policy.spec.control_period_s, duration_s=spec.duration_s,
-                         stop=spec.stop)
+    recorder = _Recorder(
+        monitor, loop, schedule, policy.spec.control_period_s, duration_s=spec.duration_s, stop=spec.stop
+    )
     loop.hooks = (recorder,)
     try:
         mirror.start()
@@ -295,7 +325,7 @@ def run_rollout(spec: RolloutSpec) -> RolloutResult:
         spec=spec,
         series=series,
         terminated=recorder.terminated,
-        policy_start_s=float("nan") if loop.sm.policy_since() is None else loop.sm.policy_since(),
+        policy_start_s=_or_nan(loop.sm.policy_since()),
         faults=tuple(f.kind for f in loop.faults),
         robot_mass_kg=robot_mass_kg(sim),
         wall_s=time.perf_counter() - t_wall,

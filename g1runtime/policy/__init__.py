@@ -6,10 +6,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from g1runtime.policy import metadata as _metadata
+from g1runtime.policy.observations import ImuSource
 from g1runtime.policy.onnx_policy import OnnxPolicy
 from g1runtime.policy.shipped import policies_dir
 from g1runtime.policy.spec import CommandRanges, PolicyError, PolicySpec, SpecFile, resolve
-from g1runtime.runtime.observations import ImuSource
 
 __all__ = ["CommandRanges", "LoadedPolicy", "OnnxPolicy", "PolicyError", "PolicySpec", "load_policy"]
 
@@ -46,8 +46,9 @@ def find_spec(onnx_path: Path, spec_path: str | Path | None, props: dict[str, st
     return None
 
 
-def load_policy(onnx_path: str | Path, spec_path: str | Path | None = None, *,
-                imu_source: ImuSource | None = None) -> LoadedPolicy:
+def load_policy(
+    onnx_path: str | Path, spec_path: str | Path | None = None, *, imu_source: ImuSource | None = None
+) -> LoadedPolicy:
     """Load and validate; raises PolicyError on anything that does not fit (nothing is sent)."""
     actor = OnnxPolicy(onnx_path)
     try:

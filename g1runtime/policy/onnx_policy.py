@@ -11,8 +11,8 @@ place, with no feed dict, no output list and no new arrays (~3.5 µs instead of 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import onnxruntime as ort

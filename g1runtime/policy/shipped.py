@@ -30,6 +30,8 @@ def missing_hint(path: Path) -> str:
     folder = policies_dir()
     if path.parent.resolve() != folder.resolve():
         return ""
-    return (f"; shipped policies are read from {folder} (the checkout's top-level policies/, or "
-            f"${POLICIES_ENV} when set): install g1runtime editable from its checkout, set "
-            f"{POLICIES_ENV}, or pass the policy file explicitly")
+    return (
+        f"; shipped policies are read from {folder} (the checkout's top-level policies/, or "
+        f"${POLICIES_ENV} when set): install g1runtime editable from its checkout, set "
+        f"{POLICIES_ENV}, or pass the policy file explicitly"
+    )

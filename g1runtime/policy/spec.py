@@ -5,12 +5,17 @@ A `PolicySpec` is resolved from the ONNX model's mjlab metadata and/or a spec fi
 (mapped by name, never by position), gains and default pose against the joint limits, term names
 against what a real G1 can provide, and the term widths against the model's input width. Any
 mismatch raises `PolicyError` with what is wrong and what to do; nothing is ever sent on a guess.
+
+Why this module is long: the contract is resolved from two sources (metadata, spec file) and
+checked as a whole, and every rule keeps its error message beside it; the pieces that stand alone
+live beside it (metadata, observations, command_ranges).
 """
 
 from __future__ import annotations
 
 import logging
 import re
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,11 +23,9 @@ from typing import Any
 import numpy as np
 
 from firmware_msgs import g1_joints as gj
-from g1runtime.runtime.observations import ImuSource, TermSpec, canonical_term, observation_width
 from g1runtime.policy.command_ranges import CommandRanges
 from g1runtime.policy.metadata import PolicyMetadata
-
-import tomllib
+from g1runtime.policy.observations import ImuSource, TermSpec, canonical_term, observation_width
 
 log = logging.getLogger(__name__)
 
@@ -170,7 +173,7 @@ def _joint_values(spec: SpecFile, what: str, names: tuple[str, ...], index: np.n
         if len(raw) != len(names):
             raise PolicyError(f"[joints] {what}: {len(raw)} values for {len(names)} joints")
         return np.array(raw, dtype=np.float64)
-    raise PolicyError(f"[joints] {what} must be \"mjlab\", a list, or a table by joint name; got {raw!r}")
+    raise PolicyError(f'[joints] {what} must be "mjlab", a list, or a table by joint name; got {raw!r}')
 
 
 def _pair(spec: SpecFile, key: str, default: tuple[float, float]) -> tuple[float, float]:
@@ -185,7 +188,9 @@ def _check_agree(name: str, from_meta: np.ndarray, from_spec: np.ndarray | None,
         return
     bad = np.abs(from_meta - from_spec) > AGREE_ATOL + 1e-3 * np.abs(from_spec)
     if bad.any():
-        diffs = ", ".join(f"{joint_names[i]}: metadata {from_meta[i]:.4f} vs spec {from_spec[i]:.4f}" for i in np.flatnonzero(bad)[:4])
+        diffs = ", ".join(
+            f"{joint_names[i]}: metadata {from_meta[i]:.4f} vs spec {from_spec[i]:.4f}" for i in np.flatnonzero(bad)[:4]
+        )
         raise PolicyError(f"{name} in the ONNX metadata and the spec file disagree ({diffs}); fix one of them")
 
 
@@ -262,18 +267,26 @@ def resolve(
         elif spec_value is not None:
             vectors[key] = spec_value
         else:
-            raise PolicyError(f"no {key} for the policy joints: neither ONNX metadata nor [joints] {key} in a spec file")
+            raise PolicyError(
+                f"no {key} for the policy joints: neither ONNX metadata nor [joints] {key} in a spec file"
+            )
     if metadata is not None:
         _check_against_actuator_model(metadata, index)
 
     kp, kd, scale, q0 = vectors["stiffness"], vectors["damping"], vectors["action_scale"], vectors["default_pos"]
-    for name, vec, lo, hi in (("stiffness", kp, 0.0, MAX_KP), ("damping", kd, 0.0, MAX_KD), ("action_scale", scale, 0.0, 2.0)):
+    for name, vec, lo, hi in (
+        ("stiffness", kp, 0.0, MAX_KP),
+        ("damping", kd, 0.0, MAX_KD),
+        ("action_scale", scale, 0.0, 2.0),
+    ):
         bad = ~np.isfinite(vec) | (vec < lo) | (vec > hi)
         if bad.any():
             raise PolicyError(f"{name} out of [{lo}, {hi}] for {[joint_names[i] for i in np.flatnonzero(bad)]}")
     outside = (q0 < gj.LOWER_RAD[index]) | (q0 > gj.UPPER_RAD[index])
     if outside.any():
-        raise PolicyError(f"default pose outside the joint limits for {[joint_names[i] for i in np.flatnonzero(outside)]}")
+        raise PolicyError(
+            f"default pose outside the joint limits for {[joint_names[i] for i in np.flatnonzero(outside)]}"
+        )
 
     # Joints the policy does not drive are held at the spec's default pose with the spec's gains.
     default_q_motor = np.zeros(gj.NUM_JOINTS)
@@ -301,7 +314,9 @@ def resolve(
         except ValueError as exc:
             problems.append(str(exc))
     if problems:
-        raise PolicyError(f"{len(problems)} of {len(term_names)} observation terms cannot be built: " + "; ".join(problems))
+        raise PolicyError(
+            f"{len(problems)} of {len(term_names)} observation terms cannot be built: " + "; ".join(problems)
+        )
     k = len(term_names)
     scales = (metadata.term_scales if metadata else None) or spec.get("observation", "scale") or [1.0] * k
     clips = (metadata.term_clips if metadata else None) or spec.get("observation", "clip") or [(-np.inf, np.inf)] * k
@@ -326,8 +341,10 @@ def resolve(
     if not 0.001 <= period <= 0.1:
         raise PolicyError(f"[policy] control_period_s {period} is outside [0.001, 0.1] s")
     max_abs_action = spec.get("policy", "max_abs_action", DEFAULT_MAX_ABS_ACTION)
-    if isinstance(max_abs_action, bool) or not isinstance(max_abs_action, (int, float)) or not (
-        0.0 < max_abs_action <= MAX_ABS_ACTION_CEILING
+    if (
+        isinstance(max_abs_action, bool)
+        or not isinstance(max_abs_action, (int, float))
+        or not (0.0 < max_abs_action <= MAX_ABS_ACTION_CEILING)
     ):
         raise PolicyError(
             f"[policy] max_abs_action {max_abs_action!r} must be a number in (0, {MAX_ABS_ACTION_CEILING:g}]; "
@@ -377,8 +394,9 @@ def _imu_source(value: str, where: str) -> ImuSource:
     try:
         return ImuSource(value)
     except ValueError:
-        raise PolicyError(f"{where}: IMU source must be one of "
-                          f"{', '.join(s.value for s in ImuSource)} (got {value!r})") from None
+        raise PolicyError(
+            f"{where}: IMU source must be one of {', '.join(s.value for s in ImuSource)} (got {value!r})"
+        ) from None
 
 
 def _same_imu(a: ImuSource, b: ImuSource) -> bool:
@@ -387,14 +405,16 @@ def _same_imu(a: ImuSource, b: ImuSource) -> bool:
     return a is b or (a in torso and b in torso)
 
 
-def _imu_sources(spec: SpecFile, metadata: PolicyMetadata | None, term_names: tuple[str, ...],
-                 override: ImuSource | None) -> tuple[tuple[ImuSource, ImuSource], str]:
+def _imu_sources(
+    spec: SpecFile, metadata: PolicyMetadata | None, term_names: tuple[str, ...], override: ImuSource | None
+) -> tuple[tuple[ImuSource, ImuSource], str]:
     """Which IMU feeds base_ang_vel and projected_gravity, and where that choice came from.
 
     The spec file wins, then the metadata; where neither says, the pelvis is used (mjlab's root
     body for gravity; its stock gyro site for angular velocity — that one *loudly*: a policy
-    trained on the torso IMU reads a different signal on the pelvis). `override` (`--imu-source`) replaces the angular-velocity source; it may swap torso for
-    torso_from_pelvis (same quantity) or settle an assumed choice, never contradict a stated one.
+    trained on the torso IMU reads a different signal on the pelvis). `override` (`--imu-source`)
+    replaces the angular-velocity source; it may swap torso for torso_from_pelvis (same quantity)
+    or settle an assumed choice, never contradict a stated one.
     """
     chosen, origins, assumed = [], set(), []
     canonical = {canonical_term(t): t for t in term_names}
@@ -404,8 +424,10 @@ def _imu_sources(spec: SpecFile, metadata: PolicyMetadata | None, term_names: tu
         if from_spec is not None:
             src = _imu_source(str(from_spec), f"[policy] {key}")
             if from_meta is not None and not _same_imu(_imu_source(from_meta, f"metadata {key}"), src):
-                raise PolicyError(f"[policy] {key} = {src.value!r} in the spec file but the ONNX metadata says "
-                                  f"{from_meta!r}; fix one of them")
+                raise PolicyError(
+                    f"[policy] {key} = {src.value!r} in the spec file but the ONNX metadata says "
+                    f"{from_meta!r}; fix one of them"
+                )
             origins.add("spec")
         elif from_meta is not None:
             src = _imu_source(from_meta, f"metadata {key}")
@@ -421,10 +443,16 @@ def _imu_sources(spec: SpecFile, metadata: PolicyMetadata | None, term_names: tu
     if override is not None:
         stated = chosen[0] if "base_ang_vel" not in assumed else None
         if stated is not None and not _same_imu(stated, override):
-            raise PolicyError(f"--imu-source {override.value} contradicts the policy's contract, which says "
-                              f"base_ang_vel reads the {stated.value} IMU; only torso ↔ torso_from_pelvis may be swapped")
-        log.warning("--imu-source %s: base_ang_vel is read from %s (the contract said %s)", override.value,
-                    override.value, stated.value if stated else "nothing")
+            raise PolicyError(
+                f"--imu-source {override.value} contradicts the policy's contract, which says "
+                f"base_ang_vel reads the {stated.value} IMU; only torso ↔ torso_from_pelvis may be swapped"
+            )
+        log.warning(
+            "--imu-source %s: base_ang_vel is read from %s (the contract said %s)",
+            override.value,
+            override.value,
+            stated.value if stated else "nothing",
+        )
         chosen[0] = override
         if override is not ImuSource.PELVIS and chosen[1] is ImuSource.TORSO:
             chosen[1] = override
@@ -435,6 +463,8 @@ def _imu_sources(spec: SpecFile, metadata: PolicyMetadata | None, term_names: tu
             "the policy's contract does not say which IMU feeds %s: ASSUMING the pelvis IMU (mjlab's stock "
             "gyro at imu_in_pelvis). A policy trained on the torso IMU (as the paper's seated actor is) reads a "
             "different signal this way: pass --imu-source torso|torso_from_pelvis|pelvis or set [policy] "
-            "angular_velocity_source in a spec file", " and ".join(assumed))
+            "angular_velocity_source in a spec file",
+            " and ".join(assumed),
+        )
         origin = "assumed"
     return (chosen[0], chosen[1]), origin

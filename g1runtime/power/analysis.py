@@ -10,9 +10,9 @@ import dataclasses
 import io
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -20,7 +20,22 @@ from g1runtime.power.record import GAP_FACTOR, PAPER_BATTERY_WH, REQUIRED_COLUMN
 
 log = logging.getLogger(__name__)
 
-__all__ = ['PowerRun', 'read_run', 'parse_run', 'Gap', 'find_gaps', 'runtime_h', 'RunSummary', 'summarize', 'Comparison', 'compare', 'format_comparison', 'format_gaps', 'plot']
+__all__ = [
+    "PowerRun",
+    "read_run",
+    "parse_run",
+    "Gap",
+    "find_gaps",
+    "runtime_h",
+    "RunSummary",
+    "summarize",
+    "Comparison",
+    "compare",
+    "format_comparison",
+    "format_gaps",
+    "plot",
+]
+
 
 @dataclass(frozen=True, kw_only=True)
 class PowerRun:
@@ -60,8 +75,10 @@ def read_run(path: str | Path) -> PowerRun:
 def parse_run(text: str, *, path: Path) -> PowerRun:
     """`read_run` on text already read (`path` names it in errors and is the fallback label)."""
     if not text.strip():
-        raise PowerCsvError(f"'{path}' is empty; expected a g1power log CSV with the header "
-                            f"{_expected_header()} (record one with `g1power log`)")
+        raise PowerCsvError(
+            f"'{path}' is empty; expected a g1power log CSV with the header "
+            f"{_expected_header()} (record one with `g1power log`)"
+        )
     metadata: dict[str, str] = {}
     body: list[tuple[int, str]] = []
     for lineno, line in enumerate(text.splitlines(), start=1):
@@ -75,16 +92,19 @@ def parse_run(text: str, *, path: Path) -> PowerRun:
             continue
         body.append((lineno, line))
     if not body:
-        raise PowerCsvError(f"'{path}' has no header line, only comments; expected the header "
-                            f"{_expected_header()}")
+        raise PowerCsvError(f"'{path}' has no header line, only comments; expected the header {_expected_header()}")
     header = [h.strip() for h in next(csv.reader([body[0][1]]))]
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
-        raise PowerCsvError(f"'{path}' lacks column(s) {', '.join(missing)}; expected a header with "
-                            f"{_expected_header()} (got: {','.join(header)})")
+        raise PowerCsvError(
+            f"'{path}' lacks column(s) {', '.join(missing)}; expected a header with "
+            f"{_expected_header()} (got: {','.join(header)})"
+        )
     if len(body) == 1:
-        raise PowerCsvError(f"'{path}' holds no samples (a header, zero rows); the logger received "
-                            "nothing — check the transport, interface and domain, and record again")
+        raise PowerCsvError(
+            f"'{path}' holds no samples (a header, zero rows); the logger received "
+            "nothing — check the transport, interface and domain, and record again"
+        )
     col = {name: header.index(name) for name in header}
     values = {name: np.empty(len(body) - 1) for name in REQUIRED_COLUMNS}
     labels: list[str] = []
@@ -107,12 +127,19 @@ def parse_run(text: str, *, path: Path) -> PowerRun:
     if len(set(labels)) > 1:
         log.warning("'%s' mixes labels %s; using '%s'", path, sorted(set(labels)), label)
     return PowerRun(
-        label=label, path=path, t_s=values["t_s"], power_w=values["power_w"], voltage_v=values["voltage_v"],
-        current_a=values["current_a"], soc_pct=values["soc_pct"], metadata=metadata,
+        label=label,
+        path=path,
+        t_s=values["t_s"],
+        power_w=values["power_w"],
+        voltage_v=values["voltage_v"],
+        current_a=values["current_a"],
+        soc_pct=values["soc_pct"],
+        metadata=metadata,
     )
 
 
 # -------------------------------------------------------------------------------------- analysis
+
 
 @dataclass(frozen=True, kw_only=True)
 class Gap:
@@ -141,9 +168,11 @@ def runtime_h(battery_wh: float, mean_w: float) -> float:
     if not (math.isfinite(battery_wh) and battery_wh > 0):
         raise ValueError(f"battery energy {battery_wh!r} Wh; expected a positive number (the G1: {PAPER_BATTERY_WH})")
     if not (math.isfinite(mean_w) and mean_w > 0):
-        raise ValueError(f"mean power {mean_w!r} W: a runtime needs a positive (discharging) mean; "
-                         "if the robot was on battery, its BMS may report discharge as negative — "
-                         "record with --discharge-sign -1")
+        raise ValueError(
+            f"mean power {mean_w!r} W: a runtime needs a positive (discharging) mean; "
+            "if the robot was on battery, its BMS may report discharge as negative — "
+            "record with --discharge-sign -1"
+        )
     return battery_wh / mean_w
 
 
@@ -168,8 +197,15 @@ def summarize(run: PowerRun, *, battery_wh: float = PAPER_BATTERY_WH) -> RunSumm
     mean = float(np.mean(run.power_w))
     std = float(np.std(run.power_w, ddof=1)) if run.n > 1 else 0.0
     gaps, _ = find_gaps(run.t_s)
-    return RunSummary(label=run.label, mean_w=mean, std_w=std, n=run.n, runtime_h=runtime_h(battery_wh, mean),
-                      duration_s=float(run.t_s[-1] - run.t_s[0]), gaps=gaps)
+    return RunSummary(
+        label=run.label,
+        mean_w=mean,
+        std_w=std,
+        n=run.n,
+        runtime_h=runtime_h(battery_wh, mean),
+        duration_s=float(run.t_s[-1] - run.t_s[0]),
+        gaps=gaps,
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -222,12 +258,16 @@ def format_comparison(c: Comparison) -> str:
     width = max(len(c.first.label), len(c.second.label), 5)
     out = io.StringIO()
     for s in (c.first, c.second):
-        out.write(f"{s.label:<{width}}  {s.mean_w:8.2f} ± {s.std_w:5.2f} W  (n={s.n}, {s.duration_s:.1f} s)"
-                  f"  runtime {s.runtime_h:.2f} h\n")
+        out.write(
+            f"{s.label:<{width}}  {s.mean_w:8.2f} ± {s.std_w:5.2f} W  (n={s.n}, {s.duration_s:.1f} s)"
+            f"  runtime {s.runtime_h:.2f} h\n"
+        )
         if s.gaps:
             out.write(f"{'':<{width}}  warning: {len(s.gaps)} gap(s) in the sample stream\n")
-    out.write(f"{c.second.label} − {c.first.label}: {c.delta_w:+.2f} W, runtime {c.delta_runtime_min:+.1f} min "
-              f"({c.delta_runtime_min:+.0f} min; {c.battery_wh:g} Wh pack, constant-power extrapolation)\n")
+    out.write(
+        f"{c.second.label} − {c.first.label}: {c.delta_w:+.2f} W, runtime {c.delta_runtime_min:+.1f} min "
+        f"({c.delta_runtime_min:+.0f} min; {c.battery_wh:g} Wh pack, constant-power extrapolation)\n"
+    )
     return out.getvalue()
 
 
@@ -239,8 +279,9 @@ def format_gaps(gaps: Sequence[Gap], median_period_s: float, *, factor: float = 
     worst = sorted(gaps, key=lambda g: -g.duration_s)[:5]
     listed = ", ".join(f"{g.duration_s * 1e3:.0f} ms after t={g.start_s:.2f} s" for g in worst)
     more = f" (+{len(gaps) - len(worst)} more)" if len(gaps) > len(worst) else ""
-    return (f"{len(gaps)} gap(s) longer than {factor:g}× the median period {median_period_s * 1e3:.1f} ms: "
-            f"{listed}{more}")
+    return (
+        f"{len(gaps)} gap(s) longer than {factor:g}× the median period {median_period_s * 1e3:.1f} ms: {listed}{more}"
+    )
 
 
 def plot(runs: Sequence[PowerRun], path: str | Path, *, title: str = "Battery-side power") -> None:

@@ -30,16 +30,30 @@ import logging
 import math
 import queue
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Callable, Iterable, TextIO
+from typing import TextIO
 
-from firmware_msgs.codec import BMSSTATE, TRUTH, WireFormatError
 from firmware_msgs.bms import PACK_TEMPERATURE_SLOTS, power_from_bms
+from firmware_msgs.codec import BMSSTATE, TRUTH, WireFormatError
 from g1runtime.transport.base import Sample
 
 log = logging.getLogger(__name__)
 
-__all__ = ['PowerCsvError', 'PowerSample', 'sample_from_bms', 'BmsRecorder', 'PowerCsvWriter', 'TrialResult', 'record_trial', 'REQUIRED_COLUMNS', 'LOG_COLUMNS', 'PAPER_BATTERY_WH', 'GAP_FACTOR', 'TIME_SOURCES']
+__all__ = [
+    "PowerCsvError",
+    "PowerSample",
+    "sample_from_bms",
+    "BmsRecorder",
+    "PowerCsvWriter",
+    "TrialResult",
+    "record_trial",
+    "REQUIRED_COLUMNS",
+    "LOG_COLUMNS",
+    "PAPER_BATTERY_WH",
+    "GAP_FACTOR",
+    "TIME_SOURCES",
+]
 
 REQUIRED_COLUMNS = ("t_s", "voltage_v", "current_a", "power_w", "soc_pct")
 """Columns every power CSV must have, in the order `g1power log` writes them."""
@@ -156,6 +170,7 @@ class BmsRecorder:
 
 # --------------------------------------------------------------------------------------- writing
 
+
 def _fmt(value: float, digits: int) -> str:
     return f"{value:.{digits}f}"
 
@@ -178,10 +193,20 @@ class PowerCsvWriter:
 
     def write(self, samples: Iterable[PowerSample]) -> None:
         for s in samples:
-            self._stream.write(",".join((
-                _fmt(s.t_s, 6), _fmt(s.voltage_v, 3), _fmt(s.current_a, 3), _fmt(s.power_w, 3),
-                _fmt(s.soc_pct, 1), _fmt(s.pack_temp_c, 1), self.label,
-            )) + "\n")
+            self._stream.write(
+                ",".join(
+                    (
+                        _fmt(s.t_s, 6),
+                        _fmt(s.voltage_v, 3),
+                        _fmt(s.current_a, 3),
+                        _fmt(s.power_w, 3),
+                        _fmt(s.soc_pct, 1),
+                        _fmt(s.pack_temp_c, 1),
+                        self.label,
+                    )
+                )
+                + "\n"
+            )
             self.n += 1
             self._sum_w += s.power_w
         self._stream.flush()
@@ -212,10 +237,18 @@ class TrialResult:
     """Why the samples could no longer be trusted (a second source appeared): the file ends there."""
 
 
-def record_trial(recorder: BmsRecorder, writer: PowerCsvWriter, *, first: list[PowerSample], duration_s: float,
-                 max_samples: int | None = None, stall_timeout_s: float = 10.0,
-                 on_progress=None, clock=time.monotonic,
-                 check_source: Callable[[], str | None] = lambda: None) -> TrialResult:
+def record_trial(
+    recorder: BmsRecorder,
+    writer: PowerCsvWriter,
+    *,
+    first: list[PowerSample],
+    duration_s: float,
+    max_samples: int | None = None,
+    stall_timeout_s: float = 10.0,
+    on_progress=None,
+    clock=time.monotonic,
+    check_source: Callable[[], str | None] = lambda: None,
+) -> TrialResult:
     """Write samples from `recorder` (starting with `first`) until `duration_s` has passed.
 
     Wall clock: `duration_s` after the first sample. Simulated clock: until a sample at or past
@@ -247,8 +280,11 @@ def record_trial(recorder: BmsRecorder, writer: PowerCsvWriter, *, first: list[P
             elapsed = (samples[-1].t_s if samples else 0.0) if sim_clock else clock() - t0
             if on_progress is not None:
                 on_progress(elapsed, writer.n, writer.mean_w)
-            if reached or (not sim_clock and elapsed >= duration_s) \
-                    or (max_samples is not None and writer.n >= max_samples):
+            if (
+                reached
+                or (not sim_clock and elapsed >= duration_s)
+                or (max_samples is not None and writer.n >= max_samples)
+            ):
                 break
             batch = recorder.get(0.2 if sim_clock else min(0.2, max(duration_s - elapsed, 0.0)))
             if batch:
@@ -258,5 +294,6 @@ def record_trial(recorder: BmsRecorder, writer: PowerCsvWriter, *, first: list[P
                 break
     except KeyboardInterrupt:
         interrupted = True
-    return TrialResult(samples=tuple(samples), elapsed_s=elapsed, interrupted=interrupted, stalled=stalled,
-                       source_problem=problem)
+    return TrialResult(
+        samples=tuple(samples), elapsed_s=elapsed, interrupted=interrupted, stalled=stalled, source_problem=problem
+    )

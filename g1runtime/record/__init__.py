@@ -18,5 +18,17 @@ from g1runtime.record.replay import Mismatch, ReplayResult, replay
 from g1runtime.record.schema import FORMAT_VERSION
 from g1runtime.record.writer import Recorder, RecorderConfig, RecordError, RecordingTransport, SessionInfo
 
-__all__ = ["FORMAT_VERSION", "Mismatch", "Recorder", "RecorderConfig", "RecordError", "Recording", "RecordingError",
-           "RecordingTransport", "ReplayResult", "SessionInfo", "read_recording", "replay"]
+__all__ = [
+    "FORMAT_VERSION",
+    "Mismatch",
+    "Recorder",
+    "RecorderConfig",
+    "RecordError",
+    "Recording",
+    "RecordingError",
+    "RecordingTransport",
+    "ReplayResult",
+    "SessionInfo",
+    "read_recording",
+    "replay",
+]

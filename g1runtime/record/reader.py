@@ -83,7 +83,11 @@ class Recording:
         meta = self.metadata.get(S.META_SUMMARY)
         if meta is None:
             return None
-        return {"ticks": int(meta["ticks"]), "written": json.loads(meta["written"]), "dropped": json.loads(meta["dropped"])}
+        return {
+            "ticks": int(meta["ticks"]),
+            "written": json.loads(meta["written"]),
+            "dropped": json.loads(meta["dropped"]),
+        }
 
 
 def _check_magic(path: Path) -> None:
@@ -95,8 +99,15 @@ def _check_magic(path: Path) -> None:
     except OSError as exc:
         raise RecordingError(f"recording '{path}' cannot be read: {exc.strerror}") from exc
     if head != MCAP_MAGIC:
-        what = "is empty" if not head else ("is cut inside its MCAP header" if MCAP_MAGIC.startswith(head) else
-                                           "is not an MCAP file (its first bytes are not the MCAP magic)")
+        what = (
+            "is empty"
+            if not head
+            else (
+                "is cut inside its MCAP header"
+                if MCAP_MAGIC.startswith(head)
+                else "is not an MCAP file (its first bytes are not the MCAP magic)"
+            )
+        )
         raise RecordingError(f"recording '{path}' {what}; pass a file written by g1run --record")
 
 
@@ -106,7 +117,8 @@ def _check_format(path: Path, metadata: dict[str, dict[str, str]], topics: list[
         held = ", ".join(sorted(topics)) or "no channels"
         raise RecordingError(
             f"'{path}' is an MCAP file but not a g1runtime recording (no '{S.META_FORMAT}' metadata naming "
-            f"{S.FORMAT_NAME}; it holds {held}); g1replay reads files written by g1run --record")
+            f"{S.FORMAT_NAME}; it holds {held}); g1replay reads files written by g1run --record"
+        )
     try:
         version = int(fmt.get("version", ""))
     except ValueError:
@@ -116,7 +128,8 @@ def _check_format(path: Path, metadata: dict[str, dict[str, str]], topics: list[
         raise RecordingError(
             f"'{path}' was written in {age} recording format (version {version}); this g1replay reads version "
             f"{S.FORMAT_VERSION}; replay it with the g1runtime release that recorded it "
-            f"(its raw rt/* channels still open in Foxglove)")
+            f"(its raw rt/* channels still open in Foxglove)"
+        )
     for name in (S.META_LOOP, S.META_POLICY):
         if name not in metadata:
             raise RecordingError(f"'{path}': the '{name}' metadata is missing; the file is damaged or was edited")
@@ -142,11 +155,13 @@ def read_recording(path: str | Path) -> Recording:
                 if isinstance(record, Message):
                     channel = channels.get(record.channel_id)
                     if channel is None:
-                        raise RecordingError(f"'{path}': a message on unknown channel {record.channel_id}; "
-                                             "the file is corrupted")
+                        raise RecordingError(
+                            f"'{path}': a message on unknown channel {record.channel_id}; the file is corrupted"
+                        )
                     if channel.topic in raw_topics:
                         raw.setdefault(raw_topics[channel.topic], []).append(
-                            RawMessage(record.log_time, record.sequence, bytes(record.data)))
+                            RawMessage(record.log_time, record.sequence, bytes(record.data))
+                        )
                     elif channel.message_encoding == "json":
                         decoded.setdefault(channel.topic, []).append(json.loads(record.data))
                 elif isinstance(record, Schema):
@@ -162,28 +177,44 @@ def read_recording(path: str | Path) -> Recording:
         except RecordingError:
             raise
         except CRCValidationError as exc:
-            raise RecordingError(f"'{path}' is corrupted: a chunk fails its CRC ({exc}); the file was "
-                                 "damaged after it was written") from exc
-        except (EOFError, McapError, struct.error) as exc:
-            problem = (f"the file ends after {f.tell()} bytes without its index (the recorder did not finish "
-                       "it: killed, power loss or disk full); read up to the last complete chunk")
+            raise RecordingError(
+                f"'{path}' is corrupted: a chunk fails its CRC ({exc}); the file was damaged after it was written"
+            ) from exc
+        except (EOFError, McapError, struct.error):
+            problem = (
+                f"the file ends after {f.tell()} bytes without its index (the recorder did not finish "
+                "it: killed, power loss or disk full); read up to the last complete chunk"
+            )
         except (ValueError, json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise RecordingError(f"'{path}' is corrupted near byte {f.tell()}: {exc}") from exc
         except Exception as exc:  # decompression errors come in the compressors' own types
             raise RecordingError(f"'{path}' is corrupted near byte {f.tell()}: {type(exc).__name__}: {exc}") from exc
     topics = [c.topic for c in channels.values()]
     if not complete and not all(name in metadata for name in (S.META_FORMAT, S.META_LOOP, S.META_POLICY)):
-        raise RecordingError(f"'{path}' is cut off after {path.stat().st_size} bytes, before its g1runtime metadata "
-                             "(the recorder was stopped as it started); nothing in it can be replayed")
+        raise RecordingError(
+            f"'{path}' is cut off after {path.stat().st_size} bytes, before its g1runtime metadata "
+            "(the recorder was stopped as it started); nothing in it can be replayed"
+        )
     _check_format(path, metadata, topics)
     if not complete and not problem:
         problem = "the file has no footer"
     if not complete:
         log.warning("%s: %s", path, problem)
-    names = {c.topic: (schemas[c.schema_id].name, schemas[c.schema_id].encoding)
-             for c in channels.values() if c.schema_id in schemas}
-    return Recording(path=path, metadata=metadata, attachments=attachments, raw=raw, channels=decoded,
-                     complete=complete, problem=problem, schemas=names)
+    names = {
+        c.topic: (schemas[c.schema_id].name, schemas[c.schema_id].encoding)
+        for c in channels.values()
+        if c.schema_id in schemas
+    }
+    return Recording(
+        path=path,
+        metadata=metadata,
+        attachments=attachments,
+        raw=raw,
+        channels=decoded,
+        complete=complete,
+        problem=problem,
+        schemas=names,
+    )
 
 
 def targets_of(message: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

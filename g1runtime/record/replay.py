@@ -20,19 +20,19 @@ import dataclasses
 import hashlib
 import logging
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from firmware_msgs.codec import decode_lowcmd
 from firmware_msgs.g1_joints import JOINT_NAMES, NUM_JOINTS
 from g1runtime.policy import LoadedPolicy, load_policy
+from g1runtime.policy.observations import ImuSource
 from g1runtime.record import schema as S
 from g1runtime.record.reader import Recording, RecordingError, targets_of
 from g1runtime.runtime.loop import ControlLoop, LoopConfig, LoopError, TickRecord
-from g1runtime.runtime.observations import ImuSource
 from g1runtime.runtime.state_machine import Event
 from g1runtime.transport.base import Role, Sample, Topic, WriterInfo
 
@@ -96,8 +96,10 @@ def _build(cls, data: dict, where: str):
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
-        raise RecordingError(f"the recorded {where} has fields this g1runtime does not know: {unknown}; "
-                             "replay with the release that recorded it")
+        raise RecordingError(
+            f"the recorded {where} has fields this g1runtime does not know: {unknown}; "
+            "replay with the release that recorded it"
+        )
     for name, value in data.items():
         default = getattr(base, name)
         if dataclasses.is_dataclass(default):
@@ -116,10 +118,14 @@ def recorded_policy(rec: Recording, workdir: Path) -> LoadedPolicy:
     """The policy that ran, from the recording's attachment and spec text (checked by sha256)."""
     data = rec.attachments.get(S.POLICY_ATTACHMENT)
     if data is None:
-        raise RecordingError(f"'{rec.path}' holds no '{S.POLICY_ATTACHMENT}' attachment (cut before it was "
-                             "written?); pass the policy with --policy")
+        raise RecordingError(
+            f"'{rec.path}' holds no '{S.POLICY_ATTACHMENT}' attachment (cut before it was "
+            "written?); pass the policy with --policy"
+        )
     if hashlib.sha256(data).hexdigest() != rec.policy["sha256"]:
-        raise RecordingError(f"'{rec.path}': the attached policy does not match its recorded sha256; the file is damaged")
+        raise RecordingError(
+            f"'{rec.path}': the attached policy does not match its recorded sha256; the file is damaged"
+        )
     onnx = workdir / "policy.onnx"
     onnx.write_bytes(data)
     if rec.policy.get("spec_text"):
@@ -130,8 +136,10 @@ def recorded_policy(rec: Recording, workdir: Path) -> LoadedPolicy:
     loaded = (spec.ang_vel_source.value, spec.gravity_source.value)
     recorded = (rec.policy.get("ang_vel_source", loaded[0]), rec.policy.get("gravity_source", loaded[1]))
     if loaded != recorded:
-        raise RecordingError(f"'{rec.path}': the recorded policy reloads with IMU sources {loaded} (ang_vel, gravity), "
-                             f"but ran with {recorded}; replay it with the g1runtime release that recorded it")
+        raise RecordingError(
+            f"'{rec.path}': the recorded policy reloads with IMU sources {loaded} (ang_vel, gravity), "
+            f"but ran with {recorded}; replay it with the g1runtime release that recorded it"
+        )
     return policy
 
 
@@ -152,8 +160,10 @@ class Mismatch:
 
     def __str__(self) -> str:
         where = f" joint {self.joint}" if self.joint else ""
-        return (f"tick {self.tick} (t={self.t:.4f} s): {self.what}{where} differs: recorded {self.recorded!r}, "
-                f"replayed {self.replayed!r}")
+        return (
+            f"tick {self.tick} (t={self.t:.4f} s): {self.what}{where} differs: recorded {self.recorded!r}, "
+            f"replayed {self.replayed!r}"
+        )
 
 
 @dataclass
@@ -201,8 +211,9 @@ def _lowcmd_difference(recorded: bytes, replayed: bytes) -> tuple[str, str | Non
 
 
 class _Replayer:
-    def __init__(self, rec: Recording, policy: LoadedPolicy, *, compare: bool,
-                 sink: Callable[[TickRecord], None] | None):
+    def __init__(
+        self, rec: Recording, policy: LoadedPolicy, *, compare: bool, sink: Callable[[TickRecord], None] | None
+    ):
         self.rec, self.compare, self.sink = rec, compare, sink
         self.ticks = rec.ticks
         if not self.ticks:
@@ -215,11 +226,18 @@ class _Replayer:
             self.recorded_faults.setdefault(m["tick"], []).append(m["kind"])
         self.transport, self.command = ReplayTransport(), RecordedCommand()
         self.last: TickRecord | None = None
-        self.loop = ControlLoop(transport=self.transport, policy=policy, commands=self.command,
-                                config=loop_config_of(rec), hooks=(self._take,))
-        self.result = ReplayResult(mode="recorded" if compare else "other", ticks_recorded=len(self.ticks),
-                                   recorded_faults=[(k, kind) for k, kinds in sorted(self.recorded_faults.items())
-                                                    for kind in kinds])
+        self.loop = ControlLoop(
+            transport=self.transport,
+            policy=policy,
+            commands=self.command,
+            config=loop_config_of(rec),
+            hooks=(self._take,),
+        )
+        self.result = ReplayResult(
+            mode="recorded" if compare else "other",
+            ticks_recorded=len(self.ticks),
+            recorded_faults=[(k, kind) for k, kinds in sorted(self.recorded_faults.items()) for kind in kinds],
+        )
         self._sq = np.zeros(NUM_JOINTS)
         self._max = np.zeros(NUM_JOINTS)
         self._max_tick = np.zeros(NUM_JOINTS, dtype=int)
@@ -232,8 +250,10 @@ class _Replayer:
     def _sample(self, table: dict[int, bytes], topic: Topic, seq: int, k: int) -> bytes:
         data = table.get(seq)
         if data is None:
-            raise RecordingError(f"tick {k} used {topic.value} sample {seq}, which is not in the recording (dropped "
-                                 f"by a full recorder queue, or cut off); the replay cannot go past tick {k - 1}")
+            raise RecordingError(
+                f"tick {k} used {topic.value} sample {seq}, which is not in the recording (dropped "
+                f"by a full recorder queue, or cut off); the replay cannot go past tick {k - 1}"
+            )
         return data
 
     def _prime(self) -> None:
@@ -255,16 +275,22 @@ class _Replayer:
         try:
             self.loop.start()
         except LoopError as exc:
-            raise RecordingError(f"'{self.rec.path}': the loop would not start on the recorded first state: {exc}") from exc
+            raise RecordingError(
+                f"'{self.rec.path}': the loop would not start on the recorded first state: {exc}"
+            ) from exc
 
     def run(self) -> ReplayResult:
         self._prime()
         for k, tick in enumerate(self.ticks):
-            self.transport.serve(Topic.LOWSTATE, tick["state_seq"],
-                                 self._sample(self.states, Topic.LOWSTATE, tick["state_seq"], k))
+            self.transport.serve(
+                Topic.LOWSTATE, tick["state_seq"], self._sample(self.states, Topic.LOWSTATE, tick["state_seq"], k)
+            )
             if tick["imu_seq"]:
-                self.transport.serve(Topic.SECONDARY_IMU, tick["imu_seq"],
-                                     self._sample(self.imus, Topic.SECONDARY_IMU, tick["imu_seq"], k))
+                self.transport.serve(
+                    Topic.SECONDARY_IMU,
+                    tick["imu_seq"],
+                    self._sample(self.imus, Topic.SECONDARY_IMU, tick["imu_seq"], k),
+                )
             self.command.value = S.array_of(tick["wanted"]) if tick["wanted"] else np.zeros(3)
             for event, reason in tick["events"]:
                 self.loop.events.put((Event(event), reason))
@@ -272,8 +298,13 @@ class _Replayer:
             self.loop.step(tick["t"])
             if self.last is None:
                 error = self.loop.error
-                self._mismatch(k, tick, "the tick", recorded="a completed tick",
-                               replayed=f"{type(error).__name__}: {error}" if error else "no tick")
+                self._mismatch(
+                    k,
+                    tick,
+                    "the tick",
+                    recorded="a completed tick",
+                    replayed=f"{type(error).__name__}: {error}" if error else "no tick",
+                )
                 break
             record = self.last
             self.result.ticks_replayed = k + 1
@@ -281,9 +312,14 @@ class _Replayer:
             if any(record.clamps):
                 self.result.interventions.append((k, record.t, record.clamps))
             if self.sink is not None:
-                self.sink(dataclasses.replace(record, period_err_us=_num(tick["period_err_us"]),
-                                              compute_us=_num(tick["compute_us"]),
-                                              inference_us=_num(tick["inference_us"])))
+                self.sink(
+                    dataclasses.replace(
+                        record,
+                        period_err_us=_num(tick["period_err_us"]),
+                        compute_us=_num(tick["compute_us"]),
+                        inference_us=_num(tick["inference_us"]),
+                    )
+                )
             if self.compare:
                 if not self._check(k, tick, record):
                     break
@@ -294,13 +330,16 @@ class _Replayer:
         return self.result
 
     def _mismatch(self, k: int, tick: dict, what: str, joint=None, recorded=None, replayed=None) -> None:
-        self.result.mismatch = Mismatch(tick=k, t=tick["t"], what=what, joint=joint, recorded=recorded, replayed=replayed)
+        self.result.mismatch = Mismatch(
+            tick=k, t=tick["t"], what=what, joint=joint, recorded=recorded, replayed=replayed
+        )
 
     def _check(self, k: int, tick: dict, r: TickRecord) -> bool:
         """Compare one tick; False (and `mismatch` set) at the first difference."""
         if r.fresh != tick["fresh"] or r.imu_fresh != tick["imu_fresh"]:
-            self._mismatch(k, tick, "fresh state/IMU", recorded=(tick["fresh"], tick["imu_fresh"]),
-                           replayed=(r.fresh, r.imu_fresh))
+            self._mismatch(
+                k, tick, "fresh state/IMU", recorded=(tick["fresh"], tick["imu_fresh"]), replayed=(r.fresh, r.imu_fresh)
+            )
             return False
         recorded_state = self.machine.get(k, {}).get("state")
         if recorded_state is not None and recorded_state != r.state:
@@ -311,8 +350,9 @@ class _Replayer:
             self._mismatch(k, tick, "faults", recorded=self.recorded_faults.get(k, []), replayed=kinds)
             return False
         if k in self.targets:
-            for name, rec_values, ours in zip(("q_target", "kp", "kd"), targets_of(self.targets[k]),
-                                              (r.q_target, r.kp, r.kd)):
+            for name, rec_values, ours in zip(
+                ("q_target", "kp", "kd"), targets_of(self.targets[k]), (r.q_target, r.kp, r.kd)
+            ):
                 values = np.asarray(ours, dtype=np.float64)
                 j = _first_joint(rec_values, values)
                 if j is not None:
@@ -348,9 +388,13 @@ class _Replayer:
     def _finish_stats(self) -> None:
         n = max(self.result.ticks_replayed, 1)
         self.result.joint_stats = {
-            JOINT_NAMES[j]: {"max_abs_rad": float(self._max[j]), "rms_rad": float(np.sqrt(self._sq[j] / n)),
-                             "tick_of_max": int(self._max_tick[j]), "safety_ticks": int(self._clamped_ticks[j]),
-                             "safety_max_rad": float(self._clamped_max[j])}
+            JOINT_NAMES[j]: {
+                "max_abs_rad": float(self._max[j]),
+                "rms_rad": float(np.sqrt(self._sq[j] / n)),
+                "tick_of_max": int(self._max_tick[j]),
+                "safety_ticks": int(self._clamped_ticks[j]),
+                "safety_max_rad": float(self._clamped_max[j]),
+            }
             for j in range(NUM_JOINTS)
         }
 
@@ -359,8 +403,14 @@ def _num(value) -> float:
     return float(value)
 
 
-def replay(rec: Recording, *, policy_path: Path | None = None, spec_path: Path | None = None,
-           imu_source: ImuSource | None = None, sink: Callable[[TickRecord], None] | None = None) -> ReplayResult:
+def replay(
+    rec: Recording,
+    *,
+    policy_path: Path | None = None,
+    spec_path: Path | None = None,
+    imu_source: ImuSource | None = None,
+    sink: Callable[[TickRecord], None] | None = None,
+) -> ReplayResult:
     """Replay `rec` with its own policy (None, or a file with the recorded sha256) or another one
     (loaded with `spec_path` and `imu_source` as g1run would)."""
     with tempfile.TemporaryDirectory(prefix="g1replay-") as tmp:

@@ -79,51 +79,101 @@ CH_CLAMPS = "g1/clamps"
 CH_FAULTS = "g1/faults"
 CH_STOPS = "g1/stops"
 
-_NUM = {"type": ["number", "string"], "description": "a number; non-finite as \"nan\", \"inf\", \"-inf\""}
+_NUM = {"type": ["number", "string"], "description": 'a number; non-finite as "nan", "inf", "-inf"'}
 _VEC = {"type": "array", "items": _NUM}
-_BASE = {"tick": {"type": "integer", "description": "control tick, 0-based"},
-         "t": {"type": "number", "description": "loop time, s"}}
+_BASE = {
+    "tick": {"type": "integer", "description": "control tick, 0-based"},
+    "t": {"type": "number", "description": "loop time, s"},
+}
 
 
 def _schema(title: str, description: str, props: dict) -> dict:
-    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title, "description": description,
-            "type": "object", "properties": {**_BASE, **props}, "required": ["tick", "t", *props]}
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": {**_BASE, **props},
+        "required": ["tick", "t", *props],
+    }
 
 
 TICK_SCHEMAS: dict[str, dict] = {
-    CH_TICK: _schema("g1runtime.Tick", "What the tick consumed (every tick; replay's input)", {
-        "fresh": {"type": "boolean", "description": "a new valid LowState_ was taken"},
-        "state_seq": {"type": "integer", "description": "seq of the last rt/lowstate sample consumed"},
-        "measured_seq": {"type": "integer", "description": "seq of the rt/lowstate sample in use"},
-        "imu_seq": {"type": "integer", "description": "seq of the last rt/secondary_imu sample consumed (0: none)"},
-        "torso_seq": {"type": "integer", "description": "seq of the rt/secondary_imu sample in use (0: none)"},
-        "imu_fresh": {"type": "boolean", "description": "a new valid torso IMU sample was taken"},
-        "cmd_seq": {"type": "integer", "description": "sequence of this tick's rt/lowcmd message"},
-        "wanted": {**_VEC, "description": "[vx, vy, wz] from the command source, before clamping"},
-        "events": {"type": "array", "items": {"type": "array", "items": {"type": "string"}},
-                   "description": "operator events [event, reason] taken this tick"},
-        "period_err_us": _NUM, "compute_us": _NUM, "inference_us": _NUM,
-    }),
-    CH_OBSERVATION: _schema("g1runtime.Observation", "Policy input (ticks where the policy ran)", {
-        "obs": {**_VEC, "description": "(obs_width,) float32, the spec's term order"}}),
-    CH_ACTION: _schema("g1runtime.Action", "Raw policy output (ticks where the policy ran)", {
-        "action": {**_VEC, "description": "(n_actions,) float32, policy joint order"}}),
-    CH_TARGET: _schema("g1runtime.Target", "Targets after safety and gains sent (every tick)", {
-        "q_target": {**_VEC, "description": "(29,) rad, motor order"},
-        "kp": {**_VEC, "description": "(29,) N·m/rad"}, "kd": {**_VEC, "description": "(29,) N·m·s/rad"}}),
-    CH_COMMAND: _schema("g1runtime.Command", "Velocity command after clamping to the policy's ranges", {
-        "command": {**_VEC, "description": "[vx m/s, vy m/s, wz rad/s]"}}),
-    CH_STATE: _schema("g1runtime.StateMachine", "State-machine state after the tick", {
-        "state": {"type": "string", "enum": [state.value for state in State]}}),
-    CH_CLAMPS: _schema("g1runtime.Clamps", "Joints each safety clamp changed this tick (ticks with any)", {
-        "joint_limit": {"type": "integer"}, "effort": {"type": "integer"}, "step": {"type": "integer"}}),
-    CH_FAULTS: _schema("g1runtime.Fault", "A fault, in the tick that raised it", {
-        "kind": {"type": "string"}, "detail": {"type": "string"}}),
-    CH_STOPS: _schema("g1runtime.Stop", "A stop of the driven robot, when it began and when it ended", {
-        "began_s": {"type": "number", "description": "loop time the stop began, s"},
-        "reason": {"type": "string"}, "kind": {"type": "string", "enum": ["settle", "cut"]},
-        "outcome": {"type": ["string", "null"], "description": "null while settling; at rest, timed out, cut: …, damping"},
-        "settle_s": {"type": ["number", "null"], "description": "how long the settle ran, s"}}),
+    CH_TICK: _schema(
+        "g1runtime.Tick",
+        "What the tick consumed (every tick; replay's input)",
+        {
+            "fresh": {"type": "boolean", "description": "a new valid LowState_ was taken"},
+            "state_seq": {"type": "integer", "description": "seq of the last rt/lowstate sample consumed"},
+            "measured_seq": {"type": "integer", "description": "seq of the rt/lowstate sample in use"},
+            "imu_seq": {"type": "integer", "description": "seq of the last rt/secondary_imu sample consumed (0: none)"},
+            "torso_seq": {"type": "integer", "description": "seq of the rt/secondary_imu sample in use (0: none)"},
+            "imu_fresh": {"type": "boolean", "description": "a new valid torso IMU sample was taken"},
+            "cmd_seq": {"type": "integer", "description": "sequence of this tick's rt/lowcmd message"},
+            "wanted": {**_VEC, "description": "[vx, vy, wz] from the command source, before clamping"},
+            "events": {
+                "type": "array",
+                "items": {"type": "array", "items": {"type": "string"}},
+                "description": "operator events [event, reason] taken this tick",
+            },
+            "period_err_us": _NUM,
+            "compute_us": _NUM,
+            "inference_us": _NUM,
+        },
+    ),
+    CH_OBSERVATION: _schema(
+        "g1runtime.Observation",
+        "Policy input (ticks where the policy ran)",
+        {"obs": {**_VEC, "description": "(obs_width,) float32, the spec's term order"}},
+    ),
+    CH_ACTION: _schema(
+        "g1runtime.Action",
+        "Raw policy output (ticks where the policy ran)",
+        {"action": {**_VEC, "description": "(n_actions,) float32, policy joint order"}},
+    ),
+    CH_TARGET: _schema(
+        "g1runtime.Target",
+        "Targets after safety and gains sent (every tick)",
+        {
+            "q_target": {**_VEC, "description": "(29,) rad, motor order"},
+            "kp": {**_VEC, "description": "(29,) N·m/rad"},
+            "kd": {**_VEC, "description": "(29,) N·m·s/rad"},
+        },
+    ),
+    CH_COMMAND: _schema(
+        "g1runtime.Command",
+        "Velocity command after clamping to the policy's ranges",
+        {"command": {**_VEC, "description": "[vx m/s, vy m/s, wz rad/s]"}},
+    ),
+    CH_STATE: _schema(
+        "g1runtime.StateMachine",
+        "State-machine state after the tick",
+        {"state": {"type": "string", "enum": [state.value for state in State]}},
+    ),
+    CH_CLAMPS: _schema(
+        "g1runtime.Clamps",
+        "Joints each safety clamp changed this tick (ticks with any)",
+        {"joint_limit": {"type": "integer"}, "effort": {"type": "integer"}, "step": {"type": "integer"}},
+    ),
+    CH_FAULTS: _schema(
+        "g1runtime.Fault",
+        "A fault, in the tick that raised it",
+        {"kind": {"type": "string"}, "detail": {"type": "string"}},
+    ),
+    CH_STOPS: _schema(
+        "g1runtime.Stop",
+        "A stop of the driven robot, when it began and when it ended",
+        {
+            "began_s": {"type": "number", "description": "loop time the stop began, s"},
+            "reason": {"type": "string"},
+            "kind": {"type": "string", "enum": ["settle", "cut"]},
+            "outcome": {
+                "type": ["string", "null"],
+                "description": "null while settling; at rest, timed out, cut: …, damping",
+            },
+            "settle_s": {"type": ["number", "null"], "description": "how long the settle ran, s"},
+        },
+    ),
 }
 
 

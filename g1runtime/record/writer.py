@@ -20,16 +20,16 @@ import json
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from mcap.writer import CompressionType, Writer
 
 from g1runtime.policy import LoadedPolicy, spec_file_path
+from g1runtime.policy.observations import ImuSource
 from g1runtime.record import schema as S
-from g1runtime.runtime.loop import LoopConfig, TickRecord
-from g1runtime.runtime.observations import ImuSource
+from g1runtime.runtime.loop_types import LoopConfig, TickRecord
 from g1runtime.transport.base import PUBLISHES, SUBSCRIBES, Sample, Topic, Transport
 
 log = logging.getLogger(__name__)
@@ -63,7 +63,9 @@ class RecorderConfig:
         if not 0.01 <= self.flush_interval_s <= 10.0:
             raise ValueError(f"RecorderConfig.flush_interval_s={self.flush_interval_s}; expected [0.01, 10] s")
         if not 0.001 <= self.poll_interval_s <= self.flush_interval_s:
-            raise ValueError(f"RecorderConfig.poll_interval_s={self.poll_interval_s}; expected [1 ms, flush_interval_s]")
+            raise ValueError(
+                f"RecorderConfig.poll_interval_s={self.poll_interval_s}; expected [1 ms, flush_interval_s]"
+            )
         if self.compression not in _COMPRESSION:
             raise ValueError(f"RecorderConfig.compression={self.compression!r}; expected one of {sorted(_COMPRESSION)}")
 
@@ -186,31 +188,42 @@ class Recorder:
     # ------------------------------------------------------------------------------ the file
     def _start_file(self, session: SessionInfo) -> None:
         cfg = self.config
-        w = self._writer = Writer(self._file, chunk_size=cfg.chunk_size_bytes, compression=_COMPRESSION[cfg.compression])
+        w = self._writer = Writer(
+            self._file, chunk_size=cfg.chunk_size_bytes, compression=_COMPRESSION[cfg.compression]
+        )
         w.start(profile=S.PROFILE, library=S.LIBRARY)
         self._channels: dict[str, int] = {}
         idl = S.idl_text()
         for topic in S.RAW_TOPICS:
             schema_id = w.register_schema(name=S.idl_schema_name(topic), encoding="omgidl", data=idl)
-            self._channels[topic.value] = w.register_channel(topic=topic.value, message_encoding="cdr",
-                                                             schema_id=schema_id)
+            self._channels[topic.value] = w.register_channel(
+                topic=topic.value, message_encoding="cdr", schema_id=schema_id
+            )
         for name, js in S.TICK_SCHEMAS.items():
             schema_id = w.register_schema(name=js["title"], encoding="jsonschema", data=json.dumps(js).encode())
             self._channels[name] = w.register_channel(topic=name, message_encoding="json", schema_id=schema_id)
         w.add_metadata(S.META_FORMAT, {"name": S.FORMAT_NAME, "version": str(S.FORMAT_VERSION)})
-        w.add_metadata(S.META_SESSION, {
-            "backend": session.backend,
-            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "mono_to_wall_ns": str(self._mono_to_wall_ns),
-            "lockstep": str(session.loop.lockstep).lower(),
-        })
+        w.add_metadata(
+            S.META_SESSION,
+            {
+                "backend": session.backend,
+                "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "mono_to_wall_ns": str(self._mono_to_wall_ns),
+                "lockstep": str(session.loop.lockstep).lower(),
+            },
+        )
         w.add_metadata(S.META_LOOP, {"json": json.dumps(dataclasses.asdict(session.loop))})
         w.add_metadata(S.META_PREFLIGHT, {"json": json.dumps(session.preflight)})
         w.add_metadata(S.META_POLICY, _policy_metadata(session))
         w.add_metadata(S.META_POLICY_PROPS, dict(session.policy.actor.metadata_props))
         now = time.time_ns()
-        w.add_attachment(create_time=now, log_time=now, name=S.POLICY_ATTACHMENT, media_type="application/x-onnx",
-                         data=session.policy_path.read_bytes())
+        w.add_attachment(
+            create_time=now,
+            log_time=now,
+            name=S.POLICY_ATTACHMENT,
+            media_type="application/x-onnx",
+            data=session.policy_path.read_bytes(),
+        )
         w.flush()
 
     # ------------------------------------------------------------------- producers (any thread)
@@ -280,29 +293,50 @@ class Recorder:
 
     def _add(self, channel: str, mono_ns: int, data: bytes, sequence: int) -> None:
         t = mono_ns + self._mono_to_wall_ns
-        self._writer.add_message(channel_id=self._channels[channel], log_time=t, publish_time=t, data=data,
-                                 sequence=sequence & 0xFFFFFFFF)
+        self._writer.add_message(
+            channel_id=self._channels[channel], log_time=t, publish_time=t, data=data, sequence=sequence & 0xFFFFFFFF
+        )
         self.written[channel] += 1
 
     def _write_tick(self, r: TickRecord, cmd_seq: int, mono_ns: int) -> None:
         k = self._ticks
         self._ticks += 1
         base = {"tick": k, "t": r.t}
-        self._json(S.CH_TICK, mono_ns, k, {
-            **base, "fresh": r.fresh, "state_seq": r.state_seq, "measured_seq": r.measured_seq, "imu_seq": r.imu_seq,
-            "torso_seq": r.torso_seq, "imu_fresh": r.imu_fresh, "cmd_seq": cmd_seq,
-            "wanted": S.numbers(r.wanted) if r.wanted is not None else [],
-            "events": [list(e) for e in r.events],
-            "period_err_us": S.number(r.period_err_us), "compute_us": S.number(r.compute_us),
-            "inference_us": S.number(r.inference_us),
-        })
+        self._json(
+            S.CH_TICK,
+            mono_ns,
+            k,
+            {
+                **base,
+                "fresh": r.fresh,
+                "state_seq": r.state_seq,
+                "measured_seq": r.measured_seq,
+                "imu_seq": r.imu_seq,
+                "torso_seq": r.torso_seq,
+                "imu_fresh": r.imu_fresh,
+                "cmd_seq": cmd_seq,
+                "wanted": S.numbers(r.wanted) if r.wanted is not None else [],
+                "events": [list(e) for e in r.events],
+                "period_err_us": S.number(r.period_err_us),
+                "compute_us": S.number(r.compute_us),
+                "inference_us": S.number(r.inference_us),
+            },
+        )
         if r.obs is not None:
             self._json(S.CH_OBSERVATION, mono_ns, k, {**base, "obs": S.numbers(r.obs)})
         if r.action is not None:
             self._json(S.CH_ACTION, mono_ns, k, {**base, "action": S.numbers(r.action)})
-        self._json(S.CH_TARGET, mono_ns, k, {
-            **base, "q_target": S.numbers(r.q_target),
-            "kp": S.numbers(r.kp) if r.kp is not None else [], "kd": S.numbers(r.kd) if r.kd is not None else []})
+        self._json(
+            S.CH_TARGET,
+            mono_ns,
+            k,
+            {
+                **base,
+                "q_target": S.numbers(r.q_target),
+                "kp": S.numbers(r.kp) if r.kp is not None else [],
+                "kd": S.numbers(r.kd) if r.kd is not None else [],
+            },
+        )
         self._json(S.CH_COMMAND, mono_ns, k, {**base, "command": S.numbers(r.command)})
         self._json(S.CH_STATE, mono_ns, k, {**base, "state": r.state})
         if any(r.clamps):
@@ -329,17 +363,27 @@ class Recorder:
         try:
             if self._error is None:
                 self._drain()
-                self._writer.add_metadata(S.META_SUMMARY, {
-                    "ticks": str(self._ticks), "written": json.dumps(dict(self.written)),
-                    "dropped": json.dumps(self.dropped)})
+                self._writer.add_metadata(
+                    S.META_SUMMARY,
+                    {
+                        "ticks": str(self._ticks),
+                        "written": json.dumps(dict(self.written)),
+                        "dropped": json.dumps(self.dropped),
+                    },
+                )
                 self._writer.finish()
         except Exception as exc:
             self._error = exc
             log.exception("could not finish the recording %s", self.path)
         finally:
             self._file.close()
-        log.info("recording %s: %d ticks, %d messages, %d dropped", self.path, self._ticks,
-                 sum(self.written.values()), sum(self.dropped.values()))
+        log.info(
+            "recording %s: %d ticks, %d messages, %d dropped",
+            self.path,
+            self._ticks,
+            sum(self.written.values()),
+            sum(self.dropped.values()),
+        )
 
     def stats(self) -> dict:
         """For the run summary."""

@@ -11,8 +11,9 @@ import logging
 import math
 import struct
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -53,9 +54,18 @@ Segments = tuple[tuple[float, tuple[float, float, float]], ...]
 """(duration_s, (vx, vy, wz)) pieces of a command schedule."""
 
 TOUR: Segments = (
-    (2.0, (0.0, 0.0, 0.0)), (3.0, (0.4, 0.0, 0.0)), (1.0, (0.0, 0.0, 0.0)), (3.0, (-0.4, 0.0, 0.0)),
-    (1.0, (0.0, 0.0, 0.0)), (3.0, (0.0, 0.4, 0.0)), (1.0, (0.0, 0.0, 0.0)), (3.0, (0.0, -0.4, 0.0)),
-    (1.0, (0.0, 0.0, 0.0)), (3.0, (0.0, 0.0, 0.4)), (1.0, (0.0, 0.0, 0.0)), (3.0, (0.0, 0.0, -0.4)),
+    (2.0, (0.0, 0.0, 0.0)),
+    (3.0, (0.4, 0.0, 0.0)),
+    (1.0, (0.0, 0.0, 0.0)),
+    (3.0, (-0.4, 0.0, 0.0)),
+    (1.0, (0.0, 0.0, 0.0)),
+    (3.0, (0.0, 0.4, 0.0)),
+    (1.0, (0.0, 0.0, 0.0)),
+    (3.0, (0.0, -0.4, 0.0)),
+    (1.0, (0.0, 0.0, 0.0)),
+    (3.0, (0.0, 0.0, 0.4)),
+    (1.0, (0.0, 0.0, 0.0)),
+    (3.0, (0.0, 0.0, -0.4)),
 )
 """The demo's tour, 25 s: forward, backward, left, right, turn left, turn right, each from a stop (then
 the run's own stop, which settles the chair)."""
@@ -122,11 +132,15 @@ class CommandSchedule:
             except ValueError:
                 d, c = math.nan, ()
             if not (math.isfinite(d) and d > 0) or len(c) != 3 or not all(map(math.isfinite, c)):
-                raise ValueError(f"--command-schedule: {piece!r} is not 'SECONDS@vx,vy,wz'; expected e.g. "
-                                 f"'3@0.3,0,0 3@0,0,0.4' or one of: {', '.join(SCHEDULES)}")
+                raise ValueError(
+                    f"--command-schedule: {piece!r} is not 'SECONDS@vx,vy,wz'; expected e.g. "
+                    f"'3@0.3,0,0 3@0,0,0.4' or one of: {', '.join(SCHEDULES)}"
+                )
             segments.append((d, (c[0], c[1], c[2])))
         if not segments:
-            raise ValueError(f"--command-schedule: empty; expected 'SECONDS@vx,vy,wz …' or one of: {', '.join(SCHEDULES)}")
+            raise ValueError(
+                f"--command-schedule: empty; expected 'SECONDS@vx,vy,wz …' or one of: {', '.join(SCHEDULES)}"
+            )
         return cls(tuple(segments))
 
 

@@ -64,5 +64,10 @@ class Stats:
         if not self._n:
             return {k: None for k in keys}
         arr = np.abs(self._ring[: min(self._n, len(self._ring))]) * 1e6
-        table = {"p50": np.percentile(arr, 50), "p99": np.percentile(arr, 99), "max": self._max * 1e6, "mean": arr.mean()}
+        table = {
+            "p50": np.percentile(arr, 50),
+            "p99": np.percentile(arr, 99),
+            "max": self._max * 1e6,
+            "mean": arr.mean(),
+        }
         return {k: round(float(table[k]), 1) for k in keys}

@@ -27,8 +27,8 @@ import numpy as np
 from firmware_msgs import g1_joints as gj
 from firmware_msgs.codec import LowCmdBuffer, LowCmdEncoder
 from g1runtime.policy import LoadedPolicy
+from g1runtime.policy.observations import ObservationBuilder, ObservationWriter, Proprioception, TermContext
 from g1runtime.runtime.intake import StateIntake
-from g1runtime.runtime.observations import ObservationBuilder, ObservationWriter, Proprioception, TermContext
 from g1runtime.runtime.safety import ClampReport, SafetyConfig, TargetBounds, bound_gains, clamp_targets
 
 try:
@@ -42,8 +42,12 @@ HOT_PATHS = ("lean", "reference")
 
 def _term_context(policy: LoadedPolicy) -> TermContext:
     spec = policy.spec
-    return TermContext(joint_index=spec.joint_index, default_q=spec.default_q,
-                       ang_vel_source=spec.ang_vel_source, gravity_source=spec.gravity_source)
+    return TermContext(
+        joint_index=spec.joint_index,
+        default_q=spec.default_q,
+        ang_vel_source=spec.ang_vel_source,
+        gravity_source=spec.gravity_source,
+    )
 
 
 def _constant(values: np.ndarray) -> np.ndarray:
@@ -106,8 +110,14 @@ class ReferencePath(_Common):
         if m is None:
             raise ValueError("observe: no state has been taken yet")
         torso_quat, torso_gyro = torso if torso is not None else (None, None)
-        proprio = Proprioception(q=m.q, dq=m.dq, pelvis_quat=m.pelvis_quat, pelvis_gyro=m.pelvis_gyro,
-                                 torso_quat=torso_quat, torso_gyro=torso_gyro)
+        proprio = Proprioception(
+            q=m.q,
+            dq=m.dq,
+            pelvis_quat=m.pelvis_quat,
+            pelvis_gyro=m.pelvis_gyro,
+            torso_quat=torso_quat,
+            torso_gyro=torso_gyro,
+        )
         return self._obs.build(proprio, self.last_action, self.command)
 
     def infer(self, obs: np.ndarray) -> np.ndarray:
@@ -131,8 +141,9 @@ class ReferencePath(_Common):
     def clamp(self, q_measured: np.ndarray) -> ClampReport:
         spec = self.spec
         kp, kd = bound_gains(*self._gains, spec.kp_motor, np.maximum(spec.kd_motor, self.safety.passive_kd))
-        target, report = clamp_targets(self._pending, q_measured=q_measured, q_previous_target=self.q_target,
-                                       kp=kp, bounds=self.bounds)
+        target, report = clamp_targets(
+            self._pending, q_measured=q_measured, q_previous_target=self.q_target, kp=kp, bounds=self.bounds
+        )
         self.q_target, self.kp, self.kd = target, kp, kd
         return report
 
@@ -140,8 +151,9 @@ class ReferencePath(_Common):
         """The earlier loop had no rehearsal (see `LeanPath.rehearse`)."""
 
     def encode(self, mode_machine: int) -> bytes:
-        return self._encoder.encode(q=self.q_target, dq=self.zeros, tau=self.zeros, kp=self.kp, kd=self.kd,
-                                    mode=1, mode_machine=mode_machine)
+        return self._encoder.encode(
+            q=self.q_target, dq=self.zeros, tau=self.zeros, kp=self.kp, kd=self.kd, mode=1, mode_machine=mode_machine
+        )
 
 
 class LeanPath(_Common):
@@ -160,8 +172,14 @@ class LeanPath(_Common):
         self._bound = policy.actor.bind()
         self.last_action = np.zeros(spec.n_actions, dtype=np.float32)
         self.command = np.zeros(3)
-        self._writer = ObservationWriter(spec.terms, _term_context(policy), sources=intake.in_place_sources(),
-                                         last_action=self.last_action, command=self.command, out=self._bound.obs)
+        self._writer = ObservationWriter(
+            spec.terms,
+            _term_context(policy),
+            sources=intake.in_place_sources(),
+            last_action=self.last_action,
+            command=self.command,
+            out=self._bound.obs,
+        )
         self._cmd = LowCmdBuffer(n)
         # Constants of the spec, computed once with the reference's own operations.
         self._kd_max = _constant(np.maximum(spec.kd_motor, safety.passive_kd))
@@ -213,8 +231,15 @@ class LeanPath(_Common):
         self.last_action[...] = action  # (`a[...] = b`: the same cast as np.copyto, a third of its cost)
         self._gains = (self._kp_hold, self._kd_hold, self._reach_hold)
         if self.native:
-            _kernel.policy_targets(self._pending, spec.default_q_motor, self._default_policy, spec.action_scale, blend,
-                                   self.last_action, spec.joint_index)
+            _kernel.policy_targets(
+                self._pending,
+                spec.default_q_motor,
+                self._default_policy,
+                spec.action_scale,
+                blend,
+                self.last_action,
+                spec.joint_index,
+            )
             return
         np.multiply(spec.action_scale, blend, out=delta)
         np.multiply(delta, action, out=delta)
@@ -269,9 +294,19 @@ class LeanPath(_Common):
         reach = self._gains[2]
         if self.native:
             b = self.bounds
-            return ClampReport(*_kernel.clamp(self._pending, q_measured, self.q_target, reach, b.max_step_rad,
-                                              b.lower_rad, b.upper_rad, target))
-        lo, hi, effort, stepped, changed, b = self._lo, self._hi, self._effort, self._stepped, self._changed, self.bounds
+            return ClampReport(
+                *_kernel.clamp(
+                    self._pending, q_measured, self.q_target, reach, b.max_step_rad, b.lower_rad, b.upper_rad, target
+                )
+            )
+        lo, hi, effort, stepped, changed, b = (
+            self._lo,
+            self._hi,
+            self._effort,
+            self._stepped,
+            self._changed,
+            self.bounds,
+        )
         previous = self.q_target
         np.subtract(q_measured, reach, out=lo)
         np.add(q_measured, reach, out=hi)
@@ -291,7 +326,9 @@ class LeanPath(_Common):
         return cmd.encode(mode_machine=mode_machine)
 
 
-def make_hot_path(name: str, policy: LoadedPolicy, safety: SafetyConfig, intake: StateIntake) -> ReferencePath | LeanPath:
+def make_hot_path(
+    name: str, policy: LoadedPolicy, safety: SafetyConfig, intake: StateIntake
+) -> ReferencePath | LeanPath:
     """The hot path called `name` (one of `HOT_PATHS`); the lean one needs an in-place intake."""
     if name == "lean":
         return LeanPath(policy, safety, intake)

@@ -18,8 +18,8 @@ its 40 bytes change.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Callable, Mapping
 
 import numpy as np
 
@@ -27,8 +27,16 @@ from firmware_msgs import g1_joints as gj
 from firmware_msgs import remote as remote_bytes
 from firmware_msgs.codec import IMUSTATE, LOWSTATE, LowStateDecoder, Record, WireFormatError, decode_lowstate
 from firmware_msgs.remote import RemoteState
-from g1runtime.runtime.observations import Proprioception
-from g1runtime.runtime.plausibility import StateBounds, TickVerdict, TickWatch, check_imu, check_joints, describe, fault_kind
+from g1runtime.policy.observations import Proprioception
+from g1runtime.runtime.plausibility import (
+    StateBounds,
+    TickVerdict,
+    TickWatch,
+    check_imu,
+    check_joints,
+    describe,
+    fault_kind,
+)
 from g1runtime.runtime.robot_profile import ROBOT, Freshness, RobotProfile, content_key, crc_acceptable
 from g1runtime.transport.base import Sample, Topic, Transport
 
@@ -71,7 +79,7 @@ class _StateViews:
         n = gj.NUM_JOINTS
         self.record = record
         fields: Mapping[str, tuple] = record.layout.c_dtype.fields or {}
-        self.header = record.buffer[fields["mode_machine"][1]: fields["tick"][1] + 4]
+        self.header = record.buffer[fields["mode_machine"][1] : fields["tick"][1] + 4]
         """The bytes from mode_machine to the end of tick (read every state; `mode_machine_and_tick`)."""
         self.q, self.dq, self.tau = motors["q"][:n], motors["dq"][:n], motors["tau_est"][:n]
         self.quat, self.gyro, self.accel = imu["quaternion"], imu["gyroscope"], imu["accelerometer"]
@@ -87,8 +95,9 @@ def _mode_machine_and_tick(header: np.ndarray) -> tuple[int, int]:
 class StateIntake:
     """Takes the newest samples from a transport (see the module docstring). Not thread-safe."""
 
-    def __init__(self, transport: Transport, bounds: StateBounds, *, in_place: bool = False,
-                 profile: RobotProfile = ROBOT):
+    def __init__(
+        self, transport: Transport, bounds: StateBounds, *, in_place: bool = False, profile: RobotProfile = ROBOT
+    ):
         self.transport = transport
         self.in_place = in_place
         self._decoder = LowStateDecoder()  # in place only
@@ -118,7 +127,9 @@ class StateIntake:
         """CRC-valid states whose tick had not advanced (not fresh)."""
         self.implausible = 0
 
-    def _newer(self, topic: Topic, seen_seq: int, decode: Callable[[bytes], Record]) -> tuple[Sample | None, Record | None]:
+    def _newer(
+        self, topic: Topic, seen_seq: int, decode: Callable[[bytes], Record]
+    ) -> tuple[Sample | None, Record | None]:
         """(sample, record) if a sample newer than `seen_seq` arrived; record None if it did not decode."""
         sample = self.transport.latest(topic)
         if sample is None or sample.seq == seen_seq:
@@ -137,8 +148,14 @@ class StateIntake:
         if not self.in_place:
             raise ValueError("in_place_sources: this intake decodes into new buffers (in_place=False)")
         live, imu = self._live, self._imu_live
-        return Proprioception(q=live.q, dq=live.dq, pelvis_quat=live.quat, pelvis_gyro=live.gyro,
-                              torso_quat=imu["quaternion"], torso_gyro=imu["gyroscope"])
+        return Proprioception(
+            q=live.q,
+            dq=live.dq,
+            pelvis_quat=live.quat,
+            pelvis_gyro=live.gyro,
+            torso_quat=imu["quaternion"],
+            torso_gyro=imu["gyroscope"],
+        )
 
     def rehearse(self) -> None:
         """Decode and check the newest LowState_ into the staging image and discard the result
@@ -185,16 +202,22 @@ class StateIntake:
             self.repeated += 1
             return False
         if verdict is TickVerdict.BACKWARDS:
-            self.problem = ("tick_backwards", f"LowState_ tick went back from {self.ticks.last_tick} to {tick} ms "
-                            "(a replayed or restarted state stream)")
+            self.problem = (
+                "tick_backwards",
+                f"LowState_ tick went back from {self.ticks.last_tick} to {tick} ms "
+                "(a replayed or restarted state stream)",
+            )
             return False
         if verdict is TickVerdict.MODE_CHANGED:
-            self.problem = ("mode_machine_changed", f"mode_machine changed from {self.ticks.mode_machine} to "
-                            f"{mode_machine} mid-run")
+            self.problem = (
+                "mode_machine_changed",
+                f"mode_machine changed from {self.ticks.mode_machine} to {mode_machine} mid-run",
+            )
             return False
         v = self._staged if self.in_place else _StateViews(rec)
         violations = check_joints(v.q, v.dq, v.tau, self.bounds) + check_imu(
-            v.quat, v.gyro, v.accel, self.bounds, name="pelvis_imu")
+            v.quat, v.gyro, v.accel, self.bounds, name="pelvis_imu"
+        )
         if violations:
             self.implausible += 1
             self.problem = (fault_kind(violations), describe(violations))
@@ -203,9 +226,17 @@ class StateIntake:
             self._accept_in_place(mode_machine, tick, sample)
             return True
         self.measured = Measured(
-            q=v.q, dq=v.dq, tau=v.tau, pelvis_quat=v.quat, pelvis_gyro=v.gyro, pelvis_accel=v.accel,
-            mode_machine=mode_machine, tick=tick, remote=remote_bytes.decode(v.remote.tobytes()),
-            t_recv_ns=sample.t_recv_ns, seq=sample.seq,
+            q=v.q,
+            dq=v.dq,
+            tau=v.tau,
+            pelvis_quat=v.quat,
+            pelvis_gyro=v.gyro,
+            pelvis_accel=v.accel,
+            mode_machine=mode_machine,
+            tick=tick,
+            remote=remote_bytes.decode(v.remote.tobytes()),
+            t_recv_ns=sample.t_recv_ns,
+            seq=sample.seq,
         )
         return True
 
@@ -219,12 +250,26 @@ class StateIntake:
         m = self.measured
         if m is None:
             self.measured = Measured(
-                q=live.q, dq=live.dq, tau=live.tau, pelvis_quat=live.quat, pelvis_gyro=live.gyro,
-                pelvis_accel=live.accel, mode_machine=mode_machine, tick=tick, remote=self._remote,
-                t_recv_ns=sample.t_recv_ns, seq=sample.seq,
+                q=live.q,
+                dq=live.dq,
+                tau=live.tau,
+                pelvis_quat=live.quat,
+                pelvis_gyro=live.gyro,
+                pelvis_accel=live.accel,
+                mode_machine=mode_machine,
+                tick=tick,
+                remote=self._remote,
+                t_recv_ns=sample.t_recv_ns,
+                seq=sample.seq,
             )
             return
-        m.mode_machine, m.tick, m.remote, m.t_recv_ns, m.seq = mode_machine, tick, self._remote, sample.t_recv_ns, sample.seq
+        m.mode_machine, m.tick, m.remote, m.t_recv_ns, m.seq = (
+            mode_machine,
+            tick,
+            self._remote,
+            sample.t_recv_ns,
+            sample.seq,
+        )
 
     def take_torso_imu(self) -> bool:
         """Consume a new rt/secondary_imu sample; returns whether it was plausible."""

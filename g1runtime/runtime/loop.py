@@ -41,22 +41,22 @@ import math
 import queue
 import time
 import traceback
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
 from firmware_msgs.remote import Key, KeyEdges, RemoteState
+from g1runtime.geometry.rotations import projected_gravity, tilt_of_gravity, tilt_scalar
+from g1runtime.policy import LoadedPolicy
 from g1runtime.runtime.commands import CommandSource
 from g1runtime.runtime.cycle import DeadlineSchedule, Stats
 from g1runtime.runtime.estop import EstopSource
+from g1runtime.runtime.guards import Guard
 from g1runtime.runtime.hot_path import HOT_PATHS, make_hot_path
 from g1runtime.runtime.intake import Measured, StateIntake
-from g1runtime.geometry.rotations import projected_gravity, tilt_of_gravity, tilt_scalar
-from g1runtime.runtime.guards import Guard
 from g1runtime.runtime.loop_types import Fault, LoopConfig, LoopError, TickRecord, _with_hint
 from g1runtime.runtime.pacing import Pacing
 from g1runtime.runtime.plausibility import StateBounds
-from g1runtime.policy import LoadedPolicy
 from g1runtime.runtime.safety import peak_abs
 from g1runtime.runtime.settle import Settler
 from g1runtime.runtime.state_machine import DRIVEN, Event, State, StateMachine
@@ -75,7 +75,6 @@ REMOTE_EVENTS: dict[Key, Event] = {
 }
 """Unitree remote buttons (edge-triggered): start ramps in, A engages, B settles and holds (B again
 while settling: damping), select damps at once."""
-
 
 
 class ControlLoop(Pacing):
@@ -113,8 +112,12 @@ class ControlLoop(Pacing):
         self.events: queue.SimpleQueue[tuple[Event, str]] = queue.SimpleQueue()
         """Thread-safe: keyboard threads and signal handlers put (event, reason) here."""
         spec = self.spec
-        self.intake = StateIntake(transport, StateBounds.of(config.plausibility), in_place=config.hot_path == "lean",
-                                  profile=config.robot_profile)
+        self.intake = StateIntake(
+            transport,
+            StateBounds.of(config.plausibility),
+            in_place=config.hot_path == "lean",
+            profile=config.robot_profile,
+        )
         self._path = make_hot_path(config.hot_path, policy, config.safety, self.intake)
         self._needs_torso_imu = spec.needs_torso_imu
         self._edges = KeyEdges()
@@ -207,7 +210,9 @@ class ControlLoop(Pacing):
         if self._needs_torso_imu:
             self._stale_imu_ticks = 0 if fresh_imu else self._stale_imu_ticks + 1
             if self._stale_imu_ticks >= cfg.stale_control_periods:
-                self._fault(t, "stale_torso_imu", f"no fresh rt/secondary_imu for {self._stale_imu_ticks} control ticks")
+                self._fault(
+                    t, "stale_torso_imu", f"no fresh rt/secondary_imu for {self._stale_imu_ticks} control ticks"
+                )
                 healthy = False
         if self.estop is not None and not self._estop_ok(t):
             healthy = False
@@ -263,8 +268,12 @@ class ControlLoop(Pacing):
             log.warning("re-arm (%s) refused: the run is ending", reason)
         elif self._healthy_ticks < self._rearm_ticks:
             period = self.spec.control_period_s
-            log.warning("re-arm (%s) refused: fresh, plausible state without a fault for %.2f s, %.2f s needed",
-                        reason, self._healthy_ticks * period, self._rearm_ticks * period)
+            log.warning(
+                "re-arm (%s) refused: fresh, plausible state without a fault for %.2f s, %.2f s needed",
+                reason,
+                self._healthy_ticks * period,
+                self._rearm_ticks * period,
+            )
         else:
             self.sm.rearm(t, f"re-armed by the operator ({reason})")
 
@@ -346,8 +355,11 @@ class ControlLoop(Pacing):
         if clamped:
             self.commands_clamped += 1
             if not self._command_clamped:
-                log.warning("command %s clamped to the policy's ranges: %s", np.round(wanted, 3).tolist(),
-                            np.round(command, 3).tolist())
+                log.warning(
+                    "command %s clamped to the policy's ranges: %s",
+                    np.round(wanted, 3).tolist(),
+                    np.round(command, 3).tolist(),
+                )
         self._command_clamped = clamped
 
     def _control_tick(self, t: float, fresh: bool) -> None:
@@ -395,15 +407,16 @@ class ControlLoop(Pacing):
         outcome = settler.step(m.dq, m.pelvis_gyro)
         self._path.set_command(settler.command)
         if outcome is not None:
-            self._stop_changed(outcome="at rest" if outcome.at_rest else "timed out",
-                               settle_s=round(outcome.duration_s, 3))
+            self._stop_changed(
+                outcome="at rest" if outcome.at_rest else "timed out", settle_s=round(outcome.duration_s, 3)
+            )
             (log.info if outcome.at_rest else log.warning)("settle: %s", outcome.reason)
             self.sm.settled(t, outcome.reason)
 
     def _note_stops(self) -> None:
         """Record each stop of a driven robot as the state machine takes it (settle or cut)."""
         transitions = self.sm.transitions
-        for tr in transitions[self._transitions_seen:]:
+        for tr in transitions[self._transitions_seen :]:
             if tr.source is State.POLICY and tr.target is State.SETTLE:
                 self.stops.append({"t": round(tr.t, 4), "reason": tr.reason, "kind": "settle"})
                 self._stop_changed(outcome=None, settle_s=None)
@@ -451,8 +464,9 @@ class ControlLoop(Pacing):
                 self._wait_first_torso_imu(deadline)
                 return
             if intake.problem is not None:
-                raise LoopError(f"the first LowState_ is refused: {intake.problem[0]}: {intake.problem[1]}; "
-                                "nothing was sent")
+                raise LoopError(
+                    f"the first LowState_ is refused: {intake.problem[0]}: {intake.problem[1]}; nothing was sent"
+                )
         if self._abort_reason is not None:
             raise LoopError(f"interrupted ({self._abort_reason}) before the first state; nothing was sent")
         raise LoopError(
@@ -464,21 +478,25 @@ class ControlLoop(Pacing):
     def _check_start_tilt(self) -> None:
         tilt, limit = tilt_scalar(self._measured.pelvis_quat), self.config.safety.max_tilt_rad
         if tilt > limit:
-            raise LoopError(f"the robot is tilted {np.degrees(tilt):.1f}° at start (limit {np.degrees(limit):.1f}°, "
-                            "--max-tilt-deg); sit it upright on the chair; nothing was sent")
+            raise LoopError(
+                f"the robot is tilted {np.degrees(tilt):.1f}° at start (limit {np.degrees(limit):.1f}°, "
+                "--max-tilt-deg); sit it upright on the chair; nothing was sent"
+            )
 
     def _wait_first_torso_imu(self, deadline: float) -> None:
         if not self._needs_torso_imu:
             return
         intake = self.intake
         while self._clock() < deadline:
-            sample = self.transport.wait_newer(Topic.SECONDARY_IMU, intake.seen_imu_seq, min(deadline - self._clock(), 0.1))
+            sample = self.transport.wait_newer(
+                Topic.SECONDARY_IMU, intake.seen_imu_seq, min(deadline - self._clock(), 0.1)
+            )
             if sample is not None and intake.take_torso_imu():
                 return
         raise LoopError(
-            f"the policy observes the torso IMU (angular_velocity_source = \"torso\") but nothing plausible arrived "
+            f'the policy observes the torso IMU (angular_velocity_source = "torso") but nothing plausible arrived '
             f"on {Topic.SECONDARY_IMU.value} within {self.config.first_state_timeout_s:g} s; if this robot does not "
-            "publish it, set angular_velocity_source = \"torso_from_pelvis\" in the policy spec (the same "
+            'publish it, set angular_velocity_source = "torso_from_pelvis" in the policy spec (the same '
             "quantity, computed from the pelvis IMU and the waist joints); nothing was sent"
         )
 
@@ -528,7 +546,7 @@ class ControlLoop(Pacing):
             kp=np.array(self._path.kp, dtype=np.float64),
             kd=np.array(self._path.kd, dtype=np.float64),
             clamps=inputs.get("clamps", (0, 0, 0)),
-            new_faults=tuple(self.faults[inputs.get("faults_before", len(self.faults)):]),
+            new_faults=tuple(self.faults[inputs.get("faults_before", len(self.faults)) :]),
             stops=inputs.get("stops", ()),
         )
         for hook in self.hooks:
@@ -565,15 +583,6 @@ class ControlLoop(Pacing):
         self.faults.append(Fault(t, "exception", f"{type(exc).__name__}: {exc}"))
         self.sm.handle(Event.FAULT, t, f"exception: {type(exc).__name__}")
         self.abort(f"exception: {type(exc).__name__}")
-
-
-
-
-
-
-
-
-
 
     # ----------------------------------------------------------------------------- offline replay
     def start(self) -> None:

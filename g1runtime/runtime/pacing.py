@@ -19,7 +19,8 @@ import abc
 import logging
 import math
 import time
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 from firmware_msgs.codec import lowstate_tick
 from g1runtime.policy.spec import PolicySpec

@@ -109,8 +109,9 @@ NO_VIOLATIONS: tuple[Violation, ...] = ()
 
 def check_joints(q: np.ndarray, dq: np.ndarray, tau: np.ndarray, bounds: StateBounds) -> tuple[Violation, ...]:
     """Violations of (29,) measured q, dq, tau_est (motor order); () when all are plausible."""
-    if _kernel is not None and _kernel.joints_plausible(q, dq, tau, bounds.q_mid_rad, bounds.q_half_range_rad,
-                                                        bounds.dq_max_rads):
+    if _kernel is not None and _kernel.joints_plausible(
+        q, dq, tau, bounds.q_mid_rad, bounds.q_half_range_rad, bounds.dq_max_rads
+    ):
         return NO_VIOLATIONS  # the usual case in one native call; the numpy below names what failed
     q_ok = np.abs(q - bounds.q_mid_rad) <= bounds.q_half_range_rad  # NaN compares False
     dq_ok = np.abs(dq) <= bounds.dq_max_rads
@@ -128,8 +129,9 @@ def check_joints(q: np.ndarray, dq: np.ndarray, tau: np.ndarray, bounds: StateBo
     return tuple(out)
 
 
-def check_imu(quat: np.ndarray, gyro: np.ndarray, accel: np.ndarray | None, bounds: StateBounds, *,
-              name: str = "imu") -> tuple[Violation, ...]:
+def check_imu(
+    quat: np.ndarray, gyro: np.ndarray, accel: np.ndarray | None, bounds: StateBounds, *, name: str = "imu"
+) -> tuple[Violation, ...]:
     """Violations of one IMU's (4,) quaternion w,x,y,z, (3,) gyroscope and (3,) accelerometer."""
     w, x, y, z = quat.tolist()
     gx, gy, gz = gyro.tolist()
@@ -139,21 +141,34 @@ def check_imu(quat: np.ndarray, gyro: np.ndarray, accel: np.ndarray | None, boun
     if accel is not None:
         ax, ay, az = accel.tolist()
         accel2 = ax * ax + ay * ay + az * az
-    if bounds.quat_norm2_lo <= norm2 <= bounds.quat_norm2_hi and gyro2 <= bounds.max_gyro2 and accel2 <= bounds.max_accel2:
+    if (
+        bounds.quat_norm2_lo <= norm2 <= bounds.quat_norm2_hi
+        and gyro2 <= bounds.max_gyro2
+        and accel2 <= bounds.max_accel2
+    ):
         return NO_VIOLATIONS
     out = []
     if not bounds.quat_norm2_lo <= norm2 <= bounds.quat_norm2_hi:
-        out.append(Violation(f"{name}.quaternion norm", math.sqrt(norm2) if norm2 >= 0 else norm2,
-                             f"[{math.sqrt(bounds.quat_norm2_lo):.3f}, {math.sqrt(bounds.quat_norm2_hi):.3f}]"))
+        out.append(
+            Violation(
+                f"{name}.quaternion norm",
+                math.sqrt(norm2) if norm2 >= 0 else norm2,
+                f"[{math.sqrt(bounds.quat_norm2_lo):.3f}, {math.sqrt(bounds.quat_norm2_hi):.3f}]",
+            )
+        )
     if not gyro2 <= bounds.max_gyro2:
-        out.append(Violation(f"{name}.gyroscope |ω|", math.sqrt(gyro2), f"[0, {math.sqrt(bounds.max_gyro2):.1f}] rad/s"))
+        out.append(
+            Violation(f"{name}.gyroscope |ω|", math.sqrt(gyro2), f"[0, {math.sqrt(bounds.max_gyro2):.1f}] rad/s")
+        )
     if not accel2 <= bounds.max_accel2:
-        out.append(Violation(f"{name}.accelerometer |a|", math.sqrt(accel2), f"[0, {math.sqrt(bounds.max_accel2):.0f}] m/s²"))
+        out.append(
+            Violation(f"{name}.accelerometer |a|", math.sqrt(accel2), f"[0, {math.sqrt(bounds.max_accel2):.0f}] m/s²")
+        )
     return tuple(out)
 
 
 def fault_kind(violations: tuple[Violation, ...]) -> str:
-    """"nan_state" when any value is NaN/inf, else "implausible_state"."""
+    """ "nan_state" when any value is NaN/inf, else "implausible_state"."""
     return "implausible_state" if all(v.finite for v in violations) else "nan_state"
 
 

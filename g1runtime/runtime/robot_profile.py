@@ -80,13 +80,16 @@ class RobotProfile:
         if self.accept_zero_crc:
             out.append("LowState_ with crc = 0 accepted (any other CRC mismatch is still dropped)")
         if self.freshness is Freshness.CONTENT:
-            out.append("tick not required to advance: a state is fresh when its joints or IMU changed "
-                       "(by content, not by arrival: a stopped physics thread re-sending one snapshot is stale)")
+            out.append(
+                "tick not required to advance: a state is fresh when its joints or IMU changed "
+                "(by content, not by arrival: a stopped physics thread re-sending one snapshot is stale)"
+            )
         if self.accept_mode_machine_zero:
             out.append("mode_machine 0 accepted (still echoed, still fixed for the run)")
         if self.min_state_rate_hz < ROBOT.min_state_rate_hz:
-            out.append(f"state rate down to {self.min_state_rate_hz:g} Hz accepted "
-                       f"(robot: {ROBOT.min_state_rate_hz:g} Hz)")
+            out.append(
+                f"state rate down to {self.min_state_rate_hz:g} Hz accepted (robot: {ROBOT.min_state_rate_hz:g} Hz)"
+            )
         if self.damping_kd is not None:
             out.append(f"damping kd {self.damping_kd:g} by default (the simulator holds each torque per command)")
         if self.passive_kd is not None:
@@ -94,16 +97,22 @@ class RobotProfile:
         if not self.motion_switcher:
             out.append("no motion switcher (the simulator has none): not asked, not waited for")
         if self.stream_window_s < ROBOT.stream_window_s:
-            out.append(f"state stream measured over {self.stream_window_s:g} s (robot: {ROBOT.stream_window_s:g} s), so "
-                       "the first command follows the stream check at once: the simulated G1 gets no torque before it "
-                       "and slumps")
+            out.append(
+                f"state stream measured over {self.stream_window_s:g} s (robot: {ROBOT.stream_window_s:g} s), so "
+                "the first command follows the stream check at once: the simulated G1 gets no torque before it "
+                "and slumps"
+            )
         if self.first_state_timeout_s > ROBOT.first_state_timeout_s:
-            out.append(f"the first state awaited for up to {self.first_state_timeout_s:g} s (robot: "
-                       f"{ROBOT.first_state_timeout_s:g} s): start g1run first, then the simulator")
+            out.append(
+                f"the first state awaited for up to {self.first_state_timeout_s:g} s (robot: "
+                f"{ROBOT.first_state_timeout_s:g} s): start g1run first, then the simulator"
+            )
         if self.stale_periods is not None:
-            out.append(f"stale watchdog {self.stale_periods[0]} control periods by default, at most "
-                       f"{self.stale_periods[1]} (robot: 3, at most 10): a simulator shares this machine's CPUs and "
-                       "often runs slower than real time")
+            out.append(
+                f"stale watchdog {self.stale_periods[0]} control periods by default, at most "
+                f"{self.stale_periods[1]} (robot: 3, at most 10): a simulator shares this machine's CPUs and "
+                "often runs slower than real time"
+            )
         return tuple(out)
 
 
@@ -162,8 +171,12 @@ def check_peer_wire(profile: RobotProfile, *, transport: str, iface: str | None,
     if transport != "dds":
         raise ValueError(f"{where} is for a simulator over DDS on loopback; got --transport {transport}")
     if iface is None or not _is_loopback(iface):
-        raise ValueError(f"{where} relaxes the robot's checks: only on a loopback interface (--iface lo), "
-                         f"got --iface {iface}; a real G1 needs no profile")
+        raise ValueError(
+            f"{where} relaxes the robot's checks: only on a loopback interface (--iface lo), "
+            f"got --iface {iface}; a real G1 needs no profile"
+        )
     if domain is None or domain == 0:
-        raise ValueError(f"{where} needs the simulator's DDS domain (--domain 1 for unitree_mujoco), never 0 "
-                         f"(the robot's); got --domain {domain if domain is not None else '(default 0)'}")
+        raise ValueError(
+            f"{where} needs the simulator's DDS domain (--domain 1 for unitree_mujoco), never 0 "
+            f"(the robot's); got --domain {domain if domain is not None else '(default 0)'}"
+        )

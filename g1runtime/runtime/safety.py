@@ -126,6 +126,8 @@ def clamp_targets(
     return limited, ClampReport(n_limit, n_effort, n_step)
 
 
-def bound_gains(kp: np.ndarray, kd: np.ndarray, kp_max: np.ndarray, kd_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def bound_gains(
+    kp: np.ndarray, kd: np.ndarray, kp_max: np.ndarray, kd_max: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Gains within [0, spec gains], elementwise."""
     return _clamp(kp, 0.0, kp_max), _clamp(kd, 0.0, kd_max)

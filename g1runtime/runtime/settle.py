@@ -50,7 +50,9 @@ class SettleConfig:
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"SettleConfig.{name}={value}: expected a positive, finite number")
         if not 0.0 <= self.rest_s <= self.timeout_s <= 30.0:
-            raise ValueError(f"SettleConfig: expected 0 <= rest_s ({self.rest_s}) <= timeout_s ({self.timeout_s}) <= 30 s")
+            raise ValueError(
+                f"SettleConfig: expected 0 <= rest_s ({self.rest_s}) <= timeout_s ({self.timeout_s}) <= 30 s"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,8 +97,9 @@ class Settler:
         self._ticks += 1
         was_zero = not self.command.any()
         self.command = np.sign(self.command) * np.maximum(np.abs(self.command) - self._step, 0.0)
-        still = float(np.max(np.abs(dq))) <= cfg.rest_joint_vel_radps and \
-            float(np.linalg.norm(gyro)) <= cfg.rest_gyro_radps
+        still = (
+            float(np.max(np.abs(dq))) <= cfg.rest_joint_vel_radps and float(np.linalg.norm(gyro)) <= cfg.rest_gyro_radps
+        )
         self._rest_ticks = self._rest_ticks + 1 if (was_zero and still) else 0
         if self._rest_ticks >= self._rest_ticks_needed:
             return self._end(at_rest=True)

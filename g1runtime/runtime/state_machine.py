@@ -90,8 +90,10 @@ class StateMachineConfig:
         if self.ramp_s < 0.5:
             raise ValueError("ramp_s below 0.5 s would jerk the robot into posture")
         if self.stop_hold_s < self.blend_s:
-            raise ValueError(f"stop_hold_s ({self.stop_hold_s}) must be >= blend_s ({self.blend_s}): damping at the "
-                             "end of a run starts from the blended seated default")
+            raise ValueError(
+                f"stop_hold_s ({self.stop_hold_s}) must be >= blend_s ({self.blend_s}): damping at the "
+                "end of a run starts from the blended seated default"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -179,8 +181,12 @@ class StateMachine:
         if event is Event.START and s is State.PASSIVE:
             self._go(State.RAMP, t, why)
             return True
-        if event is Event.ENGAGE and s is State.HOLD and not self._exit_requested \
-                and t - self.entered_at >= self.config.blend_s:
+        if (
+            event is Event.ENGAGE
+            and s is State.HOLD
+            and not self._exit_requested
+            and t - self.entered_at >= self.config.blend_s
+        ):
             self._go(State.POLICY, t, why)
             return True
         return False

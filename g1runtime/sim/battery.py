@@ -145,8 +145,9 @@ def open_circuit_cell_voltage_v(soc_percent: float) -> float:
     return float(np.interp(soc_percent, _OCV_SOC_PERCENT, _OCV_CELL_V))
 
 
-def electrical_power_w(tau_nm: np.ndarray, dq_rad_s: np.ndarray, cfg: BatteryConfig,
-                       copper_w_per_nm2: np.ndarray | None = None) -> float:
+def electrical_power_w(
+    tau_nm: np.ndarray, dq_rad_s: np.ndarray, cfg: BatteryConfig, copper_w_per_nm2: np.ndarray | None = None
+) -> float:
     """Battery-side power (W) for joint torques `tau_nm` and speeds `dq_rad_s`, each (29,).
 
     `copper_w_per_nm2` is `cfg.copper_coefficients()`, passed in to skip the lookup in a loop.

@@ -190,9 +190,7 @@ class ChairConfig:
     @property
     def hinge_height_m(self) -> float:
         """Height of the swivel hinge (column top) above the floor, base frame."""
-        return (
-            self.seat_top_height_m + self.base_height_offset_m - self.seat_thickness_m - 2 * _SEAT_PLATE_HALF_M[2]
-        )
+        return self.seat_top_height_m + self.base_height_offset_m - self.seat_thickness_m - 2 * _SEAT_PLATE_HALF_M[2]
 
     @property
     def leg_top_height_m(self) -> float:
@@ -209,8 +207,11 @@ class ChairConfig:
         for k in range(NUM_CASTERS):
             yaw = self.first_leg_yaw_rad + k * 2.0 * math.pi / NUM_CASTERS
             dx, dy = self.caster_offsets_m[k]
-            out[k] = (self.leg_reach_m * math.cos(yaw) + dx, self.leg_reach_m * math.sin(yaw) + dy,
-                      self.caster_radius_m)
+            out[k] = (
+                self.leg_reach_m * math.cos(yaw) + dx,
+                self.leg_reach_m * math.sin(yaw) + dy,
+                self.caster_radius_m,
+            )
         return out
 
 
@@ -262,10 +263,19 @@ def _set_inertial(body: mujoco.MjsBody, mass: float, com: np.ndarray, inertia: n
     body.fullinertia = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]
 
 
-def _add_geom(body: mujoco.MjsBody, *, name: str, kind: mujoco.mjtGeom, size: Sequence[float],
-              pos: Sequence[float], friction: float, timeconst_s: float,
-              rgba: Sequence[float] = _CHAIR_RGBA, quat: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
-              collide: bool = True) -> mujoco.MjsGeom:
+def _add_geom(
+    body: mujoco.MjsBody,
+    *,
+    name: str,
+    kind: mujoco.mjtGeom,
+    size: Sequence[float],
+    pos: Sequence[float],
+    friction: float,
+    timeconst_s: float,
+    rgba: Sequence[float] = _CHAIR_RGBA,
+    quat: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
+    collide: bool = True,
+) -> mujoco.MjsGeom:
     geom = body.add_geom(name=name, type=kind, pos=list(pos), quat=list(quat), rgba=list(rgba))
     geom.size = list(size) + [0.0] * (3 - len(size))
     geom.mass = 0.0  # the body inertial is explicit
@@ -278,8 +288,9 @@ def _add_geom(body: mujoco.MjsBody, *, name: str, kind: mujoco.mjtGeom, size: Se
     return geom
 
 
-def add_chair(spec: mujoco.MjSpec, cfg: ChairConfig, *, pos_xy_m: tuple[float, float] = (0.0, 0.0),
-              yaw_rad: float = 0.0) -> mujoco.MjsBody:
+def add_chair(
+    spec: mujoco.MjSpec, cfg: ChairConfig, *, pos_xy_m: tuple[float, float] = (0.0, 0.0), yaw_rad: float = 0.0
+) -> mujoco.MjsBody:
     """Add the chair to `spec`'s world body, upright with casters on the floor (z = 0).
 
     The chair's +x (where the seated robot faces) points at `yaw_rad` in the world.
@@ -318,14 +329,30 @@ def add_chair(spec: mujoco.MjSpec, cfg: ChairConfig, *, pos_xy_m: tuple[float, f
         parts.append((leg_mass, centre, rot @ _box_inertia(leg_mass, half) @ rot.T))
         base_geom(base, name=f"chair_leg{k}", kind=box, size=tuple(half), pos=centre, quat=yaw_quat(yaw).tolist())
         # The fork is drawn only; the wheel sphere carries the contact.
-        base_geom(base, name=f"chair_caster{k}_fork", kind=cylinder, size=(0.012, 0.5 * cfg.caster_fork_height_m),
-                  pos=(tip[0], tip[1], cfg.caster_radius_m + 0.5 * cfg.caster_fork_height_m), collide=False)
+        base_geom(
+            base,
+            name=f"chair_caster{k}_fork",
+            kind=cylinder,
+            size=(0.012, 0.5 * cfg.caster_fork_height_m),
+            pos=(tip[0], tip[1], cfg.caster_radius_m + 0.5 * cfg.caster_fork_height_m),
+            collide=False,
+        )
 
         caster = base.add_body(name=CASTER_BODIES[k], pos=list(tip))
-        caster.add_joint(name=CASTER_JOINTS[k], type=mujoco.mjtJoint.mjJNT_BALL,
-                         damping=cfg.caster_damping_nms_per_rad, armature=cfg.caster_armature_kgm2)
-        base_geom(caster, name=CASTER_GEOMS[k], kind=sphere, size=(cfg.caster_radius_m,), pos=(0, 0, 0),
-                  rgba=(0.05, 0.05, 0.05, 1.0))
+        caster.add_joint(
+            name=CASTER_JOINTS[k],
+            type=mujoco.mjtJoint.mjJNT_BALL,
+            damping=cfg.caster_damping_nms_per_rad,
+            armature=cfg.caster_armature_kgm2,
+        )
+        base_geom(
+            caster,
+            name=CASTER_GEOMS[k],
+            kind=sphere,
+            size=(cfg.caster_radius_m,),
+            pos=(0, 0, 0),
+            rgba=(0.05, 0.05, 0.05, 1.0),
+        )
         sphere_inertia = 0.4 * cfg.caster_mass_kg * cfg.caster_radius_m**2
         _set_inertial(caster, cfg.caster_mass_kg, np.zeros(3), np.eye(3) * sphere_inertia)
 
@@ -334,8 +361,12 @@ def add_chair(spec: mujoco.MjSpec, cfg: ChairConfig, *, pos_xy_m: tuple[float, f
 
     # ---- seat on the swivel hinge (frame at the column top, on the hub axis) ----
     seat = base.add_body(name=SEAT_BODY, pos=[0.0, 0.0, cfg.hinge_height_m])
-    seat.add_joint(name=SEAT_HINGE, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0.0, 0.0, 1.0],
-                   damping=cfg.seat_hinge_damping_nms_per_rad)
+    seat.add_joint(
+        name=SEAT_HINGE,
+        type=mujoco.mjtJoint.mjJNT_HINGE,
+        axis=[0.0, 0.0, 1.0],
+        damping=cfg.seat_hinge_damping_nms_per_rad,
+    )
     plate_half = np.array(_SEAT_PLATE_HALF_M)
     cushion_half = np.array([0.5 * cfg.seat_depth_m, 0.5 * cfg.seat_width_m, 0.5 * cfg.seat_thickness_m])
     cushion_z = 2 * plate_half[2] + cushion_half[2]
@@ -358,11 +389,17 @@ def add_chair(spec: mujoco.MjSpec, cfg: ChairConfig, *, pos_xy_m: tuple[float, f
     ]
     _set_inertial(seat, *_combine(seat_parts))
     seat_geom(seat, name="chair_seat_plate", kind=box, size=tuple(plate_half), pos=(0, 0, plate_half[2]))
-    seat_geom(seat, name=SEAT_CUSHION_GEOM, kind=box, size=tuple(cushion_half), pos=(0, 0, cushion_z),
-              rgba=_CUSHION_RGBA)
+    seat_geom(
+        seat, name=SEAT_CUSHION_GEOM, kind=box, size=tuple(cushion_half), pos=(0, 0, cushion_z), rgba=_CUSHION_RGBA
+    )
     seat_geom(seat, name="chair_backrest_post", kind=box, size=tuple(post_half), pos=(back_x, 0, post_z))
-    seat_geom(seat, name="chair_backrest", kind=box, size=tuple(back_half), pos=(back_x, 0, back_z),
-              rgba=_CUSHION_RGBA)
-    seat.add_site(name=SEAT_TOP_SITE, type=box, size=[cushion_half[0], cushion_half[1], 0.01],
-                  pos=[0.0, 0.0, seat_top_z], rgba=[0.0, 1.0, 0.0, 0.2], group=5)
+    seat_geom(seat, name="chair_backrest", kind=box, size=tuple(back_half), pos=(back_x, 0, back_z), rgba=_CUSHION_RGBA)
+    seat.add_site(
+        name=SEAT_TOP_SITE,
+        type=box,
+        size=[cushion_half[0], cushion_half[1], 0.01],
+        pos=[0.0, 0.0, seat_top_z],
+        rgba=[0.0, 1.0, 0.0, 0.2],
+        group=5,
+    )
     return base

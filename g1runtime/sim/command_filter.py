@@ -20,7 +20,7 @@ Every ignored kind is logged, rate-limited (first, then every 500th).
 from __future__ import annotations
 
 import logging
-from typing import Callable
+from collections.abc import Callable
 
 from firmware_msgs.codec import WireFormatError, decode_lowcmd
 from g1runtime.sim.mirror_config import MirrorCounts
@@ -33,8 +33,15 @@ logger = logging.getLogger(__name__)
 class CommandFilter:
     """The robot's acceptance chain for LowCmd_, counting into the mirror's `MirrorCounts`."""
 
-    def __init__(self, driver: MotorDriver, counts: MirrorCounts, *, mode_machine: int,
-                 builtin_mode: Callable[[], str], transform: Callable[[MotorCommand], MotorCommand] | None = None):
+    def __init__(
+        self,
+        driver: MotorDriver,
+        counts: MirrorCounts,
+        *,
+        mode_machine: int,
+        builtin_mode: Callable[[], str],
+        transform: Callable[[MotorCommand], MotorCommand] | None = None,
+    ):
         """`builtin_mode()`: the built-in motion mode owning the robot now ("" = released).
 
         `transform`: what the drivers run instead of an accepted command (a peer that computes the
@@ -73,21 +80,32 @@ class CommandFilter:
             return
         if int(rec["mode_pr"]) != 0:
             c.ab_mode += 1
-            self._warn("mode_pr", "LowCmd_ ignored: mode_pr=%d (AB/parallel mode is not simulated; send 0 = PR)",
-                       int(rec["mode_pr"]))
+            self._warn(
+                "mode_pr",
+                "LowCmd_ ignored: mode_pr=%d (AB/parallel mode is not simulated; send 0 = PR)",
+                int(rec["mode_pr"]),
+            )
             return
         mode_machine = int(rec["mode_machine"])
         if mode_machine != self._mode_machine:
             c.wrong_mode_machine += 1
-            self._warn("mode_machine", "LowCmd_ ignored: mode_machine=%d but this robot reports %d; the real "
-                       "G1 ignores such commands silently — echo LowState_.mode_machine", mode_machine,
-                       self._mode_machine)
+            self._warn(
+                "mode_machine",
+                "LowCmd_ ignored: mode_machine=%d but this robot reports %d; the real "
+                "G1 ignores such commands silently — echo LowState_.mode_machine",
+                mode_machine,
+                self._mode_machine,
+            )
             return
         mode_name = self._builtin_mode()
         if mode_name:
             c.builtin_mode += 1
-            self._warn("builtin", "LowCmd_ ignored: built-in motion mode %r owns the robot; release it with "
-                       "the motion switcher (ReleaseMode) first", mode_name)
+            self._warn(
+                "builtin",
+                "LowCmd_ ignored: built-in motion mode %r owns the robot; release it with "
+                "the motion switcher (ReleaseMode) first",
+                mode_name,
+            )
             return
         block = motor_block_bytes(rec)
         if block == self._last_block and self._transform is None:

@@ -1,5 +1,9 @@
 """The MuJoCo mirror: a simulated G1 on its chair that looks like the real robot on the wire.
 
+Why this module is long: the mirror's two clocks (real time and lockstep) share its command
+intake, publishing order and counters, and read best side by side; what could go has gone
+(mirror_config, command_filter, wire, virtual_remote, writer_report, truth_stats).
+
 `g1run --backend mujoco` is the dry run before hardware, so the mirror behaves like the robot
 where a controller can tell: it reads `rt/lowcmd` and publishes `rt/lowstate` (500 Hz, valid
 CRC, tick, mode_machine, rpy, remote), `rt/secondary_imu` (torso IMU, same rate), `rt/lf/bmsstate`
@@ -41,7 +45,7 @@ import logging
 import math
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -82,8 +86,15 @@ class Mirror:
         ctrl.publish(Topic.LOWCMD, cmd)         # → 4 physics steps, one LowState_, before it returns
     """
 
-    def __init__(self, sim: SeatedG1Sim, transport: Transport, config: MirrorConfig | None = None, *,
-                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] | None = None):
+    def __init__(
+        self,
+        sim: SeatedG1Sim,
+        transport: Transport,
+        config: MirrorConfig | None = None,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] | None = None,
+    ):
         """`clock` (monotonic seconds) and `sleep` pace the real-time loop; pass fakes to test its timing.
 
         The default sleep returns early on `request_stop()`.
@@ -91,21 +102,28 @@ class Mirror:
         self.config = config or MirrorConfig()
         cfg = self.config
         if getattr(transport, "role", None) is not Role.ROBOT:
-            raise ValueError(f"Mirror needs a transport opened as Role.ROBOT, got "
-                             f"{getattr(transport, 'role', transport)!r}; open it with "
-                             f"open_transport(kind, Role.ROBOT, ...)")
+            raise ValueError(
+                f"Mirror needs a transport opened as Role.ROBOT, got "
+                f"{getattr(transport, 'role', transport)!r}; open it with "
+                f"open_transport(kind, Role.ROBOT, ...)"
+            )
         if cfg.builtin_mode and not getattr(transport, "supports_rpc", False):
-            raise ValueError(f"builtin_mode={cfg.builtin_mode!r} needs the motion switcher RPC, which "
-                             f"only exists on DDS; use --transport dds or leave --builtin-mode out")
+            raise ValueError(
+                f"builtin_mode={cfg.builtin_mode!r} needs the motion switcher RPC, which "
+                f"only exists on DDS; use --transport dds or leave --builtin-mode out"
+            )
         self.sim = sim
         self.transport = transport
         self._clock = clock
         self._sleep = sleep if sleep is not None else self._stop_wait
         self._writer = StateWriter(sim, mode_machine=cfg.mode_machine, quirks=cfg.quirks)
         self._battery = Battery(cfg.battery)
-        self._thermal = MotorThermal(cfg.battery.copper_coefficients(), ambient_c=cfg.battery.ambient_temperature_c,
-                                     resistance_k_per_w=cfg.motor_thermal_resistance_k_per_w,
-                                     time_constant_s=cfg.motor_thermal_time_constant_s)
+        self._thermal = MotorThermal(
+            cfg.battery.copper_coefficients(),
+            ambient_c=cfg.battery.ambient_temperature_c,
+            resistance_k_per_w=cfg.motor_thermal_resistance_k_per_w,
+            time_constant_s=cfg.motor_thermal_time_constant_s,
+        )
         self.remote = VirtualRemote(parse_remote_script(cfg.remote_script))
         ix = sim.index
         self._tau = sim.data.actuator_force[ix.actuators]
@@ -118,9 +136,13 @@ class Mirror:
         self._stop = threading.Event()
         self._counts = MirrorCounts()
         self._switcher = MotionSwitcherServer(cfg.builtin_mode)
-        self._filter = CommandFilter(sim.driver, self._counts, mode_machine=cfg.mode_machine,
-                                     builtin_mode=lambda: self._switcher.mode_name,
-                                     transform=held_torque_of(sim, cfg.quirks))
+        self._filter = CommandFilter(
+            sim.driver,
+            self._counts,
+            mode_machine=cfg.mode_machine,
+            builtin_mode=lambda: self._switcher.mode_name,
+            transform=held_torque_of(sim, cfg.quirks),
+        )
         self._writers = WriterReport(transport)
         self._started = False
         self._closed = False
@@ -132,8 +154,9 @@ class Mirror:
         self._battery_due_s = 0.0
         self._next_bms_s = 0.0
         self._next_truth_s = 0.0
-        self._status = StatusLog(self._counts, lockstep=cfg.lockstep,
-                                 control_period_s=cfg.control_decimation * self._dt)
+        self._status = StatusLog(
+            self._counts, lockstep=cfg.lockstep, control_period_s=cfg.control_decimation * self._dt
+        )
 
     # ---------------------------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -157,15 +180,24 @@ class Mirror:
             else:
                 logger.debug("no motion switcher RPC on %r (DDS only)", self.transport)
             self.remote.gamepad = GamepadRemote.open(cfg.gamepad_device)
-            self._viewer = MirrorViewer.open(self.sim.model, self.sim.data, headless=cfg.headless,
-                                             key_callback=self.remote.keyboard.on_key, lock=self._lock)
+            self._viewer = MirrorViewer.open(
+                self.sim.model,
+                self.sim.data,
+                headless=cfg.headless,
+                key_callback=self.remote.keyboard.on_key,
+                lock=self._lock,
+            )
             self._publish_bms()
             self._publish_truth()
             self.publish_state()
-        logger.info("mirror started: %s, mode_machine %d, pose %s, %s%s",
-                    "lockstep" if cfg.lockstep else f"real time, state {cfg.state_rate_hz:g} Hz",
-                    cfg.mode_machine, cfg.pose, getattr(self.transport, "name", type(self.transport).__name__),
-                    f", built-in mode {self.mode_name!r} active" if self.mode_name else "")
+        logger.info(
+            "mirror started: %s, mode_machine %d, pose %s, %s%s",
+            "lockstep" if cfg.lockstep else f"real time, state {cfg.state_rate_hz:g} Hz",
+            cfg.mode_machine,
+            cfg.pose,
+            getattr(self.transport, "name", type(self.transport).__name__),
+            f", built-in mode {self.mode_name!r} active" if self.mode_name else "",
+        )
 
     def _reset(self, rng: np.random.Generator | None, *, battery: bool = True) -> None:
         """Sim back to the pose, motors holding it (or disabled); battery and motor temperatures too unless told not."""
@@ -240,16 +272,29 @@ class Mirror:
         wall = max(self._clock() - self._t_start, 1e-9) if self._started else 0.0
         sim_elapsed = self.sim.time_s - self._sim_t0
         return MirrorStats(
-            sim_time_s=self.sim.time_s, physics_steps=c.steps, wall_time_s=wall,
+            sim_time_s=self.sim.time_s,
+            physics_steps=c.steps,
+            wall_time_s=wall,
             real_time_factor=sim_elapsed / wall if wall > 0 else 0.0,
-            commands_received=c.received, commands_applied=c.applied,
-            commands_malformed=c.malformed, commands_bad_crc=c.bad_crc, commands_ab_mode=c.ab_mode,
-            commands_wrong_mode_machine=c.wrong_mode_machine, commands_builtin_mode=c.builtin_mode,
-            commands_rejected=c.rejected, last_rejection=self.sim.driver.last_rejection,
-            states_published=c.states, imu_published=c.imu, bms_published=c.bms,
-            truth_published=c.truth, missed_state_deadlines=c.missed, stalls=c.stalls,
-            catchup_steps=c.catchup, divergences=c.divergences,
-            lowcmd_writers=self._writers.writers, lowcmd_controllers_max=self._writers.max_controllers,
+            commands_received=c.received,
+            commands_applied=c.applied,
+            commands_malformed=c.malformed,
+            commands_bad_crc=c.bad_crc,
+            commands_ab_mode=c.ab_mode,
+            commands_wrong_mode_machine=c.wrong_mode_machine,
+            commands_builtin_mode=c.builtin_mode,
+            commands_rejected=c.rejected,
+            last_rejection=self.sim.driver.last_rejection,
+            states_published=c.states,
+            imu_published=c.imu,
+            bms_published=c.bms,
+            truth_published=c.truth,
+            missed_state_deadlines=c.missed,
+            stalls=c.stalls,
+            catchup_steps=c.catchup,
+            divergences=c.divergences,
+            lowcmd_writers=self._writers.writers,
+            lowcmd_controllers_max=self._writers.max_controllers,
         )
 
     @property
@@ -320,9 +365,12 @@ class Mirror:
             self._publish_truth()
 
     def _update_slow_fields(self) -> None:
-        self._writer.set_slow_fields(motor_mode=self.sim.driver.command.mode, winding_c=self._thermal.winding_c,
-                                     case_c=self._thermal.case_c,
-                                     bus_voltage_v=self._battery.reading().pack_voltage_v)
+        self._writer.set_slow_fields(
+            motor_mode=self.sim.driver.command.mode,
+            winding_c=self._thermal.winding_c,
+            case_c=self._thermal.case_c,
+            bus_voltage_v=self._battery.reading().pack_voltage_v,
+        )
 
     @staticmethod
     def _next_on_grid(now_s: float, period_s: float, previous_s: float) -> float:
@@ -348,12 +396,12 @@ class Mirror:
         self._counts.states += 1
 
     def _publish_truth(self) -> None:
-        data = self._writer.truth_bytes(self.sim.truth(), battery_power_w=self._battery.reading().power_w,
-                                        positive_work_j=self.positive_work_j)
+        data = self._writer.truth_bytes(
+            self.sim.truth(), battery_power_w=self._battery.reading().power_w, positive_work_j=self.positive_work_j
+        )
         self.transport.publish(Topic.SIM_TRUTH, data)
         self._counts.truth += 1
-        self._next_truth_s = self._next_on_grid(self.sim.time_s, 1.0 / self.config.truth_rate_hz,
-                                                self._next_truth_s)
+        self._next_truth_s = self._next_on_grid(self.sim.time_s, 1.0 / self.config.truth_rate_hz, self._next_truth_s)
 
     def _publish_bms(self) -> None:
         data = self._writer.bms_bytes(self._battery.reading(), cycle=self.config.battery_cycles)
@@ -384,8 +432,7 @@ class Mirror:
             last_loop = now
             if gap > cfg.stall_threshold_s:
                 self._counts.stalls += 1
-                logger.info("real-time loop stalled %.0f ms; catching physics up, skipping missed states",
-                            gap * 1e3)
+                logger.info("real-time loop stalled %.0f ms; catching physics up, skipping missed states", gap * 1e3)
             busy0 = clock()
             # Physics: keep data.time just ahead of wall time (the snapshot lags it by one step).
             due = math.floor((now - t0) / dt) + 1 - steps_run
@@ -446,5 +493,9 @@ class Mirror:
     def _log_status(self, final: bool = False) -> None:
         if self._started:
             self._writers.poll()
-            self._status.log(self._clock(), self.sim.time_s, final=final,
-                             extra=f", rt/lowcmd writers {self._writers.writers} ({self._writers.controllers} controller(s))")
+            self._status.log(
+                self._clock(),
+                self.sim.time_s,
+                final=final,
+                extra=f", rt/lowcmd writers {self._writers.writers} ({self._writers.controllers} controller(s))",
+            )

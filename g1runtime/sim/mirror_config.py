@@ -1,4 +1,5 @@
-"""What the mirror is configured with (`MirrorConfig`) and what it reports (`MirrorStats`, its counters, its status line)."""
+"""What the mirror is configured with (`MirrorConfig`) and what it reports (`MirrorStats`: its
+counters, its status line)."""
 
 from __future__ import annotations
 
@@ -74,24 +75,36 @@ class MirrorConfig:
     """How the wire differs from the G1's when the mirror plays another peer (g1runtime.sim.peer_profile)."""
 
     def __post_init__(self) -> None:
-        rates = {"state_rate_hz": self.state_rate_hz, "bms_rate_hz": self.bms_rate_hz,
-                 "truth_rate_hz": self.truth_rate_hz, "viewer_rate_hz": self.viewer_rate_hz}
+        rates = {
+            "state_rate_hz": self.state_rate_hz,
+            "bms_rate_hz": self.bms_rate_hz,
+            "truth_rate_hz": self.truth_rate_hz,
+            "viewer_rate_hz": self.viewer_rate_hz,
+        }
         bad = [f"{k}={v}" for k, v in rates.items() if not (math.isfinite(v) and 0 < v <= 10_000)]
         if bad:
             raise ValueError(f"MirrorConfig: {', '.join(bad)}; rates must be in (0, 10000] Hz")
-        if isinstance(self.mode_machine, bool) or not isinstance(self.mode_machine, int) \
-                or not 0 <= self.mode_machine <= 255:
-            raise ValueError(f"MirrorConfig.mode_machine={self.mode_machine!r}; expected an integer "
-                             f"0..255 (a 29-DoF G1 reports 5 or 6, a 23-DoF 4)")
+        if (
+            isinstance(self.mode_machine, bool)
+            or not isinstance(self.mode_machine, int)
+            or not 0 <= self.mode_machine <= 255
+        ):
+            raise ValueError(
+                f"MirrorConfig.mode_machine={self.mode_machine!r}; expected an integer "
+                f"0..255 (a 29-DoF G1 reports 5 or 6, a 23-DoF 4)"
+            )
         if self.control_decimation < 1:
             raise ValueError(f"MirrorConfig.control_decimation={self.control_decimation}; expected >= 1")
         if self.pose not in POSES:
             raise ValueError(f"MirrorConfig.pose={self.pose!r}; expected one of {', '.join(POSES)}")
-        positive = {"battery_period_s": self.battery_period_s, "log_every_s": self.log_every_s,
-                    "stall_threshold_s": self.stall_threshold_s,
-                    "lockstep_heartbeat_s": self.lockstep_heartbeat_s,
-                    "motor_thermal_resistance_k_per_w": self.motor_thermal_resistance_k_per_w,
-                    "motor_thermal_time_constant_s": self.motor_thermal_time_constant_s}
+        positive = {
+            "battery_period_s": self.battery_period_s,
+            "log_every_s": self.log_every_s,
+            "stall_threshold_s": self.stall_threshold_s,
+            "lockstep_heartbeat_s": self.lockstep_heartbeat_s,
+            "motor_thermal_resistance_k_per_w": self.motor_thermal_resistance_k_per_w,
+            "motor_thermal_time_constant_s": self.motor_thermal_time_constant_s,
+        }
         bad = [f"{k}={v}" for k, v in positive.items() if not (math.isfinite(v) and v > 0)]
         if not (math.isfinite(self.joint_noise_rad) and self.joint_noise_rad >= 0):
             bad.append(f"joint_noise_rad={self.joint_noise_rad}")
@@ -192,19 +205,46 @@ class StatusLog:
         sim_dt = sim_time_s - s0
         states = c.states - st0
         if self._lockstep:
-            logger.info("%smirror (lockstep): sim %.2f s, %.0f control steps/s (%.1f× real time), "
-                        "commands %d applied / %d received, ignored: crc %d, mode_machine %d, mode_pr %d, "
-                        "built-in %d, rejected %d%s", "final: " if final else "", sim_time_s,
-                        sim_dt / wall / self._control_period_s, sim_dt / wall,
-                        c.applied, c.received, c.bad_crc, c.wrong_mode_machine, c.ab_mode, c.builtin_mode,
-                        c.rejected, extra)
+            logger.info(
+                "%smirror (lockstep): sim %.2f s, %.0f control steps/s (%.1f× real time), "
+                "commands %d applied / %d received, ignored: crc %d, mode_machine %d, mode_pr %d, "
+                "built-in %d, rejected %d%s",
+                "final: " if final else "",
+                sim_time_s,
+                sim_dt / wall / self._control_period_s,
+                sim_dt / wall,
+                c.applied,
+                c.received,
+                c.bad_crc,
+                c.wrong_mode_machine,
+                c.ab_mode,
+                c.builtin_mode,
+                c.rejected,
+                extra,
+            )
         else:
             load = (busy - b0) / wall
             capacity = sim_dt / (busy - b0) if busy > b0 else math.inf
-            logger.info("%smirror: sim %.1f s, real-time factor %.3f (load %.0f %%, ~%.0f× capacity), "
-                        "%.0f states/s, missed deadlines %d (+%d), stalls %d, commands %d applied / %d "
-                        "received, ignored: crc %d, mode_machine %d, mode_pr %d, built-in %d, rejected %d%s",
-                        "final: " if final else "", sim_time_s, sim_dt / wall, 100 * load, capacity,
-                        states / wall, c.missed, c.missed - m0, c.stalls, c.applied, c.received, c.bad_crc,
-                        c.wrong_mode_machine, c.ab_mode, c.builtin_mode, c.rejected, extra)
+            logger.info(
+                "%smirror: sim %.1f s, real-time factor %.3f (load %.0f %%, ~%.0f× capacity), "
+                "%.0f states/s, missed deadlines %d (+%d), stalls %d, commands %d applied / %d "
+                "received, ignored: crc %d, mode_machine %d, mode_pr %d, built-in %d, rejected %d%s",
+                "final: " if final else "",
+                sim_time_s,
+                sim_dt / wall,
+                100 * load,
+                capacity,
+                states / wall,
+                c.missed,
+                c.missed - m0,
+                c.stalls,
+                c.applied,
+                c.received,
+                c.bad_crc,
+                c.wrong_mode_machine,
+                c.ab_mode,
+                c.builtin_mode,
+                c.rejected,
+                extra,
+            )
         self.mark(now, sim_time_s)

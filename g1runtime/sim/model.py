@@ -73,10 +73,24 @@ from g1runtime.sim.scene_names import (
 logger = logging.getLogger(__name__)
 
 __all__ = [  # the scene's one import point: its builder here, its names, index and poses re-exported
-    "CONTROL_DECIMATION", "DEFAULT_ROBOT_XML", "FRAME_BODIES", "POSES", "SEATED", "STOOD_BESIDE", "Pose",
-    "ROBOT_ROOT_BODY", "SceneConfig", "SceneIndex", "SolverConfig", "apply_solver_options", "build_model", "build_spec",
-    "joint_vector", "lowest_point_z",
-    "set_pose", "with_chair",
+    "CONTROL_DECIMATION",
+    "DEFAULT_ROBOT_XML",
+    "FRAME_BODIES",
+    "POSES",
+    "SEATED",
+    "STOOD_BESIDE",
+    "Pose",
+    "ROBOT_ROOT_BODY",
+    "SceneConfig",
+    "SceneIndex",
+    "SolverConfig",
+    "apply_solver_options",
+    "build_model",
+    "build_spec",
+    "joint_vector",
+    "lowest_point_z",
+    "set_pose",
+    "with_chair",
 ]
 
 _ROBOT_CONTYPE = 1
@@ -156,7 +170,6 @@ class SceneConfig:
             raise ValueError(f"SceneConfig.floor_friction={self.floor_friction}; expected >= 0")
 
 
-
 # --------------------------------------------------------------------------------------------
 # Building
 # --------------------------------------------------------------------------------------------
@@ -218,9 +231,16 @@ def _prepare_robot(spec: mujoco.MjSpec, self_collision: bool) -> None:
             geom.conaffinity = conaffinity
 
 
-def _add_sensor(spec: mujoco.MjSpec, name: str, kind: mujoco.mjtSensor, objtype: mujoco.mjtObj, objname: str,
-                reftype: mujoco.mjtObj = mujoco.mjtObj.mjOBJ_UNKNOWN, refname: str = "",
-                intprm: tuple[int, int, int] = (0, 0, 0)) -> None:
+def _add_sensor(
+    spec: mujoco.MjSpec,
+    name: str,
+    kind: mujoco.mjtSensor,
+    objtype: mujoco.mjtObj,
+    objname: str,
+    reftype: mujoco.mjtObj = mujoco.mjtObj.mjOBJ_UNKNOWN,
+    refname: str = "",
+    intprm: tuple[int, int, int] = (0, 0, 0),
+) -> None:
     sensor = spec.add_sensor(name=name, type=kind, objtype=objtype, objname=objname)
     if refname:
         sensor.reftype = reftype
@@ -252,8 +272,16 @@ def _add_sensors(spec: mujoco.MjSpec) -> None:
     for sensor_name, foot in zip(FOOT_FLOOR_CONTACTS, FOOT_BODIES):
         _add_sensor(spec, sensor_name, s.mjSENS_CONTACT, body, foot, geom, FLOOR_GEOM, found_force)
     for sensor_name, caster_geom in zip(CASTER_FLOOR_CONTACTS, chair_mod.CASTER_GEOMS):
-        _add_sensor(spec, sensor_name, s.mjSENS_CONTACT, geom, caster_geom, geom, FLOOR_GEOM,
-                    (_CONTACT_DATA_FOUND, _CONTACT_REDUCE_NETFORCE, 1))
+        _add_sensor(
+            spec,
+            sensor_name,
+            s.mjSENS_CONTACT,
+            geom,
+            caster_geom,
+            geom,
+            FLOOR_GEOM,
+            (_CONTACT_DATA_FOUND, _CONTACT_REDUCE_NETFORCE, 1),
+        )
     for name in FRAME_BODIES:
         _add_sensor(spec, f"{name}_frame_pos", s.mjSENS_FRAMEPOS, xbody, name)
     for name in FRAME_BODIES:
@@ -270,13 +298,19 @@ def build_spec(cfg: SceneConfig | None = None) -> mujoco.MjSpec:
     _prepare_robot(spec, cfg.robot_self_collision)
 
     world = spec.worldbody
-    floor = world.add_geom(name=FLOOR_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05],
-                           rgba=[0.55, 0.55, 0.5, 1.0])
+    floor = world.add_geom(
+        name=FLOOR_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05], rgba=[0.55, 0.55, 0.5, 1.0]
+    )
     floor.contype, floor.conaffinity = chair_mod.SCENE_CONTYPE, chair_mod.SCENE_CONAFFINITY
     floor.condim = 3
     floor.friction = [cfg.floor_friction, 0.005, 0.0001]
-    world.add_light(name="sun", pos=[0.0, 0.0, 3.0], dir=[0.0, 0.0, -1.0],
-                    type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False)
+    world.add_light(
+        name="sun",
+        pos=[0.0, 0.0, 3.0],
+        dir=[0.0, 0.0, -1.0],
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+        castshadow=False,
+    )
     chair_mod.add_chair(spec, cfg.chair)
     _add_sensors(spec)
     return spec
@@ -292,10 +326,8 @@ def build_model(cfg: SceneConfig | None = None, *, with_keyframes: bool = True) 
     data = mujoco.MjData(model)
     for pose in POSES.values():
         set_pose(model, data, index, pose)
-        spec.add_key(name=pose.name, qpos=data.qpos.tolist(), qvel=[0.0] * model.nv,
-                     ctrl=[0.0] * model.nu)
+        spec.add_key(name=pose.name, qpos=data.qpos.tolist(), qvel=[0.0] * model.nv, ctrl=[0.0] * model.nu)
     return spec.compile()
-
 
 
 def with_chair(cfg: SceneConfig, chair: ChairConfig) -> SceneConfig:

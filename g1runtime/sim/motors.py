@@ -56,8 +56,17 @@ MODE_DISABLED = 0
 MODE_ENABLED = 1
 
 
-def pd_torque(q: np.ndarray, dq: np.ndarray, q_des: np.ndarray, dq_des: np.ndarray, tau_ff: np.ndarray,
-              kp: np.ndarray, kd: np.ndarray, mode: np.ndarray, effort_limit_nm: np.ndarray) -> np.ndarray:
+def pd_torque(
+    q: np.ndarray,
+    dq: np.ndarray,
+    q_des: np.ndarray,
+    dq_des: np.ndarray,
+    tau_ff: np.ndarray,
+    kp: np.ndarray,
+    kd: np.ndarray,
+    mode: np.ndarray,
+    effort_limit_nm: np.ndarray,
+) -> np.ndarray:
     """The motor driver law for all joints. All arguments (29,) (or broadcastable); returns (29,) N·m.
 
     τ = clip(τ_ff + kp(q_des − q) + kd(dq_des − dq), ±effort_limit) where mode == 1, else 0.
@@ -124,23 +133,34 @@ class MotorCommand:
     def disabled(cls) -> MotorCommand:
         """Every motor off (what the drivers run before the first good command)."""
         zeros = np.zeros(NUM_JOINTS)
-        return cls(q_rad=zeros, dq_rad_s=zeros, tau_nm=zeros, kp=zeros, kd=zeros,
-                   mode=np.zeros(NUM_JOINTS, dtype=np.int64))
+        return cls(
+            q_rad=zeros, dq_rad_s=zeros, tau_nm=zeros, kp=zeros, kd=zeros, mode=np.zeros(NUM_JOINTS, dtype=np.int64)
+        )
 
     @classmethod
     def hold(cls, q_rad: np.ndarray, *, kp: np.ndarray | None = None, kd: np.ndarray | None = None) -> MotorCommand:
         """PD hold of `q_rad` (29,) with mjlab's gains unless given; zero velocity and feed-forward."""
         zeros = np.zeros(NUM_JOINTS)
-        return cls(q_rad=np.array(q_rad, dtype=float), dq_rad_s=zeros, tau_nm=zeros,
-                   kp=np.array(KP_MJLAB if kp is None else kp, dtype=float),
-                   kd=np.array(KD_MJLAB if kd is None else kd, dtype=float),
-                   mode=np.ones(NUM_JOINTS, dtype=np.int64))
+        return cls(
+            q_rad=np.array(q_rad, dtype=float),
+            dq_rad_s=zeros,
+            tau_nm=zeros,
+            kp=np.array(KP_MJLAB if kp is None else kp, dtype=float),
+            kd=np.array(KD_MJLAB if kd is None else kd, dtype=float),
+            mode=np.ones(NUM_JOINTS, dtype=np.int64),
+        )
 
 
 def command_violation(cmd: MotorCommand, limits: CommandLimits) -> str | None:
     """Why `cmd` must be rejected, or None if it is acceptable."""
-    fields = {"q_rad": cmd.q_rad, "dq_rad_s": cmd.dq_rad_s, "tau_nm": cmd.tau_nm, "kp": cmd.kp, "kd": cmd.kd,
-              "mode": cmd.mode}
+    fields = {
+        "q_rad": cmd.q_rad,
+        "dq_rad_s": cmd.dq_rad_s,
+        "tau_nm": cmd.tau_nm,
+        "kp": cmd.kp,
+        "kd": cmd.kd,
+        "mode": cmd.mode,
+    }
     arrays = {}
     for name, value in fields.items():
         try:
@@ -193,8 +213,9 @@ class MotorDriver:
 
     _LOG_EVERY_N = 500
 
-    def __init__(self, limits: CommandLimits | None = None, *, kp_cap: np.ndarray | None = None,
-                 kd_cap: np.ndarray | None = None) -> None:
+    def __init__(
+        self, limits: CommandLimits | None = None, *, kp_cap: np.ndarray | None = None, kd_cap: np.ndarray | None = None
+    ) -> None:
         self.limits = limits or CommandLimits()
         self._upper = np.asarray(self.limits.effort_limit_nm, dtype=np.float64)
         self._lower = -self._upper
@@ -231,8 +252,9 @@ class MotorDriver:
         self.rejected_count += 1
         self.last_rejection = reason
         if self.rejected_count % self._LOG_EVERY_N == 1:
-            logger.warning("motor command rejected (%d so far): %s; keeping the last good command",
-                           self.rejected_count, reason)
+            logger.warning(
+                "motor command rejected (%d so far): %s; keeping the last good command", self.rejected_count, reason
+            )
         return False
 
     def submit(self, cmd: MotorCommand) -> bool:
@@ -246,15 +268,21 @@ class MotorDriver:
         if active.capped:
             self.capped_count += 1
             if self.capped_count % self._LOG_EVERY_N == 1:
-                logger.info("motor gains above what a physics step integrates stably were capped "
-                            "(%d commands so far); see g1runtime.sim.motors", self.capped_count)
+                logger.info(
+                    "motor gains above what a physics step integrates stably were capped "
+                    "(%d commands so far); see g1runtime.sim.motors",
+                    self.capped_count,
+                )
         return True
 
     def _fold(self, cmd: MotorCommand) -> _Coefficients:
         copied = MotorCommand(
-            q_rad=np.array(cmd.q_rad, dtype=np.float64), dq_rad_s=np.array(cmd.dq_rad_s, dtype=np.float64),
-            tau_nm=np.array(cmd.tau_nm, dtype=np.float64), kp=np.array(cmd.kp, dtype=np.float64),
-            kd=np.array(cmd.kd, dtype=np.float64), mode=np.array(cmd.mode, dtype=np.int64),
+            q_rad=np.array(cmd.q_rad, dtype=np.float64),
+            dq_rad_s=np.array(cmd.dq_rad_s, dtype=np.float64),
+            tau_nm=np.array(cmd.tau_nm, dtype=np.float64),
+            kp=np.array(cmd.kp, dtype=np.float64),
+            kd=np.array(cmd.kd, dtype=np.float64),
+            mode=np.array(cmd.mode, dtype=np.int64),
         )
         for arr in (copied.q_rad, copied.dq_rad_s, copied.tau_nm, copied.kp, copied.kd, copied.mode):
             arr.setflags(write=False)
@@ -263,8 +291,9 @@ class MotorDriver:
         kd = np.minimum(copied.kd, self._kd_cap) * on
         capped = bool(np.any(((copied.kp > self._kp_cap) | (copied.kd > self._kd_cap)) & (on > 0)))
         feedforward = copied.tau_nm * on + kd * copied.dq_rad_s
-        return _Coefficients(command=copied, bias=feedforward + kp * copied.q_rad, feedforward=feedforward,
-                             kp=kp, kd=kd, capped=capped)
+        return _Coefficients(
+            command=copied, bias=feedforward + kp * copied.q_rad, feedforward=feedforward, kp=kp, kd=kd, capped=capped
+        )
 
     def set_position_targets(self, q_rad: np.ndarray) -> bool:
         """Replace only q_des of the running command (a policy's per-step update); ~10× cheaper than submit.
@@ -277,8 +306,9 @@ class MotorDriver:
             return self._reject(f"q_rad must be ({NUM_JOINTS},) and finite, got shape {q.shape}")
         q.setflags(write=False)
         active = self._active
-        self._active = dataclasses.replace(active, command=dataclasses.replace(active.command, q_rad=q),
-                                           bias=active.feedforward + active.kp * q)
+        self._active = dataclasses.replace(
+            active, command=dataclasses.replace(active.command, q_rad=q), bias=active.feedforward + active.kp * q
+        )
         self.accepted_count += 1
         return True
 

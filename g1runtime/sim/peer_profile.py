@@ -39,8 +39,9 @@ class PeerQuirks:
 
 ROBOT_QUIRKS = PeerQuirks()
 
-UNITREE_MUJOCO_QUIRKS = PeerQuirks(zero_crc=True, frozen_tick=True, torso_imu=False, motion_switcher=False,
-                                   held_torque=True)
+UNITREE_MUJOCO_QUIRKS = PeerQuirks(
+    zero_crc=True, frozen_tick=True, torso_imu=False, motion_switcher=False, held_torque=True
+)
 
 PEER_PROFILES: dict[str, tuple[PeerQuirks, dict]] = {
     "unitree_mujoco": (UNITREE_MUJOCO_QUIRKS, {"state_rate_hz": 200.0, "mode_machine": 0}),
@@ -61,8 +62,14 @@ class HeldTorque:
         # unitree_mujoco ignores MotorCmd_.mode: a disabled motor gets its torque too.
         tau = cmd.tau_nm + cmd.kp * (cmd.q_rad - self._q) + cmd.kd * (cmd.dq_rad_s - self._dq)
         tau = np.clip(tau, -self._limit, self._limit)  # the actuators' ctrlrange
-        return MotorCommand(q_rad=self._zeros, dq_rad_s=self._zeros, tau_nm=tau, kp=self._zeros, kd=self._zeros,
-                            mode=np.ones_like(cmd.mode))
+        return MotorCommand(
+            q_rad=self._zeros,
+            dq_rad_s=self._zeros,
+            tau_nm=tau,
+            kp=self._zeros,
+            kd=self._zeros,
+            mode=np.ones_like(cmd.mode),
+        )
 
 
 def held_torque_of(sim: SeatedG1Sim, quirks: PeerQuirks) -> HeldTorque | None:

@@ -43,8 +43,11 @@ SEAT_TOUCH_THRESHOLD_N = 1.0
 """Touch-sensor force above which the robot counts as sitting on the seat."""
 CONTACT_FORCE_THRESHOLD_N = 1.0
 """Net contact force above which a contact-sensor match counts as contact."""
-_DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
-                        mujoco.mjtWarning.mjWARN_BADQACC)
+_DIVERGENCE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
 
 
 class SimulationDivergedError(RuntimeError):
@@ -136,8 +139,14 @@ class SeatedG1Sim:
     caps (motors.py). `explicit`: the law in Python before each physics step (reference path).
     """
 
-    def __init__(self, model: mujoco.MjModel, index: SceneIndex | None = None, *,
-                 driver: MotorDriver | None = None, explicit: bool = False) -> None:
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        index: SceneIndex | None = None,
+        *,
+        driver: MotorDriver | None = None,
+        explicit: bool = False,
+    ) -> None:
         self.model = model
         self.data = mujoco.MjData(model)
         self.index = index if index is not None else SceneIndex.from_model(model)
@@ -149,10 +158,15 @@ class SeatedG1Sim:
         self.driver = driver
         self._snapshot_time_s = 0.0
         self._divergence_count = 0
-        if not (isinstance(self.index.joint_qpos, slice) and isinstance(self.index.joint_dof, slice)
-                and isinstance(self.index.actuators, slice)):
-            raise ValueError("SeatedG1Sim needs the 29 joints and motors contiguous in motor order "
-                             "(build the model with g1runtime.sim.model.build_model)")
+        if not (
+            isinstance(self.index.joint_qpos, slice)
+            and isinstance(self.index.joint_dof, slice)
+            and isinstance(self.index.actuators, slice)
+        ):
+            raise ValueError(
+                "SeatedG1Sim needs the 29 joints and motors contiguous in motor order "
+                "(build the model with g1runtime.sim.model.build_model)"
+            )
         # Views into MjData (slices, not copies): the hot loop reads and writes them in place.
         self._joint_q = self.data.qpos[self.index.joint_qpos]
         self._joint_dq = self.data.qvel[self.index.joint_dof]
@@ -177,9 +191,16 @@ class SeatedG1Sim:
         """Physics time (`data.time`); snapshots lag it by one step."""
         return float(self.data.time)
 
-    def reset(self, pose: Pose = SEATED, rng: np.random.Generator | None = None, *,
-              joint_noise_rad: float = 0.02, command: MotorCommand | None = None,
-              chair_xy_m: tuple[float, float] = (0.0, 0.0), chair_yaw_rad: float = 0.0) -> None:
+    def reset(
+        self,
+        pose: Pose = SEATED,
+        rng: np.random.Generator | None = None,
+        *,
+        joint_noise_rad: float = 0.02,
+        command: MotorCommand | None = None,
+        chair_xy_m: tuple[float, float] = (0.0, 0.0),
+        chair_yaw_rad: float = 0.0,
+    ) -> None:
         """Put the robot in `pose` (chair upright at `chair_xy_m`), velocities zero, time 0.
 
         With `rng`, joint positions get uniform noise of ±joint_noise_rad (clipped to the joint
@@ -190,8 +211,9 @@ class SeatedG1Sim:
         if rng is not None and joint_noise_rad > 0.0:
             q = q + rng.uniform(-joint_noise_rad, joint_noise_rad, NUM_JOINTS)
             q = np.clip(q, self.index.joint_range_rad[:, 0], self.index.joint_range_rad[:, 1])
-        set_pose(self.model, self.data, self.index, pose, joint_pos_rad=q, chair_xy_m=chair_xy_m,
-                 chair_yaw_rad=chair_yaw_rad)
+        set_pose(
+            self.model, self.data, self.index, pose, joint_pos_rad=q, chair_xy_m=chair_xy_m, chair_yaw_rad=chair_yaw_rad
+        )
         self.driver.reset()
         if command is not None and not self.driver.submit(command):
             raise ValueError(f"reset command rejected: {self.driver.last_rejection}")
@@ -239,8 +261,9 @@ class SeatedG1Sim:
                 "and reset the data; call reset() before stepping again (check the command and the solver settings)"
             )
 
-    def set_external_wrench(self, body_id: int, force_n: Sequence[float] = (0.0, 0.0, 0.0),
-                            torque_nm: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+    def set_external_wrench(
+        self, body_id: int, force_n: Sequence[float] = (0.0, 0.0, 0.0), torque_nm: Sequence[float] = (0.0, 0.0, 0.0)
+    ) -> None:
         """Apply a world-frame force (at the body's centre of mass) and torque until changed."""
         self.data.xfrc_applied[body_id, :3] = force_n
         self.data.xfrc_applied[body_id, 3:] = torque_nm
@@ -308,8 +331,9 @@ class SeatedG1Sim:
             seat_contact=touch > SEAT_TOUCH_THRESHOLD_N,
             seat_touch_force_n=touch,
             seat_force_on_robot_n=-robot_seat[1:4].copy(),
-            pelvis_seat_contact=bool(pelvis_seat[0] > 0
-                                     and np.linalg.norm(pelvis_seat[1:4]) > CONTACT_FORCE_THRESHOLD_N),
+            pelvis_seat_contact=bool(
+                pelvis_seat[0] > 0 and np.linalg.norm(pelvis_seat[1:4]) > CONTACT_FORCE_THRESHOLD_N
+            ),
             pelvis_seat_force_n=-pelvis_seat[1:4].copy(),
             foot_contact=(foot_counts > 0) & (feet[:, 2] > CONTACT_FORCE_THRESHOLD_N),
             foot_normal_force_n=feet[:, 2].copy(),

@@ -13,7 +13,6 @@ from g1runtime.geometry.rotations import yaw_quat
 from g1runtime.sim.scene_index import SceneIndex
 
 
-
 def joint_vector(overrides: dict[str, float]) -> tuple[float, ...]:
     """(29,) joint positions in motor order: zeros except `overrides` (joint name → rad)."""
     unknown = sorted(set(overrides) - set(JOINT_NAMES))
@@ -96,8 +95,6 @@ STOOD_BESIDE = Pose(
 POSES = {p.name: p for p in (SEATED, STOOD_BESIDE)}
 
 
-
-
 _POSE_CLEARANCE_M = 0.0005
 """Gap left under the resting geoms at reset, so nothing starts in penetration."""
 
@@ -130,15 +127,15 @@ _HIP_PITCH = (JOINT_INDEX["left_hip_pitch_joint"], JOINT_INDEX["right_hip_pitch_
 _ANKLE_PITCH = (JOINT_INDEX["left_ankle_pitch_joint"], JOINT_INDEX["right_ankle_pitch_joint"])
 
 
-def _place_root(model: mujoco.MjModel, data: mujoco.MjData, index: SceneIndex, root: np.ndarray,
-                q: np.ndarray) -> None:
+def _place_root(model: mujoco.MjModel, data: mujoco.MjData, index: SceneIndex, root: np.ndarray, q: np.ndarray) -> None:
     data.qpos[index.robot_qpos] = root
     data.qpos[index.joint_qpos] = q
     mujoco.mj_kinematics(model, data)
 
 
-def _lift_soles_on_seat(model: mujoco.MjModel, data: mujoco.MjData, index: SceneIndex, root: np.ndarray,
-                        q: np.ndarray) -> np.ndarray:
+def _lift_soles_on_seat(
+    model: mujoco.MjModel, data: mujoco.MjData, index: SceneIndex, root: np.ndarray, q: np.ndarray
+) -> np.ndarray:
     """Joint positions with the thighs raised just enough that the soles clear the floor.
 
     For a seat lower than the pose was made for: hip pitch −δ raises the knees and feet, ankle
@@ -166,9 +163,16 @@ def _lift_soles_on_seat(model: mujoco.MjModel, data: mujoco.MjData, index: Scene
     return best
 
 
-def set_pose(model: mujoco.MjModel, data: mujoco.MjData, index: SceneIndex, pose: Pose, *,
-             joint_pos_rad: np.ndarray | None = None, chair_xy_m: tuple[float, float] = (0.0, 0.0),
-             chair_yaw_rad: float = 0.0) -> None:
+def set_pose(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    index: SceneIndex,
+    pose: Pose,
+    *,
+    joint_pos_rad: np.ndarray | None = None,
+    chair_xy_m: tuple[float, float] = (0.0, 0.0),
+    chair_yaw_rad: float = 0.0,
+) -> None:
     """Write `pose` into `data` (zero velocities), with the chair upright at `chair_xy_m`.
 
     Heights come from the geometry. Standing: the soles rest on the floor. On the seat: the pelvis
@@ -185,7 +189,7 @@ def set_pose(model: mujoco.MjModel, data: mujoco.MjData, index: SceneIndex, pose
     data.qpos[index.chair_qpos] = chair
     data.qpos[index.seat_hinge_qpos] = 0.0
     for adr in index.caster_qpos:
-        data.qpos[adr:adr + 4] = (1.0, 0.0, 0.0, 0.0)
+        data.qpos[adr : adr + 4] = (1.0, 0.0, 0.0, 0.0)
 
     if pose.on_seat:
         c, s = math.cos(chair_yaw_rad), math.sin(chair_yaw_rad)
@@ -208,4 +212,3 @@ def set_pose(model: mujoco.MjModel, data: mujoco.MjData, index: SceneIndex, pose
         root[2] += _POSE_CLEARANCE_M - sole_low
     _place_root(model, data, index, root, q)
     mujoco.mj_forward(model, data)
-

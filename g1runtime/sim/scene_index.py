@@ -34,7 +34,6 @@ from g1runtime.sim.scene_names import (
 )
 
 
-
 def _contiguous(ids: np.ndarray) -> slice | np.ndarray:
     """A slice when `ids` are consecutive (numpy slicing is cheaper than fancy indexing)."""
     if ids.size and np.array_equal(ids, np.arange(ids[0], ids[0] + ids.size)):
@@ -55,8 +54,11 @@ def _sensor_slice(model: mujoco.MjModel, name: str) -> slice:
 
 
 def _collision_geoms(model: mujoco.MjModel, body_id: int) -> np.ndarray:
-    ids = [g for g in range(model.ngeom)
-           if model.geom_bodyid[g] == body_id and (model.geom_contype[g] or model.geom_conaffinity[g])]
+    ids = [
+        g
+        for g in range(model.ngeom)
+        if model.geom_bodyid[g] == body_id and (model.geom_contype[g] or model.geom_conaffinity[g])
+    ]
     return _frozen(ids)
 
 
@@ -151,10 +153,24 @@ class SceneIndex:
             floor = model.geom(FLOOR_GEOM).id
             cushion = model.geom(chair_mod.SEAT_CUSHION_GEOM).id
             sites = [model.site(n).id for n in (PELVIS_IMU_SITE, TORSO_IMU_SITE, chair_mod.SEAT_TOP_SITE)]
-            sens = {n: _sensor_slice(model, n) for n in (
-                PELVIS_IMU_QUAT, PELVIS_IMU_GYRO, PELVIS_IMU_ACC, PELVIS_IMU_LINVEL, TORSO_IMU_QUAT,
-                TORSO_IMU_GYRO, TORSO_IMU_ACC, SEAT_TOUCH, SEAT_HINGE_POS, ROBOT_SEAT_CONTACT, PELVIS_SEAT_CONTACT,
-                *FOOT_FLOOR_CONTACTS, *CASTER_FLOOR_CONTACTS)}
+            sens = {
+                n: _sensor_slice(model, n)
+                for n in (
+                    PELVIS_IMU_QUAT,
+                    PELVIS_IMU_GYRO,
+                    PELVIS_IMU_ACC,
+                    PELVIS_IMU_LINVEL,
+                    TORSO_IMU_QUAT,
+                    TORSO_IMU_GYRO,
+                    TORSO_IMU_ACC,
+                    SEAT_TOUCH,
+                    SEAT_HINGE_POS,
+                    ROBOT_SEAT_CONTACT,
+                    PELVIS_SEAT_CONTACT,
+                    *FOOT_FLOOR_CONTACTS,
+                    *CASTER_FLOOR_CONTACTS,
+                )
+            }
             jpos = [_sensor_slice(model, f"{n}_pos").start for n in JOINT_NAMES]
             jvel = [_sensor_slice(model, f"{n}_vel").start for n in JOINT_NAMES]
         except KeyError as exc:
@@ -167,9 +183,12 @@ class SceneIndex:
             return s
 
         jids_a = np.array(jids)
-        robot_geoms = [g for g in range(model.ngeom)
-                       if model.body_rootid[model.geom_bodyid[g]] == pelvis
-                       and (model.geom_contype[g] or model.geom_conaffinity[g])]
+        robot_geoms = [
+            g
+            for g in range(model.ngeom)
+            if model.body_rootid[model.geom_bodyid[g]] == pelvis
+            and (model.geom_contype[g] or model.geom_conaffinity[g])
+        ]
         return cls(
             timestep_s=float(model.opt.timestep),
             joint_qpos=_contiguous(model.jnt_qposadr[jids_a].astype(np.int64)),
@@ -216,5 +235,3 @@ class SceneIndex:
             foot_contacts=(sens[FOOT_FLOOR_CONTACTS[0]], sens[FOOT_FLOOR_CONTACTS[1]]),
             caster_contacts=tuple(sens[n] for n in CASTER_FLOOR_CONTACTS),
         )
-
-

@@ -37,4 +37,3 @@ sensordata: a batched rollout returns sensors but no MjData, so the trainer read
 
 CONTROL_DECIMATION = 4
 """Physics steps per 50 Hz policy step (mjlab: 4 × 0.005 s)."""
-

@@ -16,8 +16,9 @@ class MotorThermal:
     agree. The case is reported halfway between winding and ambient. A model, not Unitree data.
     """
 
-    def __init__(self, copper_w_per_nm2: np.ndarray, *, ambient_c: float, resistance_k_per_w: float,
-                 time_constant_s: float):
+    def __init__(
+        self, copper_w_per_nm2: np.ndarray, *, ambient_c: float, resistance_k_per_w: float, time_constant_s: float
+    ):
         self._c = np.asarray(copper_w_per_nm2, dtype=np.float64)
         self.ambient_c = ambient_c
         self._r = resistance_k_per_w

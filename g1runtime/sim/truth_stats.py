@@ -68,7 +68,8 @@ class SeatStats:
                 "seat_contact_fraction": round(self.seat_contact_samples / self.samples, 4) if self.samples else None,
                 "chair_path_m": round(self.chair_path_m, 3),
                 "chair_net_m": round(float(np.linalg.norm(self._chair_xy - self._chair_start)), 3)
-                if self._chair_xy is not None and self._chair_start is not None else None,
+                if self._chair_xy is not None and self._chair_start is not None
+                else None,
             }
 
     def latest_twist(self) -> np.ndarray:
@@ -106,7 +107,13 @@ class LegStats:
         leg["t1"] = record.t
 
     def summary(self) -> list[dict]:
-        return [{"command": list(leg["command"]), "duration_s": round(leg.get("t1", leg["t0"]) - leg["t0"], 2),
-                 "mean_twist": np.round(leg["sum"] / leg["n"], 3).tolist() if leg["n"] else None,
-                 "rmse": np.round(np.sqrt(leg["sq"] / leg["n"]), 3).tolist() if leg["n"] else None}
-                for leg in self.legs if leg.get("t1", leg["t0"]) > leg["t0"]]
+        return [
+            {
+                "command": list(leg["command"]),
+                "duration_s": round(leg.get("t1", leg["t0"]) - leg["t0"], 2),
+                "mean_twist": np.round(leg["sum"] / leg["n"], 3).tolist() if leg["n"] else None,
+                "rmse": np.round(np.sqrt(leg["sq"] / leg["n"]), 3).tolist() if leg["n"] else None,
+            }
+            for leg in self.legs
+            if leg.get("t1", leg["t0"]) > leg["t0"]
+        ]

@@ -43,8 +43,10 @@ def g1_dir(unitree_mujoco: Path) -> Path:
     for candidate in (unitree_mujoco / "unitree_robots" / "g1", unitree_mujoco):
         if (candidate / G1_XML).is_file():
             return candidate
-    raise SceneError(f"no {G1_XML} under {unitree_mujoco} (expected a unitree_mujoco checkout, whose G1 is "
-                     f"unitree_robots/g1/{G1_XML}); pass the checkout's directory")
+    raise SceneError(
+        f"no {G1_XML} under {unitree_mujoco} (expected a unitree_mujoco checkout, whose G1 is "
+        f"unitree_robots/g1/{G1_XML}); pass the checkout's directory"
+    )
 
 
 def _seated_qpos(seated: mujoco.MjModel) -> dict[str, np.ndarray]:
@@ -54,7 +56,7 @@ def _seated_qpos(seated: mujoco.MjModel) -> dict[str, np.ndarray]:
     for j in range(seated.njnt):
         size = {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4}.get(int(seated.jnt_type[j]), 1)
         adr = seated.jnt_qposadr[j]
-        out[seated.joint(j).name] = np.array(key.qpos[adr:adr + size])
+        out[seated.joint(j).name] = np.array(key.qpos[adr : adr + size])
     return out
 
 
@@ -66,16 +68,24 @@ def seated_scene(g1_xml: Path) -> mujoco.MjSpec:
         raise SceneError(f"{g1_xml}: MuJoCo cannot load it ({exc})") from None
     missing = [name for name in JOINT_NAMES if spec.joint(name) is None]
     if missing or spec.body(ROBOT_ROOT_BODY) is None or len(spec.actuators) != len(JOINT_NAMES):
-        raise SceneError(f"{g1_xml} is not unitree_mujoco's 29-DoF G1 (missing joints {missing[:3]}, or not "
-                         f"{len(JOINT_NAMES)} motors)")
+        raise SceneError(
+            f"{g1_xml} is not unitree_mujoco's 29-DoF G1 (missing joints {missing[:3]}, or not "
+            f"{len(JOINT_NAMES)} motors)"
+        )
     spec.modelname = "g1_29dof_seated_on_caster_chair"
     apply_solver_options(spec, SceneConfig().solver)
     world = spec.worldbody
-    floor = world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05],
-                           rgba=[0.55, 0.55, 0.5, 1.0])
+    floor = world.add_geom(
+        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05], rgba=[0.55, 0.55, 0.5, 1.0]
+    )
     floor.contype, floor.conaffinity = chair_mod.SCENE_CONTYPE, chair_mod.SCENE_CONAFFINITY
-    world.add_light(name="sun", pos=[0.0, 0.0, 3.0], dir=[0.0, 0.0, -1.0],
-                    type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False)
+    world.add_light(
+        name="sun",
+        pos=[0.0, 0.0, 3.0],
+        dir=[0.0, 0.0, -1.0],
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+        castshadow=False,
+    )
     chair_mod.add_chair(spec, chair_mod.ChairConfig())
     model = spec.compile()
     data = mujoco.MjData(model)
@@ -84,7 +94,7 @@ def seated_scene(g1_xml: Path) -> mujoco.MjSpec:
         name = model.joint(j).name
         if name in pose:
             adr = model.jnt_qposadr[j]
-            data.qpos[adr:adr + len(pose[name])] = pose[name]
+            data.qpos[adr : adr + len(pose[name])] = pose[name]
     mujoco.mj_kinematics(model, data)
     root = model.body(ROBOT_ROOT_BODY).id
     for b in range(1, model.nbody):

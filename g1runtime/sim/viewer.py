@@ -10,7 +10,8 @@ from __future__ import annotations
 import logging
 import os
 import threading
-from typing import TYPE_CHECKING, Any, Callable
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     import mujoco  # imported only when a window opens
@@ -26,8 +27,15 @@ class MirrorViewer:
         self._lock = lock
 
     @classmethod
-    def open(cls, model: mujoco.MjModel, data: mujoco.MjData, *, headless: bool, key_callback: Callable[[int], None],
-             lock: threading.RLock) -> MirrorViewer | None:
+    def open(
+        cls,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        *,
+        headless: bool,
+        key_callback: Callable[[int], None],
+        lock: threading.RLock,
+    ) -> MirrorViewer | None:
         if headless:
             return None
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
@@ -44,8 +52,10 @@ class MirrorViewer:
         except Exception as exc:  # noqa: BLE001 - no GL, no window: the mirror still works headless
             logger.warning("viewer could not open (%s); running headless", exc)
             return None
-        logger.info("viewer open; remote keys: Tab start, Esc select, A/B/X/Y, Shift L2/R2, Ctrl L1/R1, "
-                    "arrows D-pad, I/K J/L U/O sticks, Space centres (g1runtime.sim.virtual_remote)")
+        logger.info(
+            "viewer open; remote keys: Tab start, Esc select, A/B/X/Y, Shift L2/R2, Ctrl L1/R1, "
+            "arrows D-pad, I/K J/L U/O sticks, Space centres (g1runtime.sim.virtual_remote)"
+        )
         return cls(handle, lock)
 
     def sync(self) -> bool:

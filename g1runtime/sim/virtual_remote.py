@@ -59,6 +59,7 @@ DEFAULT_PRESS_S = 0.1
 
 # ----------------------------------------------------------------------------------- script
 
+
 @dataclass(frozen=True, kw_only=True)
 class RemoteEvent:
     """One scripted remote action."""
@@ -91,15 +92,16 @@ def parse_remote_script(text: str) -> tuple[RemoteEvent, ...]:
             continue
         what, sep, when = item.partition("@")
         if not sep or not what.strip():
-            raise ValueError(f"remote script item {item!r}: expected WHAT@TIME, e.g. 'start@1' or "
-                             f"'ly=0.5@4:2'")
+            raise ValueError(f"remote script item {item!r}: expected WHAT@TIME, e.g. 'start@1' or 'ly=0.5@4:2'")
         t_text, _, d_text = when.partition(":")
         try:
             t_s = float(t_text)
             duration = float(d_text) if d_text else None
         except ValueError:
-            raise ValueError(f"remote script item {item!r}: time {when!r} is not a number of "
-                             f"seconds (expected TIME or TIME:DURATION)") from None
+            raise ValueError(
+                f"remote script item {item!r}: time {when!r} is not a number of "
+                f"seconds (expected TIME or TIME:DURATION)"
+            ) from None
         if not (math.isfinite(t_s) and t_s >= 0) or (duration is not None and not duration > 0):
             raise ValueError(f"remote script item {item!r}: expected a time >= 0 and a duration > 0")
         what = what.strip()
@@ -111,8 +113,9 @@ def parse_remote_script(text: str) -> tuple[RemoteEvent, ...]:
             except ValueError:
                 value = math.nan
             if stick not in STICKS or not -1.0 <= value <= 1.0:
-                raise ValueError(f"remote script item {item!r}: expected a stick assignment "
-                                 f"lx|ly|rx|ry=VALUE with VALUE in [-1, 1]")
+                raise ValueError(
+                    f"remote script item {item!r}: expected a stick assignment lx|ly|rx|ry=VALUE with VALUE in [-1, 1]"
+                )
             events.append(RemoteEvent(t_s=t_s, stick=stick, value=value, duration_s=duration))
             continue
         keys = Key(0)
@@ -120,9 +123,11 @@ def parse_remote_script(text: str) -> tuple[RemoteEvent, ...]:
             try:
                 keys |= Key[name.strip().upper()]
             except KeyError:
-                raise ValueError(f"remote script item {item!r}: unknown key {name.strip()!r}; "
-                                 f"expected one of {_key_names()} (joined with '+'), or a stick "
-                                 f"assignment like ly=0.5") from None
+                raise ValueError(
+                    f"remote script item {item!r}: unknown key {name.strip()!r}; "
+                    f"expected one of {_key_names()} (joined with '+'), or a stick "
+                    f"assignment like ly=0.5"
+                ) from None
         events.append(RemoteEvent(t_s=t_s, keys=keys, duration_s=duration or DEFAULT_PRESS_S))
     return tuple(sorted(events, key=lambda e: e.t_s))
 
@@ -171,17 +176,31 @@ _GLFW_RIGHT, _GLFW_LEFT, _GLFW_DOWN, _GLFW_UP = 262, 263, 264, 265
 _GLFW_LSHIFT, _GLFW_LCTRL, _GLFW_RSHIFT, _GLFW_RCTRL = 340, 341, 344, 345
 
 KEYBOARD_KEYS: dict[int, Key] = {
-    ord("A"): Key.A, ord("B"): Key.B, ord("X"): Key.X, ord("Y"): Key.Y,
-    _GLFW_TAB: Key.START, _GLFW_ESCAPE: Key.SELECT,
-    _GLFW_LCTRL: Key.L1, _GLFW_LSHIFT: Key.L2, _GLFW_RCTRL: Key.R1, _GLFW_RSHIFT: Key.R2,
-    _GLFW_UP: Key.UP, _GLFW_DOWN: Key.DOWN, _GLFW_LEFT: Key.LEFT, _GLFW_RIGHT: Key.RIGHT,
-    ord("1"): Key.F1, ord("2"): Key.F2,
+    ord("A"): Key.A,
+    ord("B"): Key.B,
+    ord("X"): Key.X,
+    ord("Y"): Key.Y,
+    _GLFW_TAB: Key.START,
+    _GLFW_ESCAPE: Key.SELECT,
+    _GLFW_LCTRL: Key.L1,
+    _GLFW_LSHIFT: Key.L2,
+    _GLFW_RCTRL: Key.R1,
+    _GLFW_RSHIFT: Key.R2,
+    _GLFW_UP: Key.UP,
+    _GLFW_DOWN: Key.DOWN,
+    _GLFW_LEFT: Key.LEFT,
+    _GLFW_RIGHT: Key.RIGHT,
+    ord("1"): Key.F1,
+    ord("2"): Key.F2,
 }
 """Viewer key → remote button."""
 KEYBOARD_STICKS: dict[int, tuple[str, float]] = {
-    ord("I"): ("ly", +1.0), ord("K"): ("ly", -1.0),
-    ord("L"): ("lx", +1.0), ord("J"): ("lx", -1.0),
-    ord("O"): ("rx", +1.0), ord("U"): ("rx", -1.0),
+    ord("I"): ("ly", +1.0),
+    ord("K"): ("ly", -1.0),
+    ord("L"): ("lx", +1.0),
+    ord("J"): ("lx", -1.0),
+    ord("O"): ("rx", +1.0),
+    ord("U"): ("rx", -1.0),
 }
 """Viewer key → (stick, direction of one nudge)."""
 STICK_NUDGE = 0.25
@@ -227,8 +246,17 @@ class KeyboardRemote:
 
 _JS_EVENT = struct.Struct("<IhBB")  # time ms, value, type, number
 _JS_BUTTON, _JS_AXIS, _JS_INIT = 0x01, 0x02, 0x80
-GAMEPAD_BUTTONS: dict[int, Key] = {0: Key.A, 1: Key.B, 2: Key.X, 3: Key.Y, 4: Key.L1, 5: Key.R1,
-                                   6: Key.SELECT, 7: Key.START, 8: Key.F1}
+GAMEPAD_BUTTONS: dict[int, Key] = {
+    0: Key.A,
+    1: Key.B,
+    2: Key.X,
+    3: Key.Y,
+    4: Key.L1,
+    5: Key.R1,
+    6: Key.SELECT,
+    7: Key.START,
+    8: Key.F1,
+}
 """xpad button number → remote key."""
 _AXIS_MAX = 32767.0
 _DEADZONE = 0.05
@@ -271,7 +299,7 @@ class GamepadRemote:
                 buffer += chunk
                 while len(buffer) >= _JS_EVENT.size:
                     _, value, kind, number = _JS_EVENT.unpack_from(buffer)
-                    buffer = buffer[_JS_EVENT.size:]
+                    buffer = buffer[_JS_EVENT.size :]
                     self._apply(value, kind & ~_JS_INIT, number)
         except OSError as exc:
             logger.warning("gamepad %s stopped: %s", self.path, exc)
@@ -321,6 +349,7 @@ class GamepadRemote:
 
 _NEUTRAL = RemoteState()
 
+
 class VirtualRemote:
     """Script + keyboard + gamepad → the 40 wireless_remote bytes at a simulated time.
 
@@ -328,8 +357,13 @@ class VirtualRemote:
     copying with an identity check.
     """
 
-    def __init__(self, events: tuple[RemoteEvent, ...] = (), *, gamepad: GamepadRemote | None = None,
-                 keyboard: KeyboardRemote | None = None):
+    def __init__(
+        self,
+        events: tuple[RemoteEvent, ...] = (),
+        *,
+        gamepad: GamepadRemote | None = None,
+        keyboard: KeyboardRemote | None = None,
+    ):
         self.script = ScriptedRemote(events) if events else None
         self.keyboard = keyboard if keyboard is not None else KeyboardRemote()
         self.gamepad = gamepad
@@ -340,8 +374,7 @@ class VirtualRemote:
     def state_at(self, t_s: float) -> RemoteState:
         keys = self.keyboard.keys_at(t_s)
         sticks = dict(self.keyboard.sticks)
-        for source in (self.script.at(t_s) if self.script else None,
-                       self.gamepad.state() if self.gamepad else None):
+        for source in (self.script.at(t_s) if self.script else None, self.gamepad.state() if self.gamepad else None):
             if source is None:
                 continue
             k, s = source

@@ -23,9 +23,9 @@ import math
 
 import numpy as np
 
+from firmware_msgs.bms import BatteryLike, bms_fields_from
 from firmware_msgs.codec import BMSSTATE, IMUSTATE, LOWSTATE, TRUTH, Record
 from firmware_msgs.g1_joints import NUM_JOINTS
-from firmware_msgs.bms import BatteryLike, bms_fields_from
 from g1runtime.geometry.rotations import rpy_into, yaw_scalar
 from g1runtime.sim.motors import MotorCommand
 from g1runtime.sim.peer_profile import ROBOT_QUIRKS, PeerQuirks
@@ -40,16 +40,19 @@ def motor_command_of(rec: Record) -> MotorCommand:
     m = rec["motor_cmd"]
     n = NUM_JOINTS
     return MotorCommand(
-        q_rad=m["q"][:n].astype(np.float64), dq_rad_s=m["dq"][:n].astype(np.float64),
-        tau_nm=m["tau"][:n].astype(np.float64), kp=m["kp"][:n].astype(np.float64),
-        kd=m["kd"][:n].astype(np.float64), mode=m["mode"][:n].astype(np.int64),
+        q_rad=m["q"][:n].astype(np.float64),
+        dq_rad_s=m["dq"][:n].astype(np.float64),
+        tau_nm=m["tau"][:n].astype(np.float64),
+        kp=m["kp"][:n].astype(np.float64),
+        kd=m["kd"][:n].astype(np.float64),
+        mode=m["mode"][:n].astype(np.int64),
     )
 
 
 def motor_block_bytes(rec: Record) -> bytes:
     """The C-image bytes of motor_cmd[0..28] (to recognise a re-sent identical command cheaply)."""
     start = 4  # mode_pr, mode_machine, 2 padding bytes
-    return rec.image[start:start + 28 * NUM_JOINTS].tobytes()
+    return rec.image[start : start + 28 * NUM_JOINTS].tobytes()
 
 
 def heading_twist(quat_wxyz: np.ndarray, lin_vel_world: np.ndarray, ang_vel_world: np.ndarray) -> np.ndarray:
@@ -111,8 +114,9 @@ class StateWriter:
         return int(self.lowstate["mode_machine"])
 
     # -- slow fields ---------------------------------------------------------------------------
-    def set_slow_fields(self, *, motor_mode: np.ndarray, winding_c: np.ndarray, case_c: np.ndarray,
-                        bus_voltage_v: float) -> None:
+    def set_slow_fields(
+        self, *, motor_mode: np.ndarray, winding_c: np.ndarray, case_c: np.ndarray, bus_voltage_v: float
+    ) -> None:
         """Motor mode (29,), temperatures (29,) °C and bus voltage, until the next call."""
         self._dst_mode[:] = motor_mode
         self._dst_temp[:, 0] = np.clip(np.rint(winding_c), -32768, 32767)
@@ -121,8 +125,9 @@ class StateWriter:
 
     # -- hot path ------------------------------------------------------------------------------
     @staticmethod
-    def _fill_imu(dst: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-                  src: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    def _fill_imu(
+        dst: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], src: tuple[np.ndarray, np.ndarray, np.ndarray]
+    ) -> None:
         quat, gyro, acc = src
         d_quat, d_gyro, d_acc, d_rpy = dst
         d_quat[:] = quat
@@ -156,8 +161,9 @@ class StateWriter:
         r["pelvis_quat_wxyz"] = truth.pelvis_quat_wxyz
         r["pelvis_lin_vel_m_s"] = truth.pelvis_lin_vel_m_s
         r["pelvis_ang_vel_rad_s"] = truth.pelvis_ang_vel_rad_s
-        r["pelvis_twist_heading"] = heading_twist(truth.pelvis_quat_wxyz, truth.pelvis_lin_vel_m_s,
-                                                  truth.pelvis_ang_vel_rad_s)
+        r["pelvis_twist_heading"] = heading_twist(
+            truth.pelvis_quat_wxyz, truth.pelvis_lin_vel_m_s, truth.pelvis_ang_vel_rad_s
+        )
         r["chair_pos_m"] = truth.chair_base_pos_m
         r["chair_quat_wxyz"] = truth.chair_base_quat_wxyz
         r["chair_lin_vel_m_s"] = truth.chair_base_lin_vel_m_s

@@ -49,7 +49,12 @@ class WriterReport:
         self.max_controllers = max(self.max_controllers, controllers)
         who = "; ".join(w.describe() for w in writers) or "none"
         if controllers > 1:
-            log.warning("%d writers on %s from %d controllers — their commands interleave: %s",
-                        n, Topic.LOWCMD.value, controllers, who)
+            log.warning(
+                "%d writers on %s from %d controllers — their commands interleave: %s",
+                n,
+                Topic.LOWCMD.value,
+                controllers,
+                who,
+            )
         else:
             log.info("%d writer(s) on %s: %s", n, Topic.LOWCMD.value, who)

@@ -33,7 +33,7 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 log = logging.getLogger(__name__)
 
@@ -115,8 +115,15 @@ class Child(subprocess.Popen):
         return status
 
 
-def spawn(cmd: list[str], *, die_with_parent: bool = True, nice: int | None = None,
-          env: dict[str, str] | None = None, pass_fds: tuple[int, ...] = (), **popen_kwargs) -> Child:
+def spawn(
+    cmd: list[str],
+    *,
+    die_with_parent: bool = True,
+    nice: int | None = None,
+    env: dict[str, str] | None = None,
+    pass_fds: tuple[int, ...] = (),
+    **popen_kwargs,
+) -> Child:
     """Start `cmd` in its own process group so that it ends with this process.
 
     `die_with_parent=False` only for a child that watches its own pipe and must outlive us for a
@@ -131,9 +138,14 @@ def spawn(cmd: list[str], *, die_with_parent: bool = True, nice: int | None = No
     child_env[PARENT_ENV] = str(os.getpid())
     main_thread = threading.current_thread() is threading.main_thread()
     try:
-        proc = Child(cmd, env=child_env, pass_fds=(*pass_fds, read_fd), start_new_session=True,
-                     preexec_fn=_child_setup(os.getpid(), die_with_parent and main_thread, nice),
-                     **popen_kwargs)
+        proc = Child(
+            cmd,
+            env=child_env,
+            pass_fds=(*pass_fds, read_fd),
+            start_new_session=True,
+            preexec_fn=_child_setup(os.getpid(), die_with_parent and main_thread, nice),
+            **popen_kwargs,
+        )
     except BaseException:
         os.close(write_fd)
         raise
@@ -184,8 +196,9 @@ def stop_process(proc: subprocess.Popen, *, timeout_s: float, sig: int = signal.
         try:
             return proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
-            log.warning("pid %d did not stop within %.1f s of %s: killing it", proc.pid, timeout_s,
-                        signal.Signals(sig).name)
+            log.warning(
+                "pid %d did not stop within %.1f s of %s: killing it", proc.pid, timeout_s, signal.Signals(sig).name
+            )
             _signal_group(proc, signal.SIGKILL)
     status = proc.wait()
     _signal_group(proc, signal.SIGKILL)  # whatever it left behind in its group

@@ -62,8 +62,9 @@ def reap(seen: dict[int, str]) -> list[int]:
 
 def start_reaper(period_s: float = PERIOD_S) -> Child:
     """Watch this process's descendants from a child that reaps them when we are gone."""
-    return spawn([sys.executable, "-m", "g1runtime.system.reaper", str(os.getpid()), str(period_s)],
-                 die_with_parent=False)
+    return spawn(
+        [sys.executable, "-m", "g1runtime.system.reaper", str(os.getpid()), str(period_s)], die_with_parent=False
+    )
 
 
 def stop_reaper(reaper: Child, timeout_s: float = 5.0) -> None:

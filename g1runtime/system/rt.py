@@ -24,8 +24,8 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -63,8 +63,13 @@ class RealtimeConfig:
             raise ValueError(f"fifo_priority {self.fifo_priority} must be in 1..99 (SCHED_FIFO)")
 
 
-def sleep_until(deadline: float, *, spin_s: float, clock: Callable[[], float] = time.monotonic,
-                sleep: Callable[[float], None] = time.sleep) -> None:
+def sleep_until(
+    deadline: float,
+    *,
+    spin_s: float,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+) -> None:
     """Return at `deadline` (on `clock`): sleep until `spin_s` before it, then spin.
 
     Each spin turn calls `sleep(0)`, which releases the GIL, so other Python threads are not
@@ -91,9 +96,12 @@ def apply(config: RealtimeConfig) -> list[str]:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.fifo_priority))
             done.append(f"SCHED_FIFO priority {config.fifo_priority}")
         except (AttributeError, OSError) as exc:
-            log.warning("could not set SCHED_FIFO priority %d (%s); run as root or grant CAP_SYS_NICE "
-                        "(see g1runtime/system/rt.py); the loop runs at the default priority",
-                        config.fifo_priority, exc)
+            log.warning(
+                "could not set SCHED_FIFO priority %d (%s); run as root or grant CAP_SYS_NICE "
+                "(see g1runtime/system/rt.py); the loop runs at the default priority",
+                config.fifo_priority,
+                exc,
+            )
     if config.freeze_gc:
         gc.collect()
         gc.freeze()
@@ -111,8 +119,14 @@ class StallMonitor:
     It costs ~1 wake-up per `tick_s` (≈1% of a core at 1 ms).
     """
 
-    def __init__(self, *, tick_s: float = 0.001, stall_s: float = 0.020,
-                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
+    def __init__(
+        self,
+        *,
+        tick_s: float = 0.001,
+        stall_s: float = 0.020,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
         self.tick_s, self.stall_s = tick_s, stall_s
         self._clock, self._sleep = clock, sleep
         self._stalls: list[float] = []

@@ -23,7 +23,7 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from g1runtime.telemetry.pipeline import Batch, TelemetryConfig, TelemetrySink, Telemetry
+from g1runtime.telemetry.pipeline import Batch, Telemetry, TelemetryConfig, TelemetrySink
 from g1runtime.transport.base import SUBSCRIBES, Topic, Transport
 
 log = logging.getLogger(__name__)
@@ -75,9 +75,15 @@ def parse_spec(spec: str) -> TelemetrySpec:
     raise ValueError(f"telemetry spec {spec!r}: expected {SPEC_HELP}")
 
 
-def open_telemetry(spec: str | TelemetrySpec, *, monitor: Transport | None = None, sim_scene: bool = False,
-                   config: TelemetryConfig = TelemetryConfig(), application_id: str = APPLICATION_ID,
-                   file_chunk_s: float = FILE_CHUNK_S) -> Telemetry:
+def open_telemetry(
+    spec: str | TelemetrySpec,
+    *,
+    monitor: Transport | None = None,
+    sim_scene: bool = False,
+    config: TelemetryConfig = TelemetryConfig(),
+    application_id: str = APPLICATION_ID,
+    file_chunk_s: float = FILE_CHUNK_S,
+) -> Telemetry:
     """A running Telemetry for `spec` (see the module docstring). Close it when the run ends.
 
     `monitor` is not owned (close it after the telemetry). `sim_scene` adds the 3D robot and
@@ -90,8 +96,10 @@ def open_telemetry(spec: str | TelemetrySpec, *, monitor: Transport | None = Non
     truth = monitor is not None and Topic.SIM_TRUTH in SUBSCRIBES[monitor.role]
     bms = monitor is not None and Topic.BMS in SUBSCRIBES[monitor.role]
     if sim_scene and not truth:
-        raise ValueError("sim_scene=True needs the mirror's sim/truth: pass monitor=backend.monitor() "
-                         "(a Role.MONITOR endpoint on the mirror's wire)")
+        raise ValueError(
+            "sim_scene=True needs the mirror's sim/truth: pass monitor=backend.monitor() "
+            "(a Role.MONITOR endpoint on the mirror's wire)"
+        )
 
     import rerun as rr  # only a process that logs telemetry loads Rerun
 
@@ -118,8 +126,9 @@ def open_telemetry(spec: str | TelemetrySpec, *, monitor: Transport | None = Non
             parts.append(f"save:{parsed.path}")
         if parsed.live:
             viewer = start_live_viewer(web=parsed.web)
-            live = LiveOutput(rr.RecordingStream(application_id, recording_id=recording_id), viewer,
-                              blueprint=blueprint)
+            live = LiveOutput(
+                rr.RecordingStream(application_id, recording_id=recording_id), viewer, blueprint=blueprint
+            )
             outputs.append(live)
             parts.insert(0, f"live ({'web' if viewer.web else 'native'}) {viewer.url}")
         scene = SceneGeometry() if sim_scene else None

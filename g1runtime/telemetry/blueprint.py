@@ -25,14 +25,20 @@ from g1runtime.telemetry.rerun_sink import AXES, JOINT_GROUPS
 
 TRACKED_ENTITY = "world/chair"
 """What the 3D view's eye follows (the chair's pose, logged at the scene rate)."""
-_AXIS_TITLES = {"vx": "vx m/s: command vs measured", "vy": "vy m/s: command vs measured",
-                "wz": "wz rad/s: command vs measured"}
+_AXIS_TITLES = {
+    "vx": "vx m/s: command vs measured",
+    "vy": "vy m/s: command vs measured",
+    "wz": "wz rad/s: command vs measured",
+}
 
 
 def build_blueprint(*, sim_scene: bool, window_s: float = 20.0) -> rrb.Blueprint:
     """The layout above; `sim_scene` adds the 3D view (mirror runs)."""
-    window = rrb.VisibleTimeRange(LOOP_TIME, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s),
-                                  end=rrb.TimeRangeBoundary.cursor_relative())
+    window = rrb.VisibleTimeRange(
+        LOOP_TIME,
+        start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s),
+        end=rrb.TimeRangeBoundary.cursor_relative(),
+    )
 
     def plot(name: str, contents: list[str]) -> rrb.TimeSeriesView:
         return rrb.TimeSeriesView(name=name, contents=contents, time_ranges=window)
@@ -44,26 +50,34 @@ def build_blueprint(*, sim_scene: bool, window_s: float = 20.0) -> rrb.Blueprint
         plot("loop timing (µs)", ["loop/timing_us"]),
         name="joints",
     )
-    power = rrb.Horizontal(plot("battery power (W)", ["battery/power_w"]),
-                           plot("state of charge (%)", ["battery/soc_pct"]), name="battery")
+    power = rrb.Horizontal(
+        plot("battery power (W)", ["battery/power_w"]), plot("state of charge (%)", ["battery/soc_pct"]), name="battery"
+    )
     right = rrb.Vertical(velocity, joints, power, row_shares=[3, 2.2, 1])
     status = rrb.Horizontal(
-        rrb.StateTimelineView(name="state machine and faults", contents=["state/machine", "state/faults"],
-                              time_ranges=window),
+        rrb.StateTimelineView(
+            name="state machine and faults", contents=["state/machine", "state/faults"], time_ranges=window
+        ),
         rrb.TextLogView(name="transitions", contents=["state/log"]),
         column_shares=[3, 2],
     )
-    panels = (rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-              rrb.TimePanel(state="collapsed", timeline=LOOP_TIME))
+    panels = (
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=LOOP_TIME),
+    )
     if not sim_scene:
         return rrb.Blueprint(rrb.Vertical(right, status, row_shares=[5, 1]), *panels)
     # The view's space is the chair's own frame: the eye stays behind and beside the chair however
     # far it rolls or turns (a camera fixed in the world loses the robot after a few metres: an
     # eye that only *tracks* world/chair keeps its place and lets the robot shrink in the distance).
     scene = rrb.Spatial3DView(
-        name="robot on the chair", origin=TRACKED_ENTITY, contents=["world/**"],
-        eye_controls=rrb.EyeControls3D(kind="Orbital", tracking_entity=TRACKED_ENTITY,
-                                       position=[-1.9, -2.1, 1.4], look_target=[0.1, 0.0, 0.5]),
+        name="robot on the chair",
+        origin=TRACKED_ENTITY,
+        contents=["world/**"],
+        eye_controls=rrb.EyeControls3D(
+            kind="Orbital", tracking_entity=TRACKED_ENTITY, position=[-1.9, -2.1, 1.4], look_target=[0.1, 0.0, 0.5]
+        ),
         line_grid=rrb.LineGrid3D(visible=True, spacing=1.0),
     )
     left = rrb.Vertical(scene, status, row_shares=[4, 1])

@@ -55,8 +55,9 @@ def viewer_output(viewer: ViewerProcess) -> str:
         return ""
 
 
-def start_live_viewer(*, web: bool | None = None, native_grace_s: float = 1.5,
-                      env_display: bool | None = None) -> ViewerProcess:
+def start_live_viewer(
+    *, web: bool | None = None, native_grace_s: float = 1.5, env_display: bool | None = None
+) -> ViewerProcess:
     """A running loopback viewer: native where it can run, else the web viewer (said in the log).
 
     `web`: True forces the web viewer, False the native one (no fallback: ViewerError), None decides.
@@ -69,16 +70,20 @@ def start_live_viewer(*, web: bool | None = None, native_grace_s: float = 1.5,
     except ViewerError as exc:
         reason = _first_error_line(str(exc))
         if web is False:
-            raise ViewerError(f"the native Rerun viewer could not start: {reason}; "
-                              "use --rerun live:web (or live, which falls back by itself)") from exc
+            raise ViewerError(
+                f"the native Rerun viewer could not start: {reason}; "
+                "use --rerun live:web (or live, which falls back by itself)"
+            ) from exc
     else:
         if _alive_after(viewer, native_grace_s):
             return viewer
         reason = f"it exited at start (status {viewer.process.returncode}): {_first_error_line(viewer_output(viewer))}"
         viewer.close()
         if web is False:
-            raise ViewerError(f"the native Rerun viewer could not start: {reason}; "
-                              "use --rerun live:web (or live, which falls back by itself)")
+            raise ViewerError(
+                f"the native Rerun viewer could not start: {reason}; "
+                "use --rerun live:web (or live, which falls back by itself)"
+            )
     log.warning("the native Rerun viewer could not start (%s); falling back to the web viewer", reason)
     fallback = start_viewer(web=True)
     log.warning("Rerun web viewer instead: open %s", fallback.url)
@@ -88,8 +93,9 @@ def start_live_viewer(*, web: bool | None = None, native_grace_s: float = 1.5,
 class LiveOutput(Output):
     """An Output connected to a viewer we started; replaced by a web viewer if that one dies."""
 
-    def __init__(self, recording: rr.RecordingStream, viewer: ViewerProcess, *,
-                 blueprint: rr.blueprint.Blueprint | None = None):
+    def __init__(
+        self, recording: rr.RecordingStream, viewer: ViewerProcess, *, blueprint: rr.blueprint.Blueprint | None = None
+    ):
         super().__init__(recording, chunk_s=0.0)
         self.viewer = viewer
         self.blueprint = blueprint
@@ -116,13 +122,22 @@ class LiveOutput(Output):
             self.viewer = start_viewer(web=True)
         except ViewerError as exc:
             self.failed = True
-            log.error("the Rerun viewer exited (status %s: %s) and no web viewer could start: %s; live telemetry "
-                      "stops here (the run goes on)", status, reason, exc)
+            log.error(
+                "the Rerun viewer exited (status %s: %s) and no web viewer could start: %s; live telemetry "
+                "stops here (the run goes on)",
+                status,
+                reason,
+                exc,
+            )
             return False
         self.replacements += 1
-        log.warning("the Rerun viewer exited during the run (status %s: %s); telemetry continues in the web "
-                    "viewer at %s (what was shown before is lost there; keep runs with live+save:PATH.rrd)",
-                    status, reason, self.viewer.url)
+        log.warning(
+            "the Rerun viewer exited during the run (status %s: %s); telemetry continues in the web "
+            "viewer at %s (what was shown before is lost there; keep runs with live+save:PATH.rrd)",
+            status,
+            reason,
+            self.viewer.url,
+        )
         self._connect()
         return True
 

@@ -34,9 +34,9 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from firmware_msgs.codec import BMSSTATE, TRUTH, WireFormatError
-from g1runtime.runtime.loop import TickRecord
 from firmware_msgs.bms import power_from_bms
+from firmware_msgs.codec import BMSSTATE, TRUTH, WireFormatError
+from g1runtime.runtime.loop_types import TickRecord
 from g1runtime.transport.base import Sample
 
 if TYPE_CHECKING:  # MuJoCo and Rerun are loaded only by a process that draws the scene / logs telemetry
@@ -141,8 +141,15 @@ class Telemetry:
     With `sink=None` (spec "off") nothing is started and every entry point returns at once.
     """
 
-    def __init__(self, sink: TelemetrySink | None, *, config: TelemetryConfig = TelemetryConfig(),
-                 scene: SceneGeometry | None = None, live: LiveOutput | None = None, description: str = ""):
+    def __init__(
+        self,
+        sink: TelemetrySink | None,
+        *,
+        config: TelemetryConfig = TelemetryConfig(),
+        scene: SceneGeometry | None = None,
+        live: LiveOutput | None = None,
+        description: str = "",
+    ):
         self.config = config
         self.description = description or ("off" if sink is None else type(sink).__name__)
         self._live = live
@@ -297,8 +304,15 @@ class Telemetry:
                 if self.malformed in (1, 10, 100) or self.malformed % 1000 == 0:
                     log.warning("telemetry: dropped a malformed sample (%d so far): %s", self.malformed, exc)
         scene = self._scene_pose()
-        batch = Batch(ticks=tuple(ticks), tick_wall_ns=np.array(tick_wall, dtype=np.int64), battery=tuple(battery),
-                      truth=tuple(truth), scene=scene, scene_wall_ns=self._last_tick_wall_ns, dropped=self.dropped)
+        batch = Batch(
+            ticks=tuple(ticks),
+            tick_wall_ns=np.array(tick_wall, dtype=np.int64),
+            battery=tuple(battery),
+            truth=tuple(truth),
+            scene=scene,
+            scene_wall_ns=self._last_tick_wall_ns,
+            dropped=self.dropped,
+        )
         try:
             sink.write(batch)
         except Exception:  # the sink's failure must never reach the control loop
@@ -312,18 +326,23 @@ class Telemetry:
     def _battery_point(self, data: bytes, wall_ns: int, t_loop: float | None) -> BatteryPoint:
         rec = BMSSTATE.decode(data)
         volts, amps, watts = power_from_bms(rec, discharge_sign=self.config.discharge_sign)
-        return BatteryPoint(wall_ns=wall_ns, t_loop_s=t_loop, voltage_v=volts, current_a=amps, power_w=watts,
-                            soc_pct=float(rec["soc"]))
+        return BatteryPoint(
+            wall_ns=wall_ns, t_loop_s=t_loop, voltage_v=volts, current_a=amps, power_w=watts, soc_pct=float(rec["soc"])
+        )
 
     @staticmethod
     def _truth_point(data: bytes, wall_ns: int, t_loop: float | None) -> TruthPoint:
         rec = TRUTH.decode(data)
         f64 = np.float64
         return TruthPoint(
-            wall_ns=wall_ns, t_loop_s=t_loop, sim_time_s=float(rec["time_s"]),
+            wall_ns=wall_ns,
+            t_loop_s=t_loop,
+            sim_time_s=float(rec["time_s"]),
             twist_heading=rec["pelvis_twist_heading"].astype(f64),
-            pelvis_pos_m=rec["pelvis_pos_m"].astype(f64), pelvis_quat_wxyz=rec["pelvis_quat_wxyz"].astype(f64),
-            chair_pos_m=rec["chair_pos_m"].astype(f64), chair_quat_wxyz=rec["chair_quat_wxyz"].astype(f64),
+            pelvis_pos_m=rec["pelvis_pos_m"].astype(f64),
+            pelvis_quat_wxyz=rec["pelvis_quat_wxyz"].astype(f64),
+            chair_pos_m=rec["chair_pos_m"].astype(f64),
+            chair_quat_wxyz=rec["chair_quat_wxyz"].astype(f64),
             seat_hinge_rad=float(rec["seat_hinge_rad"]),
         )
 
@@ -333,8 +352,13 @@ class Telemetry:
             return None
         self._next_scene_t = tick.t + 1.0 / self.config.scene_rate_hz
         return self._scene.pose(
-            t_s=tick.t, q_motor_rad=tick.q, pelvis_pos_m=truth.pelvis_pos_m, pelvis_quat_wxyz=truth.pelvis_quat_wxyz,
-            chair_pos_m=truth.chair_pos_m, chair_quat_wxyz=truth.chair_quat_wxyz, seat_hinge_rad=truth.seat_hinge_rad,
+            t_s=tick.t,
+            q_motor_rad=tick.q,
+            pelvis_pos_m=truth.pelvis_pos_m,
+            pelvis_quat_wxyz=truth.pelvis_quat_wxyz,
+            chair_pos_m=truth.chair_pos_m,
+            chair_quat_wxyz=truth.chair_quat_wxyz,
+            seat_hinge_rad=truth.seat_hinge_rad,
         )
 
     # ------------------------------------------------------------------------------- closing
@@ -350,8 +374,11 @@ class Telemetry:
         self._thread.join(timeout)
         try:
             if self._thread.is_alive():
-                log.warning("telemetry worker still busy after %.1f s (the sink is stalled); %d items not logged",
-                            timeout, len(self._items))
+                log.warning(
+                    "telemetry worker still busy after %.1f s (the sink is stalled); %d items not logged",
+                    timeout,
+                    len(self._items),
+                )
             else:
                 try:
                     sink.close(timeout)
@@ -361,8 +388,13 @@ class Telemetry:
             if self.viewer is not None:
                 self.viewer.close()
         if self.dropped:
-            log.warning("telemetry dropped %d items (ticks %d, bms %d, truth %d): the sink fell behind",
-                        self.dropped, self._dropped_ticks, self._dropped_bms, self._dropped_truth)
+            log.warning(
+                "telemetry dropped %d items (ticks %d, bms %d, truth %d): the sink fell behind",
+                self.dropped,
+                self._dropped_ticks,
+                self._dropped_bms,
+                self._dropped_truth,
+            )
 
     def __enter__(self) -> Telemetry:
         return self

@@ -32,7 +32,7 @@ import rerun as rr
 from numpy.typing import ArrayLike
 
 from firmware_msgs.g1_joints import JOINT_NAMES
-from g1runtime.runtime.loop import TickRecord
+from g1runtime.runtime.loop_types import TickRecord
 from g1runtime.telemetry.columns import LOOP_TIME, WALL_TIME, Archetype, Output, Rows
 from g1runtime.telemetry.pipeline import Batch, BatteryPoint, TruthPoint
 from g1runtime.telemetry.scene import SceneGeometry, ScenePose, capsule_base
@@ -64,7 +64,7 @@ def short_joint_name(name: str) -> str:
     stem = name.removesuffix("_joint")
     for side, tag in (("left_", "L "), ("right_", "R ")):
         if stem.startswith(side):
-            stem = tag + stem[len(side):]
+            stem = tag + stem[len(side) :]
     return stem.replace("_", " ")
 
 
@@ -122,8 +122,9 @@ class RerunSink:
         ticks, wall = batch.ticks, batch.tick_wall_ns
         t = np.array([r.t for r in ticks], dtype=np.float64)
 
-        def rows(entity: str, archetype: Archetype = rr.Scalars, instances: int | None = None,
-                 **fields: np.ndarray) -> Rows:
+        def rows(
+            entity: str, archetype: Archetype = rr.Scalars, instances: int | None = None, **fields: np.ndarray
+        ) -> Rows:
             return Rows(entity=entity, archetype=archetype, wall_ns=wall, loop_s=t, fields=fields, instances=instances)
 
         out: list[Rows] = []
@@ -132,15 +133,25 @@ class RerunSink:
             for group, sl in JOINT_GROUPS.items():
                 out.append(rows(f"joints/{group}/{fld}", instances=sl.stop - sl.start, scalars=full[:, sl]))
         for fld in FULL_FIELDS:
-            out.append(rows(f"joints/{fld}", instances=len(JOINT_NAMES),
-                            scalars=np.stack([getattr(r, fld) for r in ticks]).astype(np.float64)))
+            out.append(
+                rows(
+                    f"joints/{fld}",
+                    instances=len(JOINT_NAMES),
+                    scalars=np.stack([getattr(r, fld) for r in ticks]).astype(np.float64),
+                )
+            )
         command = np.stack([r.command for r in ticks]).astype(np.float64)
         for k, axis in enumerate(AXES):
             out.append(rows(f"base/velocity/{axis}/command", scalars=command[:, k]))
         out.append(rows("base/gravity", instances=3, scalars=np.stack([r.gravity for r in ticks]).astype(np.float64)))
         out.append(rows("base/tilt_deg", scalars=np.degrees([r.tilt_rad for r in ticks])))
-        out.append(rows("loop/timing_us", instances=3, scalars=np.array(
-            [[r.period_err_us, r.compute_us, r.inference_us] for r in ticks], dtype=np.float64)))
+        out.append(
+            rows(
+                "loop/timing_us",
+                instances=3,
+                scalars=np.array([[r.period_err_us, r.compute_us, r.inference_us] for r in ticks], dtype=np.float64),
+            )
+        )
         out.append(rows("loop/faults", scalars=np.array([r.faults for r in ticks], dtype=np.float64)))
         out.append(rows("telemetry/dropped", scalars=np.full(len(ticks), float(batch.dropped))))
         out += self._transitions(ticks, wall)
@@ -176,17 +187,18 @@ class RerunSink:
         t = np.array([ticks[k].t for k in at], dtype=np.float64)
         out: list[Rows] = []
         archetype: Archetype
-        for entity, archetype, values, name in (("state/machine", rr.StateChange, states, "state"),
-                                                ("state/faults", rr.StateChange, faults, "state"),
-                                                ("state/log", rr.TextLog, texts, "text")):
+        for entity, archetype, values, name in (
+            ("state/machine", rr.StateChange, states, "state"),
+            ("state/faults", rr.StateChange, faults, "state"),
+            ("state/log", rr.TextLog, texts, "text"),
+        ):
             keep = [k for k, v in enumerate(values) if v is not None]
             if not keep:
                 continue
             fields = {name: [values[k] for k in keep]}
             if archetype is rr.TextLog:
                 fields["level"] = [levels[k] for k in keep]
-            out.append(Rows(entity=entity, archetype=archetype, wall_ns=wall[idx[keep]], loop_s=t[keep],
-                            fields=fields))
+            out.append(Rows(entity=entity, archetype=archetype, wall_ns=wall[idx[keep]], loop_s=t[keep], fields=fields))
         return out
 
     @staticmethod
@@ -196,8 +208,9 @@ class RerunSink:
         with_loop = [p for p in points if p.t_loop_s is not None]
         without = [p for p in points if p.t_loop_s is None]
         if with_loop:
-            groups.append((np.array([p.t_loop_s for p in with_loop]), np.array([p.wall_ns for p in with_loop]),
-                           with_loop))
+            groups.append(
+                (np.array([p.t_loop_s for p in with_loop]), np.array([p.wall_ns for p in with_loop]), with_loop)
+            )
         if without:
             groups.append((None, np.array([p.wall_ns for p in without]), without))
         return groups
@@ -206,8 +219,15 @@ class RerunSink:
         out: list[Rows] = []
         for t, wall, pts in self._split(batch.battery):
             for fld in ("power_w", "soc_pct", "voltage_v", "current_a"):
-                out.append(Rows(entity=f"battery/{fld}", archetype=rr.Scalars, wall_ns=wall, loop_s=t,
-                                fields={"scalars": np.array([getattr(p, fld) for p in pts], dtype=np.float64)}))
+                out.append(
+                    Rows(
+                        entity=f"battery/{fld}",
+                        archetype=rr.Scalars,
+                        wall_ns=wall,
+                        loop_s=t,
+                        fields={"scalars": np.array([getattr(p, fld) for p in pts], dtype=np.float64)},
+                    )
+                )
         return out
 
     def _truth_rows(self, batch: Batch) -> list[Rows]:
@@ -215,55 +235,128 @@ class RerunSink:
         for t, wall, pts in self._split(batch.truth):
             twist = np.stack([p.twist_heading for p in pts])
             for k, axis in enumerate(AXES):
-                out.append(Rows(entity=f"base/velocity/{axis}/measured", archetype=rr.Scalars, wall_ns=wall,
-                                loop_s=t, fields={"scalars": twist[:, k]}))
+                out.append(
+                    Rows(
+                        entity=f"base/velocity/{axis}/measured",
+                        archetype=rr.Scalars,
+                        wall_ns=wall,
+                        loop_s=t,
+                        fields={"scalars": twist[:, k]},
+                    )
+                )
         return out
 
     def _scene_rows(self, pose: ScenePose, wall_ns: int) -> list[Rows]:
         """One row per shape entity: poses, and the fixed sizes and colours with them (10 Hz, small)."""
         if self._scene is None:
-            raise ValueError("telemetry batch carries a scene pose but this RerunSink has no scene geometry; "
-                             "construct it with scene=SceneGeometry() (telemetry.start(sim_scene=True) does)")
+            raise ValueError(
+                "telemetry batch carries a scene pose but this RerunSink has no scene geometry; "
+                "construct it with scene=SceneGeometry() (telemetry.start(sim_scene=True) does)"
+            )
         shapes = self._scene.shapes
         wall, t = np.array([wall_ns], dtype=np.int64), np.array([pose.t_s])
 
-        def one(entity: str, archetype: Archetype, instances: int | None = None, solid: bool = False,
-                **fields: ArrayLike) -> Rows:
-            return Rows(entity=entity, archetype=archetype, wall_ns=wall, loop_s=t, instances=instances,
-                        fields={k: np.asarray(v)[None] for k, v in fields.items()},
-                        mono={"fill_mode": [_SOLID]} if solid else {})
+        def one(
+            entity: str, archetype: Archetype, instances: int | None = None, solid: bool = False, **fields: ArrayLike
+        ) -> Rows:
+            return Rows(
+                entity=entity,
+                archetype=archetype,
+                wall_ns=wall,
+                loop_s=t,
+                instances=instances,
+                fields={k: np.asarray(v)[None] for k, v in fields.items()},
+                mono={"fill_mode": [_SOLID]} if solid else {},
+            )
 
         out: list[Rows] = []
         caps = shapes["capsules"]
         if caps.geom_ids.size:
             base = capsule_base(pose.centers_m["capsules"], pose.rotations["capsules"], caps.size[:, 1])
-            out.append(one("world/capsules", rr.Capsules3D, caps.geom_ids.size, True, translations=base,
-                           quaternions=pose.quats_xyzw["capsules"], lengths=2.0 * caps.size[:, 1],
-                           radii=caps.size[:, 0], colors=caps.rgba_u8))
+            out.append(
+                one(
+                    "world/capsules",
+                    rr.Capsules3D,
+                    caps.geom_ids.size,
+                    True,
+                    translations=base,
+                    quaternions=pose.quats_xyzw["capsules"],
+                    lengths=2.0 * caps.size[:, 1],
+                    radii=caps.size[:, 0],
+                    colors=caps.rgba_u8,
+                )
+            )
         sph = shapes["spheres"]
         if sph.geom_ids.size:
-            out.append(one("world/spheres", rr.Ellipsoids3D, sph.geom_ids.size, True, centers=pose.centers_m["spheres"],
-                           half_sizes=np.repeat(sph.size[:, :1], 3, axis=1), colors=sph.rgba_u8))
+            out.append(
+                one(
+                    "world/spheres",
+                    rr.Ellipsoids3D,
+                    sph.geom_ids.size,
+                    True,
+                    centers=pose.centers_m["spheres"],
+                    half_sizes=np.repeat(sph.size[:, :1], 3, axis=1),
+                    colors=sph.rgba_u8,
+                )
+            )
         box = shapes["boxes"]
         if box.geom_ids.size:
-            out.append(one("world/boxes", rr.Boxes3D, box.geom_ids.size, True, centers=pose.centers_m["boxes"],
-                           quaternions=pose.quats_xyzw["boxes"], half_sizes=box.size, colors=box.rgba_u8))
+            out.append(
+                one(
+                    "world/boxes",
+                    rr.Boxes3D,
+                    box.geom_ids.size,
+                    True,
+                    centers=pose.centers_m["boxes"],
+                    quaternions=pose.quats_xyzw["boxes"],
+                    half_sizes=box.size,
+                    colors=box.rgba_u8,
+                )
+            )
         cyl = shapes["cylinders"]
         if cyl.geom_ids.size:
-            out.append(one("world/cylinders", rr.Cylinders3D, cyl.geom_ids.size, True,
-                           centers=pose.centers_m["cylinders"], quaternions=pose.quats_xyzw["cylinders"],
-                           lengths=2.0 * cyl.size[:, 1], radii=cyl.size[:, 0], colors=cyl.rgba_u8))
+            out.append(
+                one(
+                    "world/cylinders",
+                    rr.Cylinders3D,
+                    cyl.geom_ids.size,
+                    True,
+                    centers=pose.centers_m["cylinders"],
+                    quaternions=pose.quats_xyzw["cylinders"],
+                    lengths=2.0 * cyl.size[:, 1],
+                    radii=cyl.size[:, 0],
+                    colors=cyl.rgba_u8,
+                )
+            )
         if pose.chair_pos_m is not None and pose.chair_quat_xyzw is not None:  # set together
             # The chair's frame (what the 3D view follows) and, drawn in it, its heading.
-            out.append(one("world/chair", rr.Transform3D, translation=pose.chair_pos_m,
-                           quaternion=pose.chair_quat_xyzw))
-            out.append(one("world/chair/heading", rr.Arrows3D, 1, vectors=[[0.5, 0.0, 0.0]],
-                           origins=[[0.0, 0.0, 0.03]], colors=[[255, 140, 0, 255]]))
+            out.append(
+                one("world/chair", rr.Transform3D, translation=pose.chair_pos_m, quaternion=pose.chair_quat_xyzw)
+            )
+            out.append(
+                one(
+                    "world/chair/heading",
+                    rr.Arrows3D,
+                    1,
+                    vectors=[[0.5, 0.0, 0.0]],
+                    origins=[[0.0, 0.0, 0.03]],
+                    colors=[[255, 140, 0, 255]],
+                )
+            )
             floor = self._grow_floor(pose.chair_pos_m)
             if floor is not None:
                 x0, y0, x1, y1 = floor
-                out.append(one("world/floor", rr.Boxes3D, 1, True, centers=[[(x0 + x1) / 2, (y0 + y1) / 2, -0.002]],
-                               half_sizes=[[(x1 - x0) / 2, (y1 - y0) / 2, 0.002]], colors=_FLOOR_RGBA))
+                out.append(
+                    one(
+                        "world/floor",
+                        rr.Boxes3D,
+                        1,
+                        True,
+                        centers=[[(x0 + x1) / 2, (y0 + y1) / 2, -0.002]],
+                        half_sizes=[[(x1 - x0) / 2, (y1 - y0) / 2, 0.002]],
+                        colors=_FLOOR_RGBA,
+                    )
+                )
         return out
 
     def _grow_floor(self, chair_pos_m: np.ndarray) -> tuple[float, float, float, float] | None:
@@ -272,8 +365,11 @@ class RerunSink:
         if not (math.isfinite(x) and math.isfinite(y)):
             return None
         old = self._floor
-        if old is not None and old[0] + FLOOR_TRIGGER_M <= x <= old[2] - FLOOR_TRIGGER_M \
-                and old[1] + FLOOR_TRIGGER_M <= y <= old[3] - FLOOR_TRIGGER_M:
+        if (
+            old is not None
+            and old[0] + FLOOR_TRIGGER_M <= x <= old[2] - FLOOR_TRIGGER_M
+            and old[1] + FLOOR_TRIGGER_M <= y <= old[3] - FLOOR_TRIGGER_M
+        ):
             return None
 
         def lo(v: float) -> float:

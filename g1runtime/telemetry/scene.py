@@ -81,9 +81,17 @@ class SceneGeometry:
             )
         self._quat = np.zeros(4)
 
-    def pose(self, *, t_s: float, q_motor_rad: np.ndarray, pelvis_pos_m: np.ndarray,
-             pelvis_quat_wxyz: np.ndarray, chair_pos_m: np.ndarray, chair_quat_wxyz: np.ndarray,
-             seat_hinge_rad: float) -> ScenePose:
+    def pose(
+        self,
+        *,
+        t_s: float,
+        q_motor_rad: np.ndarray,
+        pelvis_pos_m: np.ndarray,
+        pelvis_quat_wxyz: np.ndarray,
+        chair_pos_m: np.ndarray,
+        chair_quat_wxyz: np.ndarray,
+        seat_hinge_rad: float,
+    ) -> ScenePose:
         """Forward kinematics of the scene for joint angles (29,) rad and the pelvis/chair poses."""
         q = np.asarray(q_motor_rad, dtype=np.float64)
         if q.shape != (NUM_JOINTS,):
@@ -106,8 +114,14 @@ class SceneGeometry:
                 out[k] = self._quat[[1, 2, 3, 0]]
             quats[name] = out
         chair = normalized(chair_quat_wxyz)
-        return ScenePose(t_s=t_s, centers_m=centers, rotations=rotations, quats_xyzw=quats,
-                         chair_pos_m=np.asarray(chair_pos_m, dtype=np.float64).copy(), chair_quat_xyzw=chair[[1, 2, 3, 0]])
+        return ScenePose(
+            t_s=t_s,
+            centers_m=centers,
+            rotations=rotations,
+            quats_xyzw=quats,
+            chair_pos_m=np.asarray(chair_pos_m, dtype=np.float64).copy(),
+            chair_quat_xyzw=chair[[1, 2, 3, 0]],
+        )
 
 
 def capsule_base(centers_m: np.ndarray, rotations: np.ndarray, half_length_m: np.ndarray) -> np.ndarray:

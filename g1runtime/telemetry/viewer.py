@@ -85,13 +85,18 @@ def write_opt_out_config(config_home: Path) -> Path:
     """`<config_home>/rerun/analytics.json` saying analytics are disabled; returns its path."""
     path = config_home / "rerun" / "analytics.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({
-        "analytics_enabled": False,
-        "analytics_id": "g1runtime-opted-out",
-        "metadata": {},
-        "config_file_path": str(path),
-        "data_dir_path": str(config_home / "rerun-analytics-data"),
-    }, indent=2))
+    path.write_text(
+        json.dumps(
+            {
+                "analytics_enabled": False,
+                "analytics_id": "g1runtime-opted-out",
+                "metadata": {},
+                "config_file_path": str(path),
+                "data_dir_path": str(config_home / "rerun-analytics-data"),
+            },
+            indent=2,
+        )
+    )
     return path
 
 
@@ -105,8 +110,7 @@ def viewer_env(config_home: Path, base: dict[str, str] | None = None) -> dict[st
 class ViewerProcess:
     """A viewer we started; `close()` stops it."""
 
-    def __init__(self, *, process: subprocess.Popen, web: bool, grpc_port: int, web_port: int | None,
-                 workdir: Path):
+    def __init__(self, *, process: subprocess.Popen, web: bool, grpc_port: int, web_port: int | None, workdir: Path):
         self.process = process
         self.web = web
         self.grpc_port = grpc_port
@@ -148,8 +152,9 @@ def _wait_listening(proc: subprocess.Popen, ports: list[int], timeout_s: float, 
         time.sleep(0.05)
 
 
-def start_viewer(*, web: bool | None = None, startup_timeout_s: float = 20.0,
-                 memory_limit: str = "25%") -> ViewerProcess:
+def start_viewer(
+    *, web: bool | None = None, startup_timeout_s: float = 20.0, memory_limit: str = "25%"
+) -> ViewerProcess:
     """Start a viewer bound to 127.0.0.1 (native if a display exists and `web` is not True)."""
     web = (not has_display()) if web is None else web
     workdir = Path(tempfile.mkdtemp(prefix="g1runtime-rerun-"))
@@ -164,8 +169,9 @@ def start_viewer(*, web: bool | None = None, startup_timeout_s: float = 20.0,
         cmd += ["--expect-data-soon", "--memory-limit", memory_limit]
     log_path = workdir / "viewer.log"
     with log_path.open("wb") as out:
-        proc = spawn(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                     env=viewer_env(workdir / "config"))
+        proc = spawn(
+            cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, env=viewer_env(workdir / "config")
+        )
     try:
         _wait_listening(proc, [grpc_port] + ([web_port] if web_port else []), startup_timeout_s, log_path)
     except ViewerError:

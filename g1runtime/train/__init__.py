@@ -5,7 +5,7 @@ Layout (data flows down): `config` (frozen settings) → `rewards` (pure reward 
 `g1runtime.sim.physics.SeatedG1Sim` instances, rsl_rl's VecEnv) → `train` (the PPO loop, checkpoints,
 logs, the CLI) → `export` (actor → ONNX with the policy contract embedded).
 
-The actor observation is built by the runtime's own `g1runtime.runtime.observations.ObservationBuilder`
+The actor observation is built by the runtime's own `g1runtime.policy.observations.ObservationBuilder`
 from the policy contract `policies/stay_seated_g1.toml`, so what the policy sees in training is what
 the runtime gives it on the robot. Needs the `train` extra (torch, rsl-rl-lib, onnx).
 """

@@ -34,12 +34,25 @@ imported statistics move slowly, as they would after the millions of steps that 
 
 def build_models(obs: TensorDict, ppo: PpoConfig, num_actions: int) -> tuple[MLPModel, MLPModel]:
     """(actor, critic): MLPs with empirical observation normalization; Gaussian actor (Table II)."""
-    actor = MLPModel(obs, OBS_GROUPS, "actor", num_actions, hidden_dims=list(ppo.actor_hidden_dims),
-                     activation=ppo.activation, obs_normalization=True,
-                     distribution_cfg={"class_name": "GaussianDistribution", "init_std": ppo.init_noise_std,
-                                       "std_type": "scalar"})
-    critic = MLPModel(obs, OBS_GROUPS, "critic", 1, hidden_dims=list(ppo.critic_hidden_dims),
-                      activation=ppo.activation, obs_normalization=True)
+    actor = MLPModel(
+        obs,
+        OBS_GROUPS,
+        "actor",
+        num_actions,
+        hidden_dims=list(ppo.actor_hidden_dims),
+        activation=ppo.activation,
+        obs_normalization=True,
+        distribution_cfg={"class_name": "GaussianDistribution", "init_std": ppo.init_noise_std, "std_type": "scalar"},
+    )
+    critic = MLPModel(
+        obs,
+        OBS_GROUPS,
+        "critic",
+        1,
+        hidden_dims=list(ppo.critic_hidden_dims),
+        activation=ppo.activation,
+        obs_normalization=True,
+    )
     return actor, critic
 
 
@@ -69,8 +82,10 @@ def actor_state_from_onnx(path: Path, actor: MLPModel) -> dict[str, torch.Tensor
     tensors = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
     div = next((n for n in model.graph.node if n.op_type == "Div"), None)
     if div is None or div.input[1] not in tensors or "obs_normalizer._mean" not in tensors:
-        raise ValueError(f"{path} has no observation normalizer (Sub/Div) in its graph; expected a g1runtime.train "
-                         "export (normalizer → MLP → mean)")
+        raise ValueError(
+            f"{path} has no observation normalizer (Sub/Div) in its graph; expected a g1runtime.train "
+            "export (normalizer → MLP → mean)"
+        )
     state = {k: v.clone() for k, v in actor.state_dict().items()}
     eps = float(actor.obs_normalizer.eps)
     std = tensors[div.input[1]].astype(np.float32) - eps
@@ -80,14 +95,18 @@ def actor_state_from_onnx(path: Path, actor: MLPModel) -> dict[str, torch.Tensor
     for key, value in imported.items():
         if key not in state or tuple(state[key].shape) != tuple(value.shape):
             want = None if key not in state else tuple(state[key].shape)
-            raise ValueError(f"{path}: layer '{key}' has shape {tuple(value.shape)}, the actor expects {want}; "
-                             "build the actor with the hidden sizes the policy was trained with")
+            raise ValueError(
+                f"{path}: layer '{key}' has shape {tuple(value.shape)}, the actor expects {want}; "
+                "build the actor with the hidden sizes the policy was trained with"
+            )
         state[key] = torch.from_numpy(np.array(value, dtype=np.float32, copy=True))
     missing = [k for k in state if k.startswith("mlp.") and k not in imported]
     if missing:
         raise ValueError(f"{path} lacks the actor layers {missing}")
     state["obs_normalizer.count"] = torch.tensor(ONNX_NORMALIZER_COUNT, dtype=state["obs_normalizer.count"].dtype)
-    log.info("actor imported from %s (%d MLP tensors and the normalizer)", path, sum(k.startswith("mlp.") for k in imported))
+    log.info(
+        "actor imported from %s (%d MLP tensors and the normalizer)", path, sum(k.startswith("mlp.") for k in imported)
+    )
     return state
 
 

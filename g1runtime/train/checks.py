@@ -9,10 +9,14 @@ from rsl_rl.models import MLPModel
 
 from g1runtime.train.env import SeatedLocomotionEnv
 
-
 CHECK_COMMANDS: dict[str, tuple[float, float, float]] = {
-    "+vx": (0.3, 0.0, 0.0), "-vx": (-0.3, 0.0, 0.0), "+vy": (0.0, 0.3, 0.0), "-vy": (0.0, -0.3, 0.0),
-    "+wz": (0.0, 0.0, 0.3), "-wz": (0.0, 0.0, -0.3), "zero": (0.0, 0.0, 0.0),
+    "+vx": (0.3, 0.0, 0.0),
+    "-vx": (-0.3, 0.0, 0.0),
+    "+vy": (0.0, 0.3, 0.0),
+    "-vy": (0.0, -0.3, 0.0),
+    "+wz": (0.0, 0.0, 0.3),
+    "-wz": (0.0, 0.0, -0.3),
+    "zero": (0.0, 0.0, 0.0),
 }
 """Issue #8's directional checks (±0.3 on each axis alone, 10 s, scored over the last 8 s) plus a hold."""
 
@@ -52,8 +56,12 @@ def run_checks(actor: MLPModel, env: SeatedLocomotionEnv, *, hold_s: float = 10.
             rmse = float(np.sqrt(np.mean(np.square(twist[:, i, axis] - cmds[i, axis]))))
             mean = float(twist[:, i, axis].mean())
             right = bool(mean * cmds[i, axis] > 0.0 and abs(mean) > 0.1 * abs(cmds[i, axis]))
-        out[name] = {"rmse": round(rmse, 4), "mean": round(mean, 4), "right_direction": right,
-                     "seated": not bool(failed[i])}
+        out[name] = {
+            "rmse": round(rmse, 4),
+            "mean": round(mean, 4),
+            "right_direction": right,
+            "seated": not bool(failed[i]),
+        }
     return out
 
 
@@ -64,5 +72,3 @@ def check_score(checks: dict) -> float:
     if not all(v["seated"] for v in checks.values()):
         return float("inf")
     return max(v["rmse"] for v in checks.values())
-
-

@@ -95,5 +95,6 @@ class CommandSampler:
     def update_difficulty(self, rel_error: np.ndarray, seen: np.ndarray) -> None:
         """EMA of the six directions' relative tracking errors (where seen this iteration)."""
         alpha = self.cfg.difficulty_smoothing
-        self.direction_difficulty = np.where(seen, (1 - alpha) * self.direction_difficulty
-                                             + alpha * np.nan_to_num(rel_error), self.direction_difficulty)
+        self.direction_difficulty = np.where(
+            seen, (1 - alpha) * self.direction_difficulty + alpha * np.nan_to_num(rel_error), self.direction_difficulty
+        )

@@ -28,11 +28,13 @@ def check_rsl_rl(version: str | None = None) -> str:
         except importlib.metadata.PackageNotFoundError:
             raise UnsupportedRslRl(
                 f"rsl-rl-lib is not installed; the trainer needs rsl-rl-lib{RSL_RL_RANGE} "
-                "(python3 tools/dev.py setup installs the locked one)") from None
+                "(python3 tools/dev.py setup installs the locked one)"
+            ) from None
     if not RSL_RL_SUPPORTED.contains(version, prereleases=True):
         raise UnsupportedRslRl(
             f"rsl-rl-lib {version} is installed; g1runtime.train supports rsl-rl-lib{RSL_RL_RANGE} "
-            "(the version requirements.lock pins). Reinstall with `python3 tools/dev.py setup`.")
+            "(the version requirements.lock pins). Reinstall with `python3 tools/dev.py setup`."
+        )
     return version
 
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from g1runtime.policy import POLICIES_DIR
+from g1runtime.sim.randomization import DomainRandomizationConfig, NoiseConfig
 
 DEFAULT_SPEC_PATH = POLICIES_DIR / "stay_seated_g1.toml"
 
@@ -73,14 +74,20 @@ class CommandConfig:
                 "expected 0 < value <= 2"
             )
         _check_range("CommandConfig.resample_interval_s", self.resample_interval_s, lower=0.1)
-        for name in ("zero_fraction", "axis_fraction", "axis_min_speed_fraction", "difficulty_smoothing",
-                     "curriculum_start_fraction"):
+        for name in (
+            "zero_fraction",
+            "axis_fraction",
+            "axis_min_speed_fraction",
+            "difficulty_smoothing",
+            "curriculum_start_fraction",
+        ):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"CommandConfig.{name}={value}; expected 0 <= value <= 1")
         if self.zero_fraction + self.axis_fraction > 1.0:
             raise ValueError(
-                f"CommandConfig: zero_fraction + axis_fraction = {self.zero_fraction + self.axis_fraction}; expected <= 1"
+                f"CommandConfig: zero_fraction + axis_fraction = {self.zero_fraction + self.axis_fraction}; "
+                "expected <= 1"
             )
         if self.difficulty_floor < 0.0 or self.curriculum_ramp_iterations < 1:
             raise ValueError("CommandConfig: expected difficulty_floor >= 0 and curriculum_ramp_iterations >= 1")
@@ -165,56 +172,35 @@ class RewardConfig:
     """Added once (not per second) on a failure termination."""
 
     def __post_init__(self) -> None:
-        for name in ("track_lin_fine_std_mps", "track_lin_coarse_std_mps", "track_yaw_fine_std_radps",
-                     "track_yaw_coarse_std_radps", "torso_upright_std", "chair_upright_std", "seat_pos_std_m",
-                     "zero_command_still_std"):
+        for name in (
+            "track_lin_fine_std_mps",
+            "track_lin_coarse_std_mps",
+            "track_yaw_fine_std_radps",
+            "track_yaw_coarse_std_radps",
+            "torso_upright_std",
+            "chair_upright_std",
+            "seat_pos_std_m",
+            "zero_command_still_std",
+        ):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"RewardConfig.{name}={getattr(self, name)}; expected > 0")
         if not self.tracking_filter_time_s >= 0.0:
             raise ValueError(f"RewardConfig.tracking_filter_time_s={self.tracking_filter_time_s}; expected >= 0")
-        penalties = ("twist_jitter", "foot_clearance", "foot_impact", "torso_ang_vel", "action_rate", "action_acc", "joint_acc",
-                     "joint_limits", "zero_command_deviation", "termination")
+        penalties = (
+            "twist_jitter",
+            "foot_clearance",
+            "foot_impact",
+            "torso_ang_vel",
+            "action_rate",
+            "action_acc",
+            "joint_acc",
+            "joint_limits",
+            "zero_command_deviation",
+            "termination",
+        )
         bad = [n for n in penalties if getattr(self, n) > 0.0]
         if bad or self.foot_slip < 0.0:
             raise ValueError(f"RewardConfig: penalty weights {bad} must be <= 0 and foot_slip >= 0 (it is subtracted)")
-
-
-@dataclass(frozen=True, kw_only=True)
-class NoiseConfig:
-    """Uniform additive noise on the actor observation only (paper Table III; the critic sees it clean)."""
-
-    enabled: bool = True
-    """Corrupt the actor observation."""
-    ang_vel_radps: float = 0.2
-    """±, torso gyro (not in the paper's table; mjlab's G1 value)."""
-    gravity: float = 0.05
-    """±, projected gravity (paper)."""
-    joint_pos_rad: float = 0.01
-    """±, joint positions (paper)."""
-    joint_vel_radps: float = 1.5
-    """±, joint velocities (paper)."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class DomainRandomizationConfig:
-    """Model randomization drawn at environment startup and pushes every few seconds (paper Table III)."""
-
-    enabled: bool = False
-    """Everything below applies only when enabled."""
-    push_interval_s: tuple[float, float] = (2.0, 5.0)
-    """A velocity disturbance every U(lo, hi) s."""
-    push_lin_vel_mps: tuple[float, float, float] = (0.2, 0.2, 0.1)
-    """±, added to the pelvis linear velocity x, y, z."""
-    push_ang_vel_radps: tuple[float, float, float] = (0.2, 0.2, 0.3)
-    """±, added to the pelvis angular velocity roll, pitch, yaw."""
-    foot_friction: tuple[float, float] = (0.3, 1.2)
-    """Sole sliding friction U(lo, hi)."""
-    encoder_bias_rad: float = 0.015
-    """± per joint: the encoders read q + bias (the PD law then holds q_target − bias)."""
-    torso_com_offset_m: tuple[float, float, float] = (0.025, 0.025, 0.03)
-    """± shift of the torso's centre of mass."""
-    chair: bool = True
-    """Chair DR of g1runtime.sim.chair.with_randomization (CoM, height, casters, frictions, dampings)."""
 
 
 @dataclass(frozen=True, kw_only=True)

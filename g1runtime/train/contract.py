@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from g1runtime.policy.observations import TERMS, canonical_term
 from g1runtime.policy.spec import PolicySpec, SpecFile, resolve
-from g1runtime.runtime.observations import TERMS, canonical_term
 
 ACTOR_WIDTH = 96
 """The paper's actor observation width."""
@@ -16,15 +16,24 @@ ACTOR_WIDTH = 96
 def load_contract(spec_path) -> tuple[PolicySpec, str]:
     """(PolicySpec, spec TOML text) of the paper's 96-dim actor contract."""
     text = Path(spec_path).read_text()
-    spec = resolve(metadata=None, spec=SpecFile.parse(text, origin=str(spec_path)),
-                   onnx_input_width=ACTOR_WIDTH, onnx_output_width=29, origin=str(spec_path))
+    spec = resolve(
+        metadata=None,
+        spec=SpecFile.parse(text, origin=str(spec_path)),
+        onnx_input_width=ACTOR_WIDTH,
+        onnx_output_width=29,
+        origin=str(spec_path),
+    )
     return spec, text
 
 
 def noise_amplitudes(spec: PolicySpec, cfg) -> np.ndarray:
     """(actor width,) ± amplitude of the uniform actor noise per column (Table III)."""
-    per_term = {"base_ang_vel": cfg.ang_vel_radps, "projected_gravity": cfg.gravity,
-                "joint_pos": cfg.joint_pos_rad, "joint_vel": cfg.joint_vel_radps}
+    per_term = {
+        "base_ang_vel": cfg.ang_vel_radps,
+        "projected_gravity": cfg.gravity,
+        "joint_pos": cfg.joint_pos_rad,
+        "joint_vel": cfg.joint_vel_radps,
+    }
     cols = []
     for term in spec.terms:
         canonical = canonical_term(term.name)

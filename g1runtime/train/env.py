@@ -18,10 +18,16 @@ pelvis yaw), which is the pelvis frame for a pelvis sitting upright; the yaw rat
 world-z angular velocity — the twist g1runtime.eval scores (`heading_twist` of the mirror). The
 tracking kernels see that twist low-pass filtered (RewardConfig.tracking_filter_time_s); the
 filter state is part of the critic's observation so the value stays Markov.
+
+Why this module is long: one step of the MDP — pushes, physics, kinematics, reward inputs,
+terminations, resets, observations — reads as one story over the env's own per-env state (the
+filters, previous actions and contacts, timers); the pure pieces live beside it (rewards,
+terminations, critic, commands, metrics, snapshot).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import numpy as np
@@ -29,7 +35,7 @@ import torch
 from tensordict import TensorDict
 
 from g1runtime.geometry.rotations import projected_gravity, tilt_of_matrix, yaw_of
-from g1runtime.runtime.observations import ObservationBuilder, Proprioception, TermContext
+from g1runtime.policy.observations import ObservationBuilder, Proprioception, TermContext
 from g1runtime.sim.model import CONTROL_DECIMATION, SEATED
 from g1runtime.sim.motors import MotorCommand
 from g1runtime.train import rewards as rw
@@ -37,6 +43,7 @@ from g1runtime.train import symmetry as sym
 from g1runtime.train.commands import CommandSampler
 from g1runtime.train.config import EnvConfig
 from g1runtime.train.contract import ACTOR_WIDTH, load_contract, noise_amplitudes
+from g1runtime.train.critic import critic_terms
 from g1runtime.train.layout import (
     BASE,
     DIRECTIONS,
@@ -47,34 +54,23 @@ from g1runtime.train.layout import (
     RFOOT,
     SEAT,
     TORSO,
+    privileged_block,
 )
 from g1runtime.train.metrics import TrainingMetrics
 from g1runtime.train.sims import SimBatch
 from g1runtime.train.snapshot import Snapshot, snapshot_of, to_heading
+from g1runtime.train.terminations import termination_flags
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ACTOR_WIDTH", "DIRECTIONS", "PRIVILEGED_LAYOUT", "PRIVILEGED_WIDTH", "SeatedLocomotionEnv",
-           "termination_flags"]
-
-
-def termination_flags(*, torso_tilt: np.ndarray, chair_tilt: np.ndarray, seat_contact: np.ndarray,
-                      no_seat_steps: np.ndarray, episode_length: np.ndarray, diverged: np.ndarray,
-                      max_tilt_rad: float, seat_loss_steps: int, max_episode_length: int):
-    """The paper's episode end rules, all (B,) arrays.
-
-    Failure (`terminated`): torso or chair tilted beyond `max_tilt_rad`, seat contact lost for
-    `seat_loss_steps` consecutive steps, or the simulation diverged. Truncation (`time_out`): the
-    episode reached `max_episode_length` steps (bootstrapped by PPO, not a failure).
-    Returns (terminated, time_out, updated no_seat_steps, {reason: (B,) bool}).
-    """
-    no_seat = np.where(seat_contact, 0, no_seat_steps + 1)
-    with np.errstate(invalid="ignore"):  # NaN tilts of a diverged env compare False; `diverged` covers them
-        tilted = (torso_tilt > max_tilt_rad) | (chair_tilt > max_tilt_rad)
-    seat_lost = no_seat >= seat_loss_steps
-    terminated = tilted | seat_lost | diverged
-    time_out = episode_length >= max_episode_length
-    return terminated, time_out, no_seat, {"tilt": tilted, "seat_lost": seat_lost, "diverged": diverged.copy()}
+__all__ = [
+    "ACTOR_WIDTH",
+    "DIRECTIONS",
+    "PRIVILEGED_LAYOUT",
+    "PRIVILEGED_WIDTH",
+    "SeatedLocomotionEnv",
+    "termination_flags",
+]
 
 
 class SeatedLocomotionEnv:
@@ -96,14 +92,16 @@ class SeatedLocomotionEnv:
         self.num_actions = spec.n_actions
         self._rng = np.random.default_rng(seed)
         self._hold = MotorCommand.hold(spec.default_q_motor, kp=spec.kp_motor, kd=spec.kd_motor)
-        self.sims = SimBatch(cfg, num_envs=num_envs, num_threads=num_threads, seed=seed, hold=self._hold,
-                             stepping=cfg.stepping)
+        self.sims = SimBatch(
+            cfg, num_envs=num_envs, num_threads=num_threads, seed=seed, hold=self._hold, stepping=cfg.stepping
+        )
         self.index = ix = self.sims.index
         self.encoder_bias = self.sims.encoder_bias
         self.dt_s = ix.timestep_s * CONTROL_DECIMATION
         if abs(self.dt_s - spec.control_period_s) > 1e-9:
-            raise ValueError(f"control period {self.dt_s} s of the scene differs from the contract's "
-                             f"{spec.control_period_s} s")
+            raise ValueError(
+                f"control period {self.dt_s} s of the scene differs from the contract's {spec.control_period_s} s"
+            )
         self.max_episode_length = round(cfg.episode_length_s / self.dt_s)
         self._seat_loss_steps = round(cfg.seat_loss_timeout_s / self.dt_s)
 
@@ -114,8 +112,12 @@ class SeatedLocomotionEnv:
         self._q_lower = ix.joint_range_rad[self._jidx, 0].copy()
         self._q_upper = ix.joint_range_rad[self._jidx, 1].copy()
         self._posture_std = rw.posture_std_rad(spec.joint_names)
-        ctx = TermContext(joint_index=spec.joint_index, default_q=spec.default_q,
-                          ang_vel_source=spec.ang_vel_source, gravity_source=spec.gravity_source)
+        ctx = TermContext(
+            joint_index=spec.joint_index,
+            default_q=spec.default_q,
+            ang_vel_source=spec.ang_vel_source,
+            gravity_source=spec.gravity_source,
+        )
         self._actor_builder = ObservationBuilder(spec.terms, ctx, batch_shape=(num_envs,))
         self._clean_builder = ObservationBuilder(spec.terms, ctx, batch_shape=(num_envs,))
         if self._actor_builder.width != ACTOR_WIDTH:
@@ -124,12 +126,15 @@ class SeatedLocomotionEnv:
         self.critic_width = ACTOR_WIDTH + PRIVILEGED_WIDTH
 
         actor_table = sym.mirror_table(sym.actor_layout(spec.terms, spec.n_actions), spec.joint_index)
-        critic_table = sym.mirror_table(sym.actor_layout(spec.terms, spec.n_actions) + PRIVILEGED_LAYOUT,
-                                        spec.joint_index)
+        critic_table = sym.mirror_table(
+            sym.actor_layout(spec.terms, spec.n_actions) + PRIVILEGED_LAYOUT, spec.joint_index
+        )
         action_table = sym.joint_mirror(spec.joint_index)
         self.mirror_tables_np = {"actor": actor_table, "critic": critic_table, "actions": action_table}
-        self.mirror_tables = {k: (torch.as_tensor(p), torch.as_tensor(s, dtype=torch.float32))
-                              for k, (p, s) in self.mirror_tables_np.items()}
+        self.mirror_tables = {
+            k: (torch.as_tensor(p), torch.as_tensor(s, dtype=torch.float32))
+            for k, (p, s) in self.mirror_tables_np.items()
+        }
 
         # MDP state.
         b, n = num_envs, self.num_actions
@@ -152,7 +157,7 @@ class SeatedLocomotionEnv:
 
         self._reset_envs(np.arange(b))
         self._snap = self._snapshot()
-        self._foot_rest_z = float(np.median(self._snap.pos[:, LFOOT:RFOOT + 1, 2]))
+        self._foot_rest_z = float(np.median(self._snap.pos[:, LFOOT : RFOOT + 1, 2]))
         self._after_reset(np.arange(b), self._snap)
         self.commands.resample_due()
         if cfg.random_initial_episode_time:
@@ -212,17 +217,26 @@ class SeatedLocomotionEnv:
 
         snap = self._snapshot()
         kin = self._kinematics(snap)
-        self._twist_filtered = rw.low_pass(self._twist_filtered, kin["twist"], self.dt_s,
-                                           self.cfg.rewards.tracking_filter_time_s)
+        self._twist_filtered = rw.low_pass(
+            self._twist_filtered, kin["twist"], self.dt_s, self.cfg.rewards.tracking_filter_time_s
+        )
         self.last_twist = kin["twist"]
         reward, terms = self._reward(snap, kin, diverged)
         terminated, time_out, reasons = self._terminations(kin, diverged)
         reward = np.where(terminated, reward + self.cfg.rewards.termination, reward)
         reward = np.where(diverged, 0.0, reward)
-        self.metrics.add(reward=reward, terms=terms, twist=kin["twist"], twist_filtered=self._twist_filtered,
-                         seat_offset_xy=kin["seat_offset_xy"], commands=self.commands,
-                         episode_length=self.episode_length, terminated=terminated, time_out=time_out,
-                         reasons=reasons)
+        self.metrics.add(
+            reward=reward,
+            terms=terms,
+            twist=kin["twist"],
+            twist_filtered=self._twist_filtered,
+            seat_offset_xy=kin["seat_offset_xy"],
+            commands=self.commands,
+            episode_length=self.episode_length,
+            terminated=terminated,
+            time_out=time_out,
+            reasons=reasons,
+        )
         self._advance_state(snap)
 
         done = terminated | time_out
@@ -266,7 +280,7 @@ class SeatedLocomotionEnv:
         seat_rot = snap.rot[:, SEAT]
         offset = snap.pos[:, PELVIS] - snap.pos[:, SEAT]
         pelvis_in_seat = np.einsum("bji,bj->bi", seat_rot, offset)
-        foot_pos = snap.pos[:, LFOOT:RFOOT + 1]
+        foot_pos = snap.pos[:, LFOOT : RFOOT + 1]
         lin_vel_heading = to_heading(snap.pelvis_vel, yaw)
         return {
             "yaw": yaw,
@@ -285,18 +299,35 @@ class SeatedLocomotionEnv:
             "first_contact": snap.foot_contact & ~self._prev_foot_contact,
         }
 
-    def _reward(self, snap: Snapshot, kin: dict[str, np.ndarray],
-                diverged: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def _reward(
+        self, snap: Snapshot, kin: dict[str, np.ndarray], diverged: np.ndarray
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         q = snap.q[:, self._jidx]
         inputs = rw.RewardInputs(
-            command=self.commands.command, twist=kin["twist"], twist_filtered=self._twist_filtered,
-            torso_gravity=kin["torso_gravity"], chair_gravity=kin["chair_gravity"], joint_dev=q - self._q0,
-            posture_std=self._posture_std, seat_offset_xy=kin["seat_offset_xy"], seat_contact=kin["seat_contact"],
-            foot_height=kin["foot_height"], foot_vel_xy=kin["foot_vel_xy"], foot_contact=snap.foot_contact,
-            foot_first_contact=kin["first_contact"], foot_normal_force=snap.foot_force[:, :, 2],
-            torso_ang_vel=snap.torso_gyro, action=self.last_action, prev_action=self._prev_action,
-            prev2_action=self._prev2_action, dq=snap.dq[:, self._jidx], prev_dq=self._prev_dq, q=q,
-            q_lower=self._q_lower, q_upper=self._q_upper, dt_s=self.dt_s,
+            command=self.commands.command,
+            twist=kin["twist"],
+            twist_filtered=self._twist_filtered,
+            torso_gravity=kin["torso_gravity"],
+            chair_gravity=kin["chair_gravity"],
+            joint_dev=q - self._q0,
+            posture_std=self._posture_std,
+            seat_offset_xy=kin["seat_offset_xy"],
+            seat_contact=kin["seat_contact"],
+            foot_height=kin["foot_height"],
+            foot_vel_xy=kin["foot_vel_xy"],
+            foot_contact=snap.foot_contact,
+            foot_first_contact=kin["first_contact"],
+            foot_normal_force=snap.foot_force[:, :, 2],
+            torso_ang_vel=snap.torso_gyro,
+            action=self.last_action,
+            prev_action=self._prev_action,
+            prev2_action=self._prev2_action,
+            dq=snap.dq[:, self._jidx],
+            prev_dq=self._prev_dq,
+            q=q,
+            q_lower=self._q_lower,
+            q_upper=self._q_upper,
+            dt_s=self.dt_s,
         )
         terms = rw.weighted_terms(inputs, self.cfg.rewards)
         total = np.sum(np.stack(list(terms.values())), axis=0)
@@ -309,15 +340,21 @@ class SeatedLocomotionEnv:
     def _terminations(self, kin: dict[str, np.ndarray], diverged: np.ndarray):
         """(terminated, time_out, reasons), (B,) bool; see `termination_flags`."""
         terminated, time_out, self._no_seat_steps, reasons = termination_flags(
-            torso_tilt=kin["torso_tilt"], chair_tilt=kin["chair_tilt"], seat_contact=kin["seat_contact"],
-            no_seat_steps=self._no_seat_steps, episode_length=self.episode_length, diverged=diverged,
-            max_tilt_rad=self.cfg.max_tilt_rad, seat_loss_steps=self._seat_loss_steps,
-            max_episode_length=self.max_episode_length)
+            torso_tilt=kin["torso_tilt"],
+            chair_tilt=kin["chair_tilt"],
+            seat_contact=kin["seat_contact"],
+            no_seat_steps=self._no_seat_steps,
+            episode_length=self.episode_length,
+            diverged=diverged,
+            max_tilt_rad=self.cfg.max_tilt_rad,
+            seat_loss_steps=self._seat_loss_steps,
+            max_episode_length=self.max_episode_length,
+        )
         return terminated, time_out, reasons
 
     def _advance_state(self, snap: Snapshot) -> None:
         self._prev_dq[:] = snap.dq[:, self._jidx]
-        self._prev_foot_pos[:] = snap.pos[:, LFOOT:RFOOT + 1]
+        self._prev_foot_pos[:] = snap.pos[:, LFOOT : RFOOT + 1]
         self._air_time = np.where(snap.foot_contact, 0.0, self._air_time + self.dt_s)
         self._prev_foot_contact[:] = snap.foot_contact
 
@@ -344,7 +381,7 @@ class SeatedLocomotionEnv:
 
     def _after_reset(self, ids: np.ndarray, snap: Snapshot) -> None:
         self._prev_dq[ids] = snap.dq[ids][:, self._jidx]
-        self._prev_foot_pos[ids] = snap.pos[ids, LFOOT:RFOOT + 1]
+        self._prev_foot_pos[ids] = snap.pos[ids, LFOOT : RFOOT + 1]
         self._prev_foot_contact[ids] = snap.foot_contact[ids]
 
     # -------------------------------------------------------------- commands
@@ -372,53 +409,28 @@ class SeatedLocomotionEnv:
     def _observe(self, snap: Snapshot) -> TensorDict:
         cmd = self.commands.command.astype(np.float32)
         measured = snap.q + self.encoder_bias
-        proprio = Proprioception(q=measured, dq=snap.dq, pelvis_quat=snap.pelvis_quat, pelvis_gyro=snap.pelvis_gyro,
-                                 torso_quat=snap.torso_quat, torso_gyro=snap.torso_gyro)
+        proprio = Proprioception(
+            q=measured,
+            dq=snap.dq,
+            pelvis_quat=snap.pelvis_quat,
+            pelvis_gyro=snap.pelvis_gyro,
+            torso_quat=snap.torso_quat,
+            torso_gyro=snap.torso_gyro,
+        )
         actor = self._actor_builder.build(proprio, self.last_action, cmd).copy()
-        clean_proprio = Proprioception(q=snap.q, dq=snap.dq, pelvis_quat=snap.pelvis_quat,
-                                       pelvis_gyro=snap.pelvis_gyro, torso_quat=snap.torso_quat,
-                                       torso_gyro=snap.torso_gyro)
-        clean = self._clean_builder.build(clean_proprio, self.last_action, cmd).copy()
+        clean = self._clean_builder.build(dataclasses.replace(proprio, q=snap.q), self.last_action, cmd).copy()
         if self._noise is not None:
             actor += (self._rng.uniform(-1.0, 1.0, actor.shape) * self._noise).astype(np.float32)
         critic = np.concatenate([clean, self._privileged(snap)], axis=1).astype(np.float32)
         actor, critic = _finite(actor), _finite(critic)
-        return TensorDict({"actor": torch.from_numpy(actor), "critic": torch.from_numpy(critic)},
-                          batch_size=[self.num_envs])
+        return TensorDict(
+            {"actor": torch.from_numpy(actor), "critic": torch.from_numpy(critic)}, batch_size=[self.num_envs]
+        )
 
     def _privileged(self, snap: Snapshot) -> np.ndarray:
-        """(B, PRIVILEGED_WIDTH) critic-only terms in PRIVILEGED_LAYOUT order."""
-        kin = self._kinematics(snap)
-        yaw = kin["yaw"]
-        seat_rot = snap.rot[:, SEAT]
-        base_rot = snap.rot[:, BASE]
-        rel_rot = np.einsum("bji,bjk->bik", seat_rot, snap.rot[:, PELVIS])
-        rel_vel = np.einsum("bji,bj->bi", seat_rot, snap.pelvis_vel - snap.chair_vel)
-        rel_omega = np.einsum("bji,bj->bi", seat_rot, snap.pelvis_omega - snap.chair_omega)
-        foot_force = to_heading(snap.foot_force, yaw[:, None]).reshape(-1, 6) / 100.0
-        seat_flags = np.stack([kin["seat_contact"], snap.pelvis_seat, snap.seat_touch_n / 100.0], axis=1)
-        parts = [
-            kin["lin_vel_heading"],
-            self._twist_filtered,
-            kin["foot_height"],
-            np.minimum(self._air_time, 2.0),
-            snap.foot_contact,
-            foot_force,
-            kin["pelvis_in_seat"],
-            rel_rot[:, :, 0],
-            rel_rot[:, :, 1],
-            rel_vel,
-            rel_omega,
-            kin["chair_gravity"],
-            snap.caster_contact,
-            seat_flags,
-            np.einsum("bji,bj->bi", seat_rot, snap.seat_force) / 100.0,
-            np.einsum("bji,bj->bi", seat_rot, snap.pelvis_seat_force) / 100.0,
-            np.einsum("bji,bj->bi", base_rot, snap.chair_vel),
-            np.einsum("bji,bj->bi", base_rot, snap.chair_omega),
-            snap.seat_swivel[:, None],
-        ]
-        return np.concatenate([np.asarray(p, dtype=np.float64).reshape(self.num_envs, -1) for p in parts], axis=1)
+        """(B, PRIVILEGED_WIDTH) critic-only terms in PRIVILEGED_LAYOUT order (`critic.critic_terms`)."""
+        terms = critic_terms(snap, self._kinematics(snap), twist_filtered=self._twist_filtered, air_time=self._air_time)
+        return privileged_block(terms, self.num_envs)
 
     # -------------------------------------------------------------- metrics and curriculum state
 
@@ -432,9 +444,11 @@ class SeatedLocomotionEnv:
 
     def state_dict(self) -> dict:
         """What a checkpoint needs to continue the same random stream and curriculum."""
-        return {"rng": self._rng.bit_generator.state,
-                "direction_difficulty": self.commands.direction_difficulty.tolist(),
-                "range_fraction": self.commands.range_fraction}
+        return {
+            "rng": self._rng.bit_generator.state,
+            "direction_difficulty": self.commands.direction_difficulty.tolist(),
+            "range_fraction": self.commands.range_fraction,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self._rng.bit_generator.state = state["rng"]

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from g1runtime.cli.common import CliParser
+from g1runtime.commandline.options import CliParser
 from g1runtime.policy import load_policy
 from g1runtime.policy.export import attach_metadata, contract_metadata, save
 from g1runtime.train.compat import onnx_wrapper
@@ -38,7 +38,11 @@ PARITY_ATOL = 1e-5
 def trained_spec_text(spec_text: str, env_cfg: EnvConfig) -> str:
     """The contract's TOML with [command] ranges set to the trained ones (everything else verbatim)."""
     c = env_cfg.commands
-    values = {"vx_range_mps": c.lin_vel_max_mps, "vy_range_mps": c.lin_vel_max_mps, "wz_range_radps": c.yaw_rate_max_radps}
+    values = {
+        "vx_range_mps": c.lin_vel_max_mps,
+        "vy_range_mps": c.lin_vel_max_mps,
+        "wz_range_radps": c.yaw_rate_max_radps,
+    }
     out = spec_text
     for key, limit in values.items():
         line = f"{key} = [{-limit:g}, {limit:g}]"
@@ -65,11 +69,24 @@ def export_actor(actor, path: str | Path, *, env_cfg: EnvConfig, run_path: str =
         # The TorchScript exporter is deprecated in torch >= 2.9 but gives the plain fixed-shape graph
         # mjlab ships (rsl_rl uses it too); the dynamo exporter needs onnxscript and renames nodes.
         warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(wrapper, (torch.zeros(1, width),), buffer, export_params=True, opset_version=OPSET,
-                          input_names=["obs"], output_names=["actions"], dynamo=False)
+        torch.onnx.export(
+            wrapper,
+            (torch.zeros(1, width),),
+            buffer,  # type: ignore[arg-type]  # torch.onnx.export writes to a file object too
+            export_params=True,
+            opset_version=OPSET,
+            input_names=["obs"],
+            output_names=["actions"],
+            dynamo=False,
+        )
     model = onnx.load_from_string(buffer.getvalue())
-    spec = resolve(metadata=None, spec=SpecFile.parse(spec_text, origin=str(env_cfg.spec_path)),
-                   onnx_input_width=width, onnx_output_width=29, origin=str(env_cfg.spec_path))
+    spec = resolve(
+        metadata=None,
+        spec=SpecFile.parse(spec_text, origin=str(env_cfg.spec_path)),
+        onnx_input_width=width,
+        onnx_output_width=29,
+        origin=str(env_cfg.spec_path),
+    )
     model.doc_string = "Seated locomotion on a caster chair (g1runtime.train, PPO); observation normalizer baked in."
     attach_metadata(model, contract_metadata(spec, spec_text, run_path=run_path))
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -97,7 +114,6 @@ def check_parity(actor, path: Path, n: int = 16, seed: int = 0) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from g1runtime.train.config import TrainConfig, from_dict
     from g1runtime.train.checkpoint import (
         CONFIG_FILE,
         LATEST_CHECKPOINT,
@@ -105,6 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         dummy_observations,
         load_checkpoint_file,
     )
+    from g1runtime.train.config import TrainConfig, from_dict
 
     p = CliParser("python -m g1runtime.train.export", __doc__)
     p.add_argument("--run-dir", type=Path, required=True)

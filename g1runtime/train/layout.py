@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from g1runtime.train import symmetry as sym
 
 BODIES = ("pelvis", "torso", "chair_base", "seat", "left_foot", "right_foot")
@@ -31,11 +33,32 @@ PRIVILEGED_LAYOUT: tuple[sym.Segment, ...] = (
     ("seat_swivel", M.NEGATE, 1),
 )
 """Critic-only terms (Table I's privileged block, as far as this scene has sensors for them):
-torso(pelvis) linear velocity, the filtered twist the reward tracks (reward state), foot heights / air times / contacts / forces, pelvis pose and
-velocity relative to the chair, chair gravity, caster contacts, seat contact flags
-(touch, pelvis-on-cushion, touch force/100 N) and forces, chair velocity, seat swivel angle.
+torso(pelvis) linear velocity, the filtered twist the reward tracks (reward state), foot heights /
+air times / contacts / forces, pelvis pose and velocity relative to the chair, chair gravity, caster
+contacts, seat contact flags (touch, pelvis-on-cushion, touch force/100 N) and forces, chair velocity,
+seat swivel angle.
 Chair–leg contacts and per-caster forces have no sensor in the scene and are left out."""
 PRIVILEGED_WIDTH = sum(w for _, _, w in PRIVILEGED_LAYOUT)
+
+
+def privileged_block(terms: dict[str, np.ndarray], num_envs: int) -> np.ndarray:
+    """(B, PRIVILEGED_WIDTH) float64: the critic-only terms, matched to PRIVILEGED_LAYOUT **by name**
+    (order, width and mirror rule are declared once, above); ValueError for a missing, extra or
+    wrongly sized term."""
+    names = [name for name, _, _ in PRIVILEGED_LAYOUT]
+    if set(terms) != set(names):
+        raise ValueError(
+            f"privileged terms: missing {sorted(set(names) - set(terms))}, "
+            f"undeclared {sorted(set(terms) - set(names))} (declare them in PRIVILEGED_LAYOUT)"
+        )
+    parts = []
+    for name, _, width in PRIVILEGED_LAYOUT:
+        part = np.asarray(terms[name], dtype=np.float64).reshape(num_envs, -1)
+        if part.shape[1] != width:
+            raise ValueError(f"privileged term {name!r} is {part.shape[1]} wide, PRIVILEGED_LAYOUT says {width}")
+        parts.append(part)
+    return np.concatenate(parts, axis=1)
+
 
 DIRECTIONS = ("+vx", "-vx", "+vy", "-vy", "+wz", "-wz")
 """The six single-axis command directions whose tracking is followed (and emphasised)."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -21,14 +22,39 @@ class TrainingMetrics:
         self.clear()
 
     def clear(self) -> None:
-        self._m = {"steps": 0, "reward": 0.0, "terms": {}, "episodes": 0, "timeouts": 0, "length_sum": 0,
-                   **{k: 0 for k in TERMINATION_REASONS}, "sq_err": np.zeros(3), "sq_err_n": 0,
-                   "cmd_sq": np.zeros(3), "sq_err_filtered": np.zeros(3),
-                   "dir_err": np.zeros(len(DIRECTIONS)), "dir_n": np.zeros(len(DIRECTIONS)),
-                   "seat_sq": 0.0, "zero_sq": np.zeros(3), "zero_n": 0}
+        self._m: dict[str, Any] = {
+            "steps": 0,
+            "reward": 0.0,
+            "terms": {},
+            "episodes": 0,
+            "timeouts": 0,
+            "length_sum": 0,
+            **{k: 0 for k in TERMINATION_REASONS},
+            "sq_err": np.zeros(3),
+            "sq_err_n": 0,
+            "cmd_sq": np.zeros(3),
+            "sq_err_filtered": np.zeros(3),
+            "dir_err": np.zeros(len(DIRECTIONS)),
+            "dir_n": np.zeros(len(DIRECTIONS)),
+            "seat_sq": 0.0,
+            "zero_sq": np.zeros(3),
+            "zero_n": 0,
+        }
 
-    def add(self, *, reward, terms, twist, twist_filtered, seat_offset_xy, commands, episode_length,
-            terminated, time_out, reasons) -> None:
+    def add(
+        self,
+        *,
+        reward,
+        terms,
+        twist,
+        twist_filtered,
+        seat_offset_xy,
+        commands,
+        episode_length,
+        terminated,
+        time_out,
+        reasons,
+    ) -> None:
         """One step of all envs; `commands` is the CommandSampler (command, mode, direction, age)."""
         m = self._m
         m["steps"] += reward.shape[0]

@@ -23,8 +23,16 @@ class IterationKlPPO(PPO):
     updated from the rollout afterwards, as rsl_rl does.
     """
 
-    def __init__(self, *args, learning_rate_min: float, learning_rate_max: float, freeze_normalizer: bool = False,
-                 mirrored_old_log_prob: bool = False, single_pass_mirror_loss: bool = False, **kwargs) -> None:
+    def __init__(
+        self,
+        *args,
+        learning_rate_min: float,
+        learning_rate_max: float,
+        freeze_normalizer: bool = False,
+        mirrored_old_log_prob: bool = False,
+        single_pass_mirror_loss: bool = False,
+        **kwargs,
+    ) -> None:
         kwargs["schedule"] = "fixed"
         super().__init__(*args, **kwargs)
         self.freeze_normalizer = freeze_normalizer
@@ -35,6 +43,7 @@ class IterationKlPPO(PPO):
             self.symmetry.augment_batch = functools.partial(self._augment, self.symmetry.augment_batch)
         if self.symmetry is not None and self.symmetry.use_data_augmentation and single_pass_mirror_loss:
             self.symmetry.compute_loss = self._mirror_loss
+        self.learning_rate: float = float(self.learning_rate)  # rsl_rl's attribute, declared for the checker
         self.learning_rate_min = learning_rate_min
         self.learning_rate_max = learning_rate_max
         self.adaptive = self.desired_kl is not None
@@ -62,8 +71,9 @@ class IterationKlPPO(PPO):
         t, b = st.actions.shape[:2]
         obs = st.observations.flatten(0, 1)
         with torch.no_grad():
-            m_obs, m_act = self.symmetry.data_augmentation_func(env=self.symmetry.env, obs=obs,
-                                                                actions=st.actions.flatten(0, 1))
+            m_obs, m_act = self.symmetry.data_augmentation_func(
+                env=self.symmetry.env, obs=obs, actions=st.actions.flatten(0, 1)
+            )
             n = t * b
             self.actor(m_obs[n:], stochastic_output=True)
             lp = self.actor.get_output_log_prob(m_act[n:])
@@ -77,7 +87,7 @@ class IterationKlPPO(PPO):
         same loss and gradient (the normalizers are frozen during the epochs), one actor forward and
         backward of 2 × minibatch fewer — a third of the update's arithmetic."""
         n = original_batch_size
-        mean = actor.output_mean
+        mean: torch.Tensor = actor.output_mean  # type: ignore[assignment]  # rsl_rl sets it in its forward
         if mean.shape[0] != 2 * n:
             raise RuntimeError(f"mirror loss: actor output holds {mean.shape[0]} rows, expected the augmented {2 * n}")
         _, mirrored = self.symmetry.data_augmentation_func(env=self.symmetry.env, obs=None, actions=mean[:n])
@@ -137,16 +147,32 @@ def build_algorithm(env, cfg: TrainConfig) -> IterationKlPPO:
     storage = RolloutStorage("rl", env.num_envs, cfg.num_steps_per_env, obs, [env.num_actions], "cpu")
     symmetry_cfg = None
     if ppo.symmetry:
-        symmetry_cfg = {"env": env, "data_augmentation_func": sym.augment, "use_data_augmentation": True,
-                        "use_mirror_loss": True, "mirror_loss_coeff": ppo.mirror_loss_coeff}
+        symmetry_cfg = {
+            "env": env,
+            "data_augmentation_func": sym.augment,
+            "use_data_augmentation": True,
+            "use_mirror_loss": True,
+            "mirror_loss_coeff": ppo.mirror_loss_coeff,
+        }
     return IterationKlPPO(
-        actor, critic, storage, num_learning_epochs=ppo.num_learning_epochs, num_mini_batches=ppo.num_mini_batches,
-        clip_param=ppo.clip_param, gamma=ppo.gamma, lam=ppo.lam, value_loss_coef=ppo.value_loss_coef,
-        entropy_coef=ppo.entropy_coef, learning_rate=ppo.learning_rate, max_grad_norm=ppo.max_grad_norm,
-        desired_kl=ppo.desired_kl, device="cpu", symmetry_cfg=symmetry_cfg,
-        learning_rate_min=ppo.learning_rate_min, learning_rate_max=ppo.learning_rate_max,
-        freeze_normalizer=ppo.freeze_normalizer, mirrored_old_log_prob=ppo.mirrored_old_log_prob,
+        actor,
+        critic,
+        storage,
+        num_learning_epochs=ppo.num_learning_epochs,
+        num_mini_batches=ppo.num_mini_batches,
+        clip_param=ppo.clip_param,
+        gamma=ppo.gamma,
+        lam=ppo.lam,
+        value_loss_coef=ppo.value_loss_coef,
+        entropy_coef=ppo.entropy_coef,
+        learning_rate=ppo.learning_rate,
+        max_grad_norm=ppo.max_grad_norm,
+        desired_kl=ppo.desired_kl,
+        device="cpu",
+        symmetry_cfg=symmetry_cfg,
+        learning_rate_min=ppo.learning_rate_min,
+        learning_rate_max=ppo.learning_rate_max,
+        freeze_normalizer=ppo.freeze_normalizer,
+        mirrored_old_log_prob=ppo.mirrored_old_log_prob,
         single_pass_mirror_loss=ppo.single_pass_mirror_loss,
     )
-
-

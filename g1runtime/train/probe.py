@@ -12,17 +12,15 @@ per step at std 0.5 vs 0.086 sitting still; 0.105 at std 0.2). Probe a start bef
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from g1runtime.cli.common import CliParser, configure_logging, number
+from g1runtime.commandline.options import CliParser, configure_logging, number
 from g1runtime.train.checkpoint import (
     actor_state_from_onnx,
     build_models,
@@ -56,18 +54,29 @@ class ProbeConfig:
     seed: int = 777
 
     def __post_init__(self) -> None:
-        if not (self.envs >= 1 and self.seconds > self.score_from_s >= 0.0 and 0.0 < self.range_fraction <= 1.0
-                and self.lin_vel_max_mps > 0.0 and all(s > 0.0 for s in self.stds)):
-            raise ValueError(f"ProbeConfig: {self}; expected envs >= 1, seconds > score_from_s >= 0, "
-                             "0 < range_fraction <= 1, lin_vel_max_mps > 0, stds > 0")
+        if not (
+            self.envs >= 1
+            and self.seconds > self.score_from_s >= 0.0
+            and 0.0 < self.range_fraction <= 1.0
+            and self.lin_vel_max_mps > 0.0
+            and all(s > 0.0 for s in self.stds)
+        ):
+            raise ValueError(
+                f"ProbeConfig: {self}; expected envs >= 1, seconds > score_from_s >= 0, "
+                "0 < range_fraction <= 1, lin_vel_max_mps > 0, stds > 0"
+            )
         if self.stds and self.actor is None:
             raise ValueError("ProbeConfig: stds need an actor")
 
 
 def _env(cfg: ProbeConfig) -> SeatedLocomotionEnv:
     base = TrainConfig().env
-    commands = dataclasses.replace(base.commands, lin_vel_max_mps=cfg.lin_vel_max_mps, curriculum=True,
-                                   curriculum_start_fraction=cfg.range_fraction)
+    commands = dataclasses.replace(
+        base.commands,
+        lin_vel_max_mps=cfg.lin_vel_max_mps,
+        curriculum=True,
+        curriculum_start_fraction=cfg.range_fraction,
+    )
     dr = dataclasses.replace(base.domain_randomization, enabled=cfg.domain_randomization)
     env_cfg = dataclasses.replace(base, commands=commands, domain_randomization=dr)
     return SeatedLocomotionEnv(env_cfg, num_envs=cfg.envs, num_threads=1, seed=cfg.seed)
@@ -119,12 +128,21 @@ def main(argv: list[str] | None = None) -> int:
     p = CliParser("python -m g1runtime.train.probe", __doc__)
     d = ProbeConfig()
     p.add_argument("--actor", type=Path, help="policy .onnx or checkpoint .pt (default: only the zero baseline)")
-    p.add_argument("--std", type=number(lo=0.0, lo_open=True, hi=5.0), action="append", default=[],
-                   help="probe the stochastic actor at this std (repeatable)")
+    p.add_argument(
+        "--std",
+        type=number(lo=0.0, lo_open=True, hi=5.0),
+        action="append",
+        default=[],
+        help="probe the stochastic actor at this std (repeatable)",
+    )
     p.add_argument("--dr", action="store_true", help="Table III domain randomisation and pushes")
     p.add_argument("--lin-vel-max", type=number(lo=0.0, lo_open=True, hi=5.0, unit="m/s"), default=d.lin_vel_max_mps)
-    p.add_argument("--range", type=number(lo=0.0, lo_open=True, hi=1.0), default=d.range_fraction,
-                   help="fraction of --lin-vel-max the commands are drawn from")
+    p.add_argument(
+        "--range",
+        type=number(lo=0.0, lo_open=True, hi=1.0),
+        default=d.range_fraction,
+        help="fraction of --lin-vel-max the commands are drawn from",
+    )
     p.add_argument("--envs", type=number(lo=1, hi=4096, integer=True), default=d.envs)
     p.add_argument("--seconds", type=number(lo=0.1, hi=600.0, unit="s"), default=d.seconds)
     p.add_argument("--seed", type=int, default=d.seed)
@@ -132,9 +150,16 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     configure_logging(quiet=True)
     try:
-        cfg = ProbeConfig(actor=args.actor, stds=tuple(args.std), domain_randomization=args.dr,
-                          lin_vel_max_mps=args.lin_vel_max, range_fraction=args.range, envs=args.envs,
-                          seconds=args.seconds, seed=args.seed)
+        cfg = ProbeConfig(
+            actor=args.actor,
+            stds=tuple(args.std),
+            domain_randomization=args.dr,
+            lin_vel_max_mps=args.lin_vel_max,
+            range_fraction=args.range,
+            envs=args.envs,
+            seconds=args.seconds,
+            seed=args.seed,
+        )
     except ValueError as exc:
         p.error(str(exc))
     torch.set_num_threads(1)

@@ -82,8 +82,9 @@ def indicator(flag: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------------------
 
 
-def foot_clearance(foot_height_m: np.ndarray, foot_vel_xy: np.ndarray, target_m: float,
-                   speed_scale_mps: float = 0.1) -> np.ndarray:
+def foot_clearance(
+    foot_height_m: np.ndarray, foot_vel_xy: np.ndarray, target_m: float, speed_scale_mps: float = 0.1
+) -> np.ndarray:
     """Σ_feet (h − h_target)² · tanh(|v_xy|/v0): a foot that moves should be lifted to h_target.
 
     foot_height_m (B, 2) above its resting height; foot_vel_xy (B, 2, 2) m/s.
@@ -92,8 +93,9 @@ def foot_clearance(foot_height_m: np.ndarray, foot_vel_xy: np.ndarray, target_m:
     return np.sum(np.square(foot_height_m - target_m) * np.tanh(speed / speed_scale_mps), axis=-1)
 
 
-def foot_slip(command: np.ndarray, foot_contact: np.ndarray, foot_vel_xy: np.ndarray,
-              command_threshold: float) -> np.ndarray:
+def foot_slip(
+    command: np.ndarray, foot_contact: np.ndarray, foot_vel_xy: np.ndarray, command_threshold: float
+) -> np.ndarray:
     """Paper's slip penalty (without w_slip): I(|u_xy| + |u_ω| > ε)·Σ_feet I_contact·|v_foot,xy|².
 
     command (B, 3); foot_contact (B, 2) bool; foot_vel_xy (B, 2, 2) m/s.
@@ -139,8 +141,9 @@ def joint_limit_violation(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, s
     return np.sum(np.maximum(q - (mid + half), 0.0) + np.maximum((mid - half) - q, 0.0), axis=-1)
 
 
-def zero_command_still(command: np.ndarray, twist_filtered: np.ndarray, std: float,
-                       threshold: float = 1e-6) -> np.ndarray:
+def zero_command_still(
+    command: np.ndarray, twist_filtered: np.ndarray, std: float, threshold: float = 1e-6
+) -> np.ndarray:
     """I(u = 0)·exp(−|filtered twist|²/σ²), (B, 3) → (B,): no slow turn when told to keep still.
 
     Why beside the tracking kernels: at a zero command they compare the filtered twist with 0 through
@@ -165,9 +168,18 @@ def zero_command_deviation(command: np.ndarray, joint_dev_rad: np.ndarray, thres
 # ------------------------------------------------------------------------------------------
 
 POSTURE_STD_BY_JOINT: tuple[tuple[str, float], ...] = (
-    ("hip_pitch", 0.6), ("knee", 0.6), ("ankle_pitch", 0.4), ("hip_roll", 0.3), ("hip_yaw", 0.3),
-    ("ankle_roll", 0.15), ("waist_yaw", 0.2), ("waist_roll", 0.15), ("waist_pitch", 0.15),
-    ("shoulder", 0.3), ("elbow", 0.3), ("wrist", 0.3),
+    ("hip_pitch", 0.6),
+    ("knee", 0.6),
+    ("ankle_pitch", 0.4),
+    ("hip_roll", 0.3),
+    ("hip_yaw", 0.3),
+    ("ankle_roll", 0.15),
+    ("waist_yaw", 0.2),
+    ("waist_roll", 0.15),
+    ("waist_pitch", 0.15),
+    ("shoulder", 0.3),
+    ("elbow", 0.3),
+    ("wrist", 0.3),
 )
 """σ of the posture kernel per joint group, rad: wide for the pushing leg joints, tight for the waist."""
 
@@ -249,8 +261,10 @@ def weighted_terms(x: RewardInputs, cfg: RewardConfig) -> dict[str, np.ndarray]:
         "posture": cfg.posture * posture(x.joint_dev, x.posture_std),
         "seat_pos": cfg.seat_pos * seat_position(x.seat_offset_xy, cfg.seat_pos_std_m),
         "seat_contact": cfg.seat_contact * indicator(x.seat_contact),
-        "foot_clearance": cfg.foot_clearance * foot_clearance(x.foot_height, x.foot_vel_xy, cfg.foot_clearance_target_m),
-        "foot_slip": -cfg.foot_slip * foot_slip(x.command, x.foot_contact, x.foot_vel_xy, cfg.foot_slip_command_threshold),
+        "foot_clearance": cfg.foot_clearance
+        * foot_clearance(x.foot_height, x.foot_vel_xy, cfg.foot_clearance_target_m),
+        "foot_slip": -cfg.foot_slip
+        * foot_slip(x.command, x.foot_contact, x.foot_vel_xy, cfg.foot_slip_command_threshold),
         "foot_impact": cfg.foot_impact * foot_impact(x.foot_first_contact, x.foot_normal_force),
         "torso_ang_vel": cfg.torso_ang_vel * ang_vel_xy_sq(x.torso_ang_vel),
         "action_rate": cfg.action_rate * action_rate(x.action, x.prev_action),
@@ -258,6 +272,7 @@ def weighted_terms(x: RewardInputs, cfg: RewardConfig) -> dict[str, np.ndarray]:
         "joint_acc": cfg.joint_acc * joint_acc_sq(x.dq, x.prev_dq, dt),
         "joint_limits": cfg.joint_limits * joint_limit_violation(x.q, x.q_lower, x.q_upper),
         "zero_command_deviation": cfg.zero_command_deviation * zero_command_deviation(x.command, x.joint_dev),
-        "zero_command_still": cfg.zero_command_still * zero_command_still(x.command, x.twist_filtered, cfg.zero_command_still_std),
+        "zero_command_still": cfg.zero_command_still
+        * zero_command_still(x.command, x.twist_filtered, cfg.zero_command_still_std),
     }
     return {name: value * dt for name, value in terms.items()}

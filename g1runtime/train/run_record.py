@@ -42,7 +42,7 @@ def _smooth(values: list, window: int = 20) -> np.ndarray:
         return x
     out = np.full_like(x, np.nan)
     for i in range(x.size):
-        chunk = x[max(0, i - window + 1): i + 1]
+        chunk = x[max(0, i - window + 1) : i + 1]
         out[i] = np.nanmean(chunk) if np.isfinite(chunk).any() else np.nan
     return out
 
@@ -65,15 +65,22 @@ def write_report(run_dir: Path) -> dict:
     ax.set_title("mean reward per step")
     ax = axes[0, 1]
     ax.plot(steps, _smooth([r["timeout_fraction"] for r in records]), label="timeout fraction")
-    ax.plot(steps, _smooth([(r["mean_episode_length_s"] or np.nan) / 20.0 for r in records]), label="episode length / 20 s")
+    ax.plot(
+        steps, _smooth([(r["mean_episode_length_s"] or np.nan) / 20.0 for r in records]), label="episode length / 20 s"
+    )
     ax.set_ylim(0, 1.05)
     ax.legend()
     ax.set_title("episodes")
     ax = axes[0, 2]
     for axis, color in zip(("vx", "vy", "wz"), ("C0", "C1", "C2")):
         ax.plot(steps, _smooth([r["tracking_rmse"][axis] for r in records]), color=color, label=f"{axis} policy")
-        ax.plot(steps, _smooth([r["still_baseline_rmse"][axis] for r in records]), color=color, ls=":",
-                label=f"{axis} if still")
+        ax.plot(
+            steps,
+            _smooth([r["still_baseline_rmse"][axis] for r in records]),
+            color=color,
+            ls=":",
+            label=f"{axis} if still",
+        )
     ax.set_title("tracking RMSE, non-zero commands, settled (m/s, rad/s)")
     ax.legend(fontsize=7)
     ax = axes[1, 0]
@@ -136,13 +143,12 @@ def write_report(run_dir: Path) -> dict:
             "mean_episode_length_s": mean_of(lambda r: r["mean_episode_length_s"]),
             "tracking_rmse": {a: mean_of(lambda r, a=a: r["tracking_rmse"][a]) for a in ("vx", "vy", "wz")},
             "still_baseline_rmse": {a: mean_of(lambda r, a=a: r["still_baseline_rmse"][a]) for a in ("vx", "vy", "wz")},
-            "direction_rel_error": {d: mean_of(lambda r, d=d: r["direction_rel_error"][d])
-                                    for d in last["direction_rel_error"]},
+            "direction_rel_error": {
+                d: mean_of(lambda r, d=d: r["direction_rel_error"][d]) for d in last["direction_rel_error"]
+            },
             "seat_offset_rms_m": mean_of(lambda r: r["seat_offset_rms_m"]),
         },
         "latest_deterministic_checks": checks[-1] if checks else None,
     }
     (run_dir / "training_record.json").write_text(json.dumps(record, indent=2))
     return record
-
-

@@ -26,28 +26,23 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from g1runtime.sim.chair import ChairConfig, with_randomization
-from g1runtime.sim.model import CONTROL_DECIMATION, FRAME_BODIES, SEATED, SceneConfig, SceneIndex, build_model, with_chair
+from g1runtime.sim.model import (
+    CONTROL_DECIMATION,
+    FRAME_BODIES,
+    SEATED,
+    SceneConfig,
+    SceneIndex,
+    build_model,
+)
 from g1runtime.sim.motors import MotorCommand, MotorDriver, integration_gain_caps
 from g1runtime.sim.physics import SeatedG1Sim, SimulationDivergedError
-from g1runtime.train.config import DomainRandomizationConfig, EnvConfig
+from g1runtime.sim.randomization import randomized_model
+from g1runtime.train.config import EnvConfig
 
 log = logging.getLogger(__name__)
 
 STEPPING_MODES = ("batched", "reference")
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-
-
-def randomized_model(dr: DomainRandomizationConfig, rng: np.random.Generator) -> mujoco.MjModel:
-    """One scene with Table III's model parameters drawn from `rng`: the chair (if `dr.chair`), the
-    soles' friction and the torso's CoM (the encoder bias is a reading error, drawn by the caller)."""
-    chair = with_randomization(ChairConfig(), rng) if dr.chair else ChairConfig()
-    model = build_model(with_chair(SceneConfig(), chair), with_keyframes=False)
-    ix = SceneIndex.from_model(model)
-    lo, hi = dr.foot_friction
-    model.geom_friction[ix.sole_geoms, 0] = rng.uniform(lo, hi)
-    model.body_ipos[ix.torso_body] += rng.uniform(-1, 1, 3) * np.asarray(dr.torso_com_offset_m)
-    return model
 
 
 def build_models(cfg: EnvConfig, num_envs: int, seed: int) -> tuple[list[mujoco.MjModel], np.ndarray]:
@@ -73,8 +68,16 @@ class SimBatch:
     """B seated G1s that step together. `hold` is the command every env resets to; stepping then
     replaces its position targets only (gains, feed-forward and modes stay the hold's)."""
 
-    def __init__(self, cfg: EnvConfig, *, num_envs: int, num_threads: int, seed: int, hold: MotorCommand,
-                 stepping: str = "batched") -> None:
+    def __init__(
+        self,
+        cfg: EnvConfig,
+        *,
+        num_envs: int,
+        num_threads: int,
+        seed: int,
+        hold: MotorCommand,
+        stepping: str = "batched",
+    ) -> None:
         if stepping not in STEPPING_MODES:
             raise ValueError(f"stepping={stepping!r}; expected one of {STEPPING_MODES}")
         self.stepping = stepping
@@ -159,7 +162,7 @@ class SimBatch:
         """Add (n, 6) velocity kicks (world linear, body angular) to the robots' free joints."""
         dof = self.index.robot_dof
         if self._rollout is not None:
-            self.state[ids, self._qvel_adr + dof.start:self._qvel_adr + dof.stop] += kicks
+            self.state[ids, self._qvel_adr + dof.start : self._qvel_adr + dof.stop] += kicks
             return
         for i, kick in zip(ids, kicks):
             self.sims[i].data.qvel[dof] += kick
@@ -168,6 +171,7 @@ class SimBatch:
         """One control step with joint targets `q_target` (B, 29) motor order; returns diverged (B,) bool."""
         self.diverged[:] = False
         if self._rollout is None:
+            assert self._pool is not None  # the reference stepping has its thread pool
             self._q_target[:] = q_target
             list(self._pool.map(self._step_chunk, self._chunks))
             return self.diverged
@@ -176,12 +180,19 @@ class SimBatch:
         ctrl += self._feedforward
         self._control[:, 1:, :29] = ctrl[:, None, :]  # held over the control step
         expected_time = self.state[:, 0] + CONTROL_DECIMATION * self.index.timestep_s
-        self._rollout.rollout(self._rollout_models, self._thread_data, self.state, self._control,
-                              nstep=CONTROL_DECIMATION, state=self._state_out, sensordata=self._sens_out,
-                              skip_checks=True)
+        self._rollout.rollout(
+            self._rollout_models,
+            self._thread_data,
+            self.state,
+            self._control,
+            nstep=CONTROL_DECIMATION,
+            state=self._state_out,
+            sensordata=self._sens_out,
+            skip_checks=True,
+        )
         self.state[:] = self._state_out[:, -1]
         self.sens[:] = self._sens_out[:, -1]
-        qvel = self.state[:, self._qvel_adr:]
+        qvel = self.state[:, self._qvel_adr :]
         ix = self.index
         self.qv_robot[:] = qvel[:, ix.robot_dof]
         self.qv_chair[:] = qvel[:, ix.chair_dof]

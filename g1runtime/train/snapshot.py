@@ -6,10 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from g1runtime.geometry.rotations import quat_to_matrix as quat_to_mat
+from g1runtime.geometry.rotations import to_heading_frame
 from g1runtime.sim.model import SceneIndex
 from g1runtime.sim.physics import CONTACT_FORCE_THRESHOLD_N, SEAT_TOUCH_THRESHOLD_N
 from g1runtime.train.layout import BASE, PELVIS
-from g1runtime.geometry.rotations import quat_to_matrix as quat_to_mat, to_heading_frame
 
 
 def to_heading(v_world: np.ndarray, yaw: np.ndarray) -> np.ndarray:
@@ -61,8 +62,9 @@ class Snapshot:
     """(B,) rad."""
 
 
-def snapshot_of(ix: SceneIndex, sens: np.ndarray, xpos: np.ndarray, xquat: np.ndarray, qv_robot: np.ndarray,
-                qv_chair: np.ndarray) -> Snapshot:
+def snapshot_of(
+    ix: SceneIndex, sens: np.ndarray, xpos: np.ndarray, xquat: np.ndarray, qv_robot: np.ndarray, qv_chair: np.ndarray
+) -> Snapshot:
     """The Snapshot of sensordata (B, nsens), body poses (B, 6, 3|4) and free-joint velocities (B, 6);
     contact flags with the same thresholds as SeatedG1Sim.truth()."""
     s = sens

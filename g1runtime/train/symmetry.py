@@ -20,7 +20,7 @@ import enum
 import numpy as np
 
 from firmware_msgs.g1_joints import mirror_permutation
-from g1runtime.runtime.observations import TERMS, TermSpec, canonical_term
+from g1runtime.policy.observations import TERMS, TermSpec, canonical_term
 
 
 class Mirror(str, enum.Enum):
@@ -49,8 +49,15 @@ class Mirror(str, enum.Enum):
 Segment = tuple[str, Mirror, int]
 """(name, rule, width)."""
 
-_FIXED_WIDTH = {Mirror.POLAR: 3, Mirror.AXIAL: 3, Mirror.PLANAR: 2, Mirror.COMMAND: 3, Mirror.LR_PAIR: 2,
-                Mirror.LR_POLAR_PAIR: 6, Mirror.CASTERS: 5}
+_FIXED_WIDTH = {
+    Mirror.POLAR: 3,
+    Mirror.AXIAL: 3,
+    Mirror.PLANAR: 2,
+    Mirror.COMMAND: 3,
+    Mirror.LR_PAIR: 2,
+    Mirror.LR_POLAR_PAIR: 6,
+    Mirror.CASTERS: 5,
+}
 
 
 def joint_mirror(joint_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -48,8 +48,10 @@ def open_transport(kind: str, role: Role, **opts) -> Transport:
         bus = opts.pop("bus", None)
         tag = opts.pop("tag", "")
         if not isinstance(bus, InprocBus) or opts:
-            raise TypeError("open_transport('inproc', role, bus=InprocBus()) takes the options bus "
-                            f"and tag; got {sorted(['bus', *opts]) if bus else sorted(opts)}")
+            raise TypeError(
+                "open_transport('inproc', role, bus=InprocBus()) takes the options bus "
+                f"and tag; got {sorted(['bus', *opts]) if bus else sorted(opts)}"
+            )
         return bus.endpoint(role, tag=tag)
     raise ValueError(f"unknown transport kind {kind!r}; expected one of {', '.join(KINDS)}")
 

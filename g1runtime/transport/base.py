@@ -19,12 +19,13 @@ import logging
 import re
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 from firmware_msgs import unitree_hg as hg
-from firmware_msgs.sim_truth import Truth_
 from firmware_msgs.codec import CODECS
+from firmware_msgs.sim_truth import Truth_
 
 _log = logging.getLogger(__name__)
 
@@ -107,8 +108,9 @@ TAG_RE = re.compile(r"^[A-Za-z0-9_.:-]{0,64}$")
 def check_tag(tag: str) -> str:
     """`tag` if usable as an endpoint tag; ValueError naming it otherwise."""
     if not isinstance(tag, str) or not TAG_RE.match(tag):
-        raise ValueError(f"endpoint tag {tag!r}: expected up to 64 of A-Z a-z 0-9 _ . : - "
-                         f"(e.g. 'g1run-1234-ab12cd:loop')")
+        raise ValueError(
+            f"endpoint tag {tag!r}: expected up to 64 of A-Z a-z 0-9 _ . : - (e.g. 'g1run-1234-ab12cd:loop')"
+        )
     return tag
 
 
@@ -132,9 +134,15 @@ class WriterInfo:
     def describe(self) -> str:
         """One line for a log or an error: who writes."""
         who = f"'{self.tag}'" if self.tag else "an unknown writer"
-        where = ", ".join(x for x in (f"pid {self.pid}" if self.pid is not None else "",
-                                      f"process {self.process}" if self.process else "",
-                                      f"host {self.host}" if self.host else "") if x)
+        where = ", ".join(
+            x
+            for x in (
+                f"pid {self.pid}" if self.pid is not None else "",
+                f"process {self.process}" if self.process else "",
+                f"host {self.host}" if self.host else "",
+            )
+            if x
+        )
         return f"{who} ({where + ', ' if where else ''}participant {self.participant})"
 
 
@@ -173,14 +181,11 @@ class Transport(Protocol):
         """
         ...
 
-    def close(self) -> None:
-        ...
+    def close(self) -> None: ...
 
-    def __enter__(self) -> "Transport":
-        ...
+    def __enter__(self) -> Transport: ...
 
-    def __exit__(self, *exc) -> None:
-        ...
+    def __exit__(self, *exc) -> None: ...
 
 
 # --------------------------------------------------------------------------------------------------
@@ -234,8 +239,12 @@ class LatestSlot:
             except Exception:  # a logger's bug must not kill the receive thread
                 self._errors += 1
                 if self._errors == 1 or self._errors % 1000 == 0:
-                    _log.exception("listener %r on %s raised (%d times so far); it must not raise",
-                                   callback, self.topic.value, self._errors)
+                    _log.exception(
+                        "listener %r on %s raised (%d times so far); it must not raise",
+                        callback,
+                        self.topic.value,
+                        self._errors,
+                    )
         return sample
 
     def latest(self) -> Sample | None:
@@ -372,5 +381,4 @@ class EndpointBase:
 
     def _role_error(self, verb: str, topic: Topic, allowed) -> str:
         names = ", ".join(t.value for t in allowed) or "nothing"
-        return (f"{self.name}: role {self.role.value} does not {verb} {topic.value}; "
-                f"it can {verb}: {names}")
+        return f"{self.name}: role {self.role.value} does not {verb} {topic.value}; it can {verb}: {names}"

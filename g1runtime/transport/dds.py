@@ -50,6 +50,7 @@ import time
 from dataclasses import dataclass
 from xml.sax.saxutils import quoteattr
 
+from cyclonedds._clayer import ddspy_take, ddspy_write
 from cyclonedds.core import (
     DDSException,
     Entity,
@@ -67,7 +68,6 @@ from cyclonedds.qos import Policy, Qos
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic as DdsTopic
 from cyclonedds.util import duration
-from cyclonedds._clayer import ddspy_take, ddspy_write
 
 from g1runtime.transport.base import (
     FRAMED_SIZE,
@@ -125,12 +125,14 @@ class DdsConfig:
 
     def __post_init__(self):
         if not isinstance(self.iface, str) or not self.iface:
-            raise ValueError(f"iface must be a network interface name such as 'lo' or 'eth0', "
-                             f"got {self.iface!r}; pass --iface")
-        if isinstance(self.domain, bool) or not isinstance(self.domain, int) \
-                or not 0 <= self.domain <= MAX_DOMAIN_ID:
-            raise ValueError(f"DDS domain {self.domain!r} out of range: expected an integer "
-                             f"0..{MAX_DOMAIN_ID} (the G1 uses 0, Unitree's simulators 1)")
+            raise ValueError(
+                f"iface must be a network interface name such as 'lo' or 'eth0', got {self.iface!r}; pass --iface"
+            )
+        if isinstance(self.domain, bool) or not isinstance(self.domain, int) or not 0 <= self.domain <= MAX_DOMAIN_ID:
+            raise ValueError(
+                f"DDS domain {self.domain!r} out of range: expected an integer "
+                f"0..{MAX_DOMAIN_ID} (the G1 uses 0, Unitree's simulators 1)"
+            )
         if self.receive not in RECEIVE_MODES:
             raise ValueError(f"receive={self.receive!r}: expected one of {', '.join(RECEIVE_MODES)}")
         if not 0 <= self.writer_max_blocking_s <= 10:
@@ -142,8 +144,9 @@ class DdsConfig:
                 try:
                     ipaddress.IPv4Address(peer)
                 except ValueError:
-                    raise ValueError(f"discovery peer {peer!r} is not an IPv4 address "
-                                     f"(expected e.g. '192.168.123.161')") from None
+                    raise ValueError(
+                        f"discovery peer {peer!r} is not an IPv4 address (expected e.g. '192.168.123.161')"
+                    ) from None
 
     @property
     def effective_peers(self) -> tuple[str, ...]:
@@ -167,8 +170,7 @@ def check_interface(iface: str) -> None:
     """TransportError naming `iface` and listing the interfaces when it does not exist."""
     names = available_interfaces()
     if iface not in names:
-        raise TransportError(
-            f"interface {iface!r} not found; available: {', '.join(names) or 'none'}; pass --iface")
+        raise TransportError(f"interface {iface!r} not found; available: {', '.join(names) or 'none'}; pass --iface")
 
 
 def config_xml(config: DdsConfig) -> str:
@@ -186,8 +188,7 @@ def config_xml(config: DdsConfig) -> str:
         '  <Domain Id="any">',
         "    <General>",
         "      <Interfaces>",
-        f'        <NetworkInterface name={quoteattr(config.iface)} priority="default" '
-        f'multicast="{multicast}"/>',
+        f'        <NetworkInterface name={quoteattr(config.iface)} priority="default" multicast="{multicast}"/>',
         "      </Interfaces>",
         f"      <AllowMulticast>{multicast}</AllowMulticast>",
         "    </General>",
@@ -232,7 +233,8 @@ class _DomainRegistry:
                 if entry[1] != xml:
                     raise TransportError(
                         f"DDS domain {config.domain} is already open in this process with another "
-                        f"config; use one interface per domain and process, or another domain")
+                        f"config; use one interface per domain and process, or another domain"
+                    )
                 entry[2] += 1
                 return
             try:
@@ -254,18 +256,22 @@ class _DomainRegistry:
     @staticmethod
     def _explain(config: DdsConfig, exc: DDSException) -> str:
         if exc.code == DDSException.DDS_RETCODE_PRECONDITION_NOT_MET:
-            return (f"DDS domain {config.domain} already exists in this process (created outside "
-                    f"g1runtime, e.g. by a plain DomainParticipant); create the transport first "
-                    f"or use another domain")
+            return (
+                f"DDS domain {config.domain} already exists in this process (created outside "
+                f"g1runtime, e.g. by a plain DomainParticipant); create the transport first "
+                f"or use another domain"
+            )
         state = "unknown"
         try:
             with open(f"/sys/class/net/{config.iface}/operstate") as f:
                 state = f.read().strip()
         except OSError:
             pass
-        return (f"CycloneDDS could not create domain {config.domain} on interface "
-                f"{config.iface!r} (operstate {state}): {exc}; the interface needs to be up with an "
-                f"IPv4 address (CycloneDDS's own reason is on stderr)")
+        return (
+            f"CycloneDDS could not create domain {config.domain} on interface "
+            f"{config.iface!r} (operstate {state}): {exc}; the interface needs to be up with an "
+            f"IPv4 address (CycloneDDS's own reason is on stderr)"
+        )
 
 
 _DOMAINS = _DomainRegistry()
@@ -313,8 +319,10 @@ class DdsTransport(EndpointBase):
             participant = self._participant = DomainParticipant(cfg.domain)
             self._discovery = PublicationWatch(participant)
             self._children += self._discovery.entities
-            topics: dict[Topic, DdsTopic] = {t: DdsTopic(self._participant, t.value, TOPIC_TYPES[t])
-                      for t in (*PUBLISHES[self.role], *SUBSCRIBES[self.role])}
+            topics: dict[Topic, DdsTopic] = {
+                t: DdsTopic(self._participant, t.value, TOPIC_TYPES[t])
+                for t in (*PUBLISHES[self.role], *SUBSCRIBES[self.role])
+            }
             self._children += topics.values()
             wqos = Qos(*writer_qos(cfg.writer_max_blocking_s), user_data(self.tag))
             for t in PUBLISHES[self.role]:
@@ -340,9 +348,11 @@ class DdsTransport(EndpointBase):
         except DDSException as exc:
             raise TransportError(f"{self.name}: creating DDS entities failed: {exc}") from exc
         if cfg.receive == "listener":
-            _log.warning("%s: receive='listener' runs Python on CycloneDDS's receive thread and "
-                         "can deadlock with a writer in this process; use it for benchmarks only",
-                         self.name)
+            _log.warning(
+                "%s: receive='listener' runs Python on CycloneDDS's receive thread and "
+                "can deadlock with a writer in this process; use it for benchmarks only",
+                self.name,
+            )
         _log.info("%s open as %s (receive=%s)", self.name, self.role.value, cfg.receive)
 
     def _on_data_callback(self, topic: Topic):
@@ -351,6 +361,7 @@ class DdsTransport(EndpointBase):
             ref = self._reader_refs.get(topic)
             if ref is not None and not self._closed:
                 self._drain(topic, ref, t_ns)
+
         return on_data_available
 
     def _start_reader_thread(self, participant: DomainParticipant, readers: dict[Topic, DataReader]) -> None:
@@ -365,8 +376,9 @@ class DdsTransport(EndpointBase):
         for condition in self._discovery.conditions if self._discovery is not None else ():
             waitset.attach(condition)
         self._children += (waitset, self._guard)
-        self._thread = threading.Thread(target=self._reader_loop, args=(waitset,),
-                                        name=f"{self.name} reader", daemon=True)
+        self._thread = threading.Thread(
+            target=self._reader_loop, args=(waitset,), name=f"{self.name} reader", daemon=True
+        )
         self._thread.start()
 
     # -- receive --------------------------------------------------------------------------------
@@ -413,8 +425,7 @@ class DdsTransport(EndpointBase):
         if ret < 0:
             if self._closed:
                 raise TransportError(f"{self.name}: publish on {topic.value} after close")
-            raise TransportError(f"{self.name}: write on {topic.value} failed: "
-                                 f"{DDSException(ret, 'in dds_write')}")
+            raise TransportError(f"{self.name}: write on {topic.value} failed: {DDSException(ret, 'in dds_write')}")
 
     # -- close ----------------------------------------------------------------------------------
     def _shutdown(self) -> None:
@@ -459,8 +470,9 @@ def open_dds(
     """Open a DDS endpoint for `role` on `iface` / `domain` (see `DdsConfig`); `tag` is what its
     writers say they are to other participants (`Transport.writers`)."""
     try:
-        config = DdsConfig(iface=iface, domain=domain, peers=peers, receive=receive,
-                           writer_max_blocking_s=writer_max_blocking_s)
+        config = DdsConfig(
+            iface=iface, domain=domain, peers=peers, receive=receive, writer_max_blocking_s=writer_max_blocking_s
+        )
     except ValueError as exc:
         raise TransportError(str(exc)) from exc
     try:

@@ -40,7 +40,7 @@ def _tag_of(qos) -> str:
         data = qos[Policy.Userdata].data
     except (KeyError, AttributeError, TypeError):
         return ""
-    return data[len(_USER_DATA_PREFIX):].decode(errors="replace") if data.startswith(_USER_DATA_PREFIX) else ""
+    return data[len(_USER_DATA_PREFIX) :].decode(errors="replace") if data.startswith(_USER_DATA_PREFIX) else ""
 
 
 def _properties(qos) -> dict[str, str]:
@@ -98,9 +98,14 @@ class PublicationWatch:
         for ep in self._endpoints.values():
             props = hosts.get(ep.participant_key, {})
             pid = props.get("__Pid", "")
-            by_topic.setdefault(ep.topic_name, []).append(WriterInfo(
-                writer_id=str(ep.key), participant=str(ep.participant_key), tag=_tag_of(ep.qos),
-                host=props.get("__Hostname", ""), pid=int(pid) if pid.isdigit() else None,
-                process=props.get("__ProcessName", ""),
-            ))
+            by_topic.setdefault(ep.topic_name, []).append(
+                WriterInfo(
+                    writer_id=str(ep.key),
+                    participant=str(ep.participant_key),
+                    tag=_tag_of(ep.qos),
+                    host=props.get("__Hostname", ""),
+                    pid=int(pid) if pid.isdigit() else None,
+                    process=props.get("__ProcessName", ""),
+                )
+            )
         return {name: tuple(sorted(ws, key=lambda w: w.writer_id)) for name, ws in by_topic.items()}

@@ -100,8 +100,10 @@ def claim_free_domain(first: int, last: int) -> DomainClaim:
         claim = claim_domain(domain)
         if claim is not None:
             return claim
-    raise TransportError(f"no free DDS domain in {first}..{last}: every one has a participant or a claim on this "
-                         "machine; stop other runs or pass --domain")
+    raise TransportError(
+        f"no free DDS domain in {first}..{last}: every one has a participant or a claim on this "
+        "machine; stop other runs or pass --domain"
+    )
 
 
 def private_domain(first: int = PRIVATE_DOMAINS[0], last: int = PRIVATE_DOMAINS[1]) -> int:

@@ -34,7 +34,7 @@ class InprocBus:
         self._publishers: dict[Topic, tuple[InprocEndpoint, ...]] = {t: () for t in Topic}
         self._count = 0
 
-    def endpoint(self, role: Role, *, tag: str = "") -> "InprocEndpoint":
+    def endpoint(self, role: Role, *, tag: str = "") -> InprocEndpoint:
         """A new endpoint of `role` on this bus (close it, or use it with `with`); `tag` is what
         its writers say they are (`Transport.writers`)."""
         with self._lock:
@@ -46,17 +46,20 @@ class InprocBus:
                 self._publishers[topic] = (*self._publishers[topic], ep)
         return ep
 
-    def _writers(self, asking: "InprocEndpoint", topic: Topic) -> tuple[WriterInfo, ...]:
-        return tuple(WriterInfo(writer_id=ep.name, participant=ep.name, tag=ep.tag, host=self._host,
-                                pid=os.getpid()) for ep in self._publishers[topic] if ep is not asking)
+    def _writers(self, asking: InprocEndpoint, topic: Topic) -> tuple[WriterInfo, ...]:
+        return tuple(
+            WriterInfo(writer_id=ep.name, participant=ep.name, tag=ep.tag, host=self._host, pid=os.getpid())
+            for ep in self._publishers[topic]
+            if ep is not asking
+        )
 
-    def _deliver(self, sender: "InprocEndpoint", topic: Topic, data: bytes) -> None:
+    def _deliver(self, sender: InprocEndpoint, topic: Topic, data: bytes) -> None:
         t_ns = self._clock_ns()
         for ep in self._subscribers[topic]:  # a tuple snapshot: endpoints may close concurrently
             if ep is not sender and not ep._closed:
                 ep._slots[topic].put(data, t_ns)
 
-    def _remove(self, ep: "InprocEndpoint") -> None:
+    def _remove(self, ep: InprocEndpoint) -> None:
         with self._lock:
             for topic in ep._slots:
                 self._subscribers[topic] = tuple(e for e in self._subscribers[topic] if e is not ep)

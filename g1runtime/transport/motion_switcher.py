@@ -54,8 +54,12 @@ class MotionSwitcherClient:
         except ValueError:
             mode = None
         if not isinstance(mode, dict):
-            raise RpcError(f"RPC {SERVICE}/{int(Api.CHECK_MODE)}: reply data {data!r} is not a JSON object",
-                           code=RpcCode.CLIENT_API_DATA, service=SERVICE, api_id=Api.CHECK_MODE)
+            raise RpcError(
+                f"RPC {SERVICE}/{int(Api.CHECK_MODE)}: reply data {data!r} is not a JSON object",
+                code=RpcCode.CLIENT_API_DATA,
+                service=SERVICE,
+                api_id=Api.CHECK_MODE,
+            )
         return mode
 
     def select_mode(self, name: str) -> None:
@@ -99,8 +103,12 @@ class MotionSwitcherServer:
             raise ValueError(f"the motion switcher RPC needs a DDS transport; {transport!r} has no RPC")
         if self._rpc is not None:
             return
-        self._rpc = RpcServer(transport, SERVICE, {Api.CHECK_MODE: self.check_mode, Api.SELECT_MODE: self.select_mode,
-                                                   Api.RELEASE_MODE: self.release_mode}, api_version=API_VERSION)
+        self._rpc = RpcServer(
+            transport,
+            SERVICE,
+            {Api.CHECK_MODE: self.check_mode, Api.SELECT_MODE: self.select_mode, Api.RELEASE_MODE: self.release_mode},
+            api_version=API_VERSION,
+        )
 
     def close(self) -> None:
         if self._rpc is not None:

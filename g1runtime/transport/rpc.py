@@ -26,10 +26,9 @@ import enum
 import logging
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
-from cyclonedds.core import DDSException, GuardCondition, InstanceState, ReadCondition, \
-    SampleState, ViewState, WaitSet
+from cyclonedds.core import DDSException, GuardCondition, InstanceState, ReadCondition, SampleState, ViewState, WaitSet
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.internal import dds_c_t, load_cyclonedds
 from cyclonedds.pub import DataWriter
@@ -113,8 +112,9 @@ def _check_service(service: str) -> str:
 def _rpc_writer_qos() -> Qos:
     # Reliable matches best-effort and reliable readers alike; a little history so back-to-back
     # requests or replies are not replaced before they are acknowledged.
-    return Qos(Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.History.KeepLast(8),
-               Policy.Durability.Volatile)
+    return Qos(
+        Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.History.KeepLast(8), Policy.Durability.Volatile
+    )
 
 
 def _rpc_reader_qos() -> Qos:
@@ -183,8 +183,7 @@ class RpcClient:
             self._waitset = WaitSet(dp)
             self._waitset.attach(self._condition)
         except DDSException as exc:
-            raise TransportError(f"RPC client for {service!r}: creating DDS entities failed: "
-                                 f"{exc}") from exc
+            raise TransportError(f"RPC client for {service!r}: creating DDS entities failed: {exc}") from exc
         self._closed = False
 
     def call(self, api_id: int, parameter: str = "{}", *, timeout_s: float | None = None) -> str:
@@ -212,9 +211,12 @@ class RpcClient:
             try:
                 self._writer.write(request)
             except DDSException as exc:
-                raise RpcError(f"{self._what(api_id)}: sending the request failed: {exc}",
-                               code=RpcCode.CLIENT_SEND, service=self.service,
-                               api_id=api_id) from exc
+                raise RpcError(
+                    f"{self._what(api_id)}: sending the request failed: {exc}",
+                    code=RpcCode.CLIENT_SEND,
+                    service=self.service,
+                    api_id=api_id,
+                ) from exc
             return self._wait_reply(api_id, request_id, timeout, deadline)
 
     def close(self) -> None:
@@ -222,8 +224,14 @@ class RpcClient:
             if self._closed:
                 return
             self._closed = True
-            for entity in (self._waitset, self._condition, self._reader, self._writer,
-                           self._resp_topic, self._req_topic):
+            for entity in (
+                self._waitset,
+                self._condition,
+                self._reader,
+                self._writer,
+                self._resp_topic,
+                self._req_topic,
+            ):
                 delete_entity(entity)
 
     def __enter__(self):
@@ -243,7 +251,10 @@ class RpcClient:
                     f"{self._what(api_id)}: no server discovered within {timeout:g} s (nothing "
                     f"reads {request_topic(self.service)} on DDS domain {self._domain_id}); is the "
                     f"robot or its mirror running on this interface and domain?",
-                    code=RpcCode.CLIENT_SEND, service=self.service, api_id=api_id)
+                    code=RpcCode.CLIENT_SEND,
+                    service=self.service,
+                    api_id=api_id,
+                )
             self._matched_once = False
             time.sleep(0.01)
         if not self._matched_once:
@@ -259,21 +270,29 @@ class RpcClient:
                 if identity.id != request_id:
                     continue  # another client's reply, or a late one of ours
                 if identity.api_id != api_id:
-                    raise RpcError(f"{self._what(api_id)}: reply carries api_id {identity.api_id}",
-                                   code=RpcCode.CLIENT_API_NOT_MATCH, service=self.service,
-                                   api_id=api_id)
+                    raise RpcError(
+                        f"{self._what(api_id)}: reply carries api_id {identity.api_id}",
+                        code=RpcCode.CLIENT_API_NOT_MATCH,
+                        service=self.service,
+                        api_id=api_id,
+                    )
                 code = response.header.status.code
                 if code != RpcCode.OK:
-                    raise RpcError(f"{self._what(api_id)}: server answered code {code} "
-                                   f"({code_name(code)})", code=code, service=self.service,
-                                   api_id=api_id)
+                    raise RpcError(
+                        f"{self._what(api_id)}: server answered code {code} ({code_name(code)})",
+                        code=code,
+                        service=self.service,
+                        api_id=api_id,
+                    )
                 return response.data
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                raise RpcTimeout(f"{self._what(api_id)}: no reply within {timeout:g} s "
-                                 f"(a server is matched but did not answer)",
-                                 code=RpcCode.CLIENT_API_TIMEOUT, service=self.service,
-                                 api_id=api_id)
+                raise RpcTimeout(
+                    f"{self._what(api_id)}: no reply within {timeout:g} s (a server is matched but did not answer)",
+                    code=RpcCode.CLIENT_API_TIMEOUT,
+                    service=self.service,
+                    api_id=api_id,
+                )
             self._waitset.wait(int(remaining * 1e9) + 1)
 
 
@@ -285,18 +304,16 @@ class RpcServer:
     """Answers one service's requests from `handlers` (api_id -> handler) in its own thread.
 
     The mechanism only: what a simulated robot answers (e.g. CheckMode name "" in debug mode) is
-    `motion_switcher.MotionSwitcherServer`'s decision. API id 1 returns `api_version`; unknown ids get 3203, a handler that
-    raises gets 3202 (and is logged); requests with policy.noreply get no response.
+    `motion_switcher.MotionSwitcherServer`'s decision. API id 1 returns `api_version`; unknown ids
+    get 3203, a handler that raises gets 3202 (and is logged); requests with policy.noreply get no response.
     """
 
-    def __init__(self, participant, service: str, handlers: dict[int, Handler], *,
-                 api_version: str = ""):
+    def __init__(self, participant, service: str, handlers: dict[int, Handler], *, api_version: str = ""):
         self.service = _check_service(service)
         self._handlers = dict(handlers)
         for api_id, handler in self._handlers.items():
             if not isinstance(api_id, int) or not callable(handler):
-                raise TypeError(f"handlers must map int api ids to callables, got "
-                                f"{api_id!r}: {handler!r}")
+                raise TypeError(f"handlers must map int api ids to callables, got {api_id!r}: {handler!r}")
         self.api_version = api_version
         dp = _participant_of(participant)
         self._closed = False
@@ -311,8 +328,7 @@ class RpcServer:
             self._waitset.attach(self._condition)
             self._waitset.attach(self._guard)
         except DDSException as exc:
-            raise TransportError(f"RPC server for {service!r}: creating DDS entities failed: "
-                                 f"{exc}") from exc
+            raise TransportError(f"RPC server for {service!r}: creating DDS entities failed: {exc}") from exc
         self._thread = threading.Thread(target=self._serve, name=f"rpc {service}", daemon=True)
         self._thread.start()
 
@@ -326,8 +342,15 @@ class RpcServer:
             pass
         if self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
-        for entity in (self._waitset, self._guard, self._condition, self._writer, self._reader,
-                       self._resp_topic, self._req_topic):
+        for entity in (
+            self._waitset,
+            self._guard,
+            self._condition,
+            self._writer,
+            self._reader,
+            self._resp_topic,
+            self._req_topic,
+        ):
             delete_entity(entity)
 
     def __enter__(self):

@@ -54,8 +54,10 @@ MODES = ("peer", "client")
 _HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 _PATH_PROTOCOLS = ("unixsock-stream",)
 _ENDPOINT_RE = re.compile(r"^(?P<proto>[A-Za-z0-9-]+)/(?P<addr>[^?#]+)(?:\?[^#]*)?(?:#.*)?$")
-_HOSTNAME_RE = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
-                          r"(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")
+_HOSTNAME_RE = re.compile(
+    r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+    r"(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$"
+)
 _KEY_PREFIX_RE = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$")
 
 
@@ -79,8 +81,7 @@ def check_endpoint(endpoint: str, *, listen: bool = False) -> str:
     if proto in _PATH_PROTOCOLS:
         return endpoint
     if proto not in _HOST_PORT_PROTOCOLS:
-        raise bad(f"unknown protocol {proto!r} (known: "
-                  f"{', '.join(_HOST_PORT_PROTOCOLS + _PATH_PROTOCOLS)})")
+        raise bad(f"unknown protocol {proto!r} (known: {', '.join(_HOST_PORT_PROTOCOLS + _PATH_PROTOCOLS)})")
     host, sep, port = addr.rpartition(":")
     if not sep or not host:
         raise bad("missing ':<port>'")
@@ -122,11 +123,14 @@ class ZenohConfig:
         for name in ("connect", "listen"):
             value = getattr(self, name)
             if value is not None and (isinstance(value, str) or not isinstance(value, tuple)):
-                raise ValueError(f"{name} must be a tuple of endpoint strings such as "
-                                 f"({DEFAULT_ENDPOINT!r},), got {value!r}")
+                raise ValueError(
+                    f"{name} must be a tuple of endpoint strings such as ({DEFAULT_ENDPOINT!r},), got {value!r}"
+                )
         if self.key_prefix and not _KEY_PREFIX_RE.match(self.key_prefix):
-            raise ValueError(f"key_prefix {self.key_prefix!r}: expected plain chunks separated by "
-                             f"'/', no wildcards and no leading or trailing '/' (e.g. 'g1')")
+            raise ValueError(
+                f"key_prefix {self.key_prefix!r}: expected plain chunks separated by "
+                f"'/', no wildcards and no leading or trailing '/' (e.g. 'g1')"
+            )
         if self.mode == "client" and self.listen:
             raise ValueError("a zenoh client does not listen; use mode='peer' to listen")
 
@@ -151,8 +155,9 @@ def session_config(config: ZenohConfig, role: Role) -> zenoh.Config:
     for e in listen:
         check_endpoint(e, listen=True)
     if config.mode == "client" and not connect:
-        raise TransportError("a zenoh client needs at least one endpoint to connect to, "
-                             f"e.g. connect=({DEFAULT_ENDPOINT!r},)")
+        raise TransportError(
+            f"a zenoh client needs at least one endpoint to connect to, e.g. connect=({DEFAULT_ENDPOINT!r},)"
+        )
     settings = {
         "mode": config.mode,
         "connect/endpoints": list(connect),
@@ -197,8 +202,9 @@ class ZenohTransport(EndpointBase):
             self._session = zenoh.open(zconfig)
         except zenoh.ZError as exc:
             connect, listen = config.endpoints(role)
-            raise TransportError(f"zenoh session did not open (connect={list(connect)}, "
-                                 f"listen={list(listen)}): {exc}") from exc
+            raise TransportError(
+                f"zenoh session did not open (connect={list(connect)}, listen={list(listen)}): {exc}"
+            ) from exc
         self._publishers: dict[Topic, zenoh.Publisher] = {}
         self._subscribers: list = []
         self._tokens: list = []
@@ -208,8 +214,11 @@ class ZenohTransport(EndpointBase):
         self._writers_by_topic: dict[str, tuple[WriterInfo, ...]] = {}
         try:
             tokens = config.key(Topic.LOWCMD).removesuffix(Topic.LOWCMD.value) + WRITER_TOKENS
-            self._subscribers.append(self._session.liveliness().declare_subscriber(
-                tokens + "/**", zenoh.handlers.Callback(self._on_token, indirect=False), history=True))
+            self._subscribers.append(
+                self._session.liveliness().declare_subscriber(
+                    tokens + "/**", zenoh.handlers.Callback(self._on_token, indirect=False), history=True
+                )
+            )
             me = f"{tokens}/{self._zid}/{_chunk(socket.gethostname())}/{os.getpid()}/{tag or '-'}"
             for t in PUBLISHES[role]:
                 self._tokens.append(self._session.liveliness().declare_token(f"{me}/{t.value}"))
@@ -228,10 +237,8 @@ class ZenohTransport(EndpointBase):
                 self._subscribers.append(self._session.declare_subscriber(config.key(t), handler))
         except zenoh.ZError as exc:
             self._session.close()
-            raise TransportError(f"{self.name}: declaring publishers/subscribers failed: {exc}") \
-                from exc
-        _log.info("%s open as %s (connect=%s, listen=%s)", self.name, role.value,
-                  *config.endpoints(role))
+            raise TransportError(f"{self.name}: declaring publishers/subscribers failed: {exc}") from exc
+        _log.info("%s open as %s (connect=%s, listen=%s)", self.name, role.value, *config.endpoints(role))
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -239,20 +246,28 @@ class ZenohTransport(EndpointBase):
         at = parts.index(WRITER_TOKENS) if WRITER_TOKENS in parts else -1
         if at < 0 or len(parts) < at + 6 or parts[at + 1] == self._zid:
             return
-        zid, host, pid, tag = parts[at + 1:at + 5]
-        topic = "/".join(parts[at + 5:])
+        zid, host, pid, tag = parts[at + 1 : at + 5]
+        topic = "/".join(parts[at + 5 :])
         with self._writer_lock:
             if sample.kind == zenoh.SampleKind.PUT:
-                self._writer_keys[key] = (topic, WriterInfo(
-                    writer_id=zid, participant=zid, tag="" if tag == "-" else tag, host=host,
-                    pid=int(pid) if pid.isdigit() else None))
+                self._writer_keys[key] = (
+                    topic,
+                    WriterInfo(
+                        writer_id=zid,
+                        participant=zid,
+                        tag="" if tag == "-" else tag,
+                        host=host,
+                        pid=int(pid) if pid.isdigit() else None,
+                    ),
+                )
             else:
                 self._writer_keys.pop(key, None)
             by_topic: dict[str, list[WriterInfo]] = {}
             for name, info in self._writer_keys.values():
                 by_topic.setdefault(name, []).append(info)
-            self._writers_by_topic = {name: tuple(sorted(ws, key=lambda w: w.writer_id))
-                                      for name, ws in by_topic.items()}
+            self._writers_by_topic = {
+                name: tuple(sorted(ws, key=lambda w: w.writer_id)) for name, ws in by_topic.items()
+            }
 
     def _writers(self, topic: Topic) -> tuple[WriterInfo, ...]:
         return self._writers_by_topic.get(topic.value, ())
@@ -265,6 +280,7 @@ class ZenohTransport(EndpointBase):
             t_ns = time.monotonic_ns()
             if sample.kind == put_kind and not self._closed:
                 slot.put(sample.payload.to_bytes(), t_ns)
+
         return on_sample
 
     def _send(self, topic: Topic, data: bytes) -> None:
@@ -273,8 +289,7 @@ class ZenohTransport(EndpointBase):
         except zenoh.ZError as exc:
             if self._closed:
                 raise TransportError(f"{self.name}: publish on {topic.value} after close") from exc
-            raise TransportError(f"{self.name}: put on {self.config.key(topic)} failed: {exc}") \
-                from exc
+            raise TransportError(f"{self.name}: put on {self.config.key(topic)} failed: {exc}") from exc
 
     def _shutdown(self) -> None:
         for token in self._tokens:

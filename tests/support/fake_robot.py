@@ -15,9 +15,9 @@ import threading
 import numpy as np
 
 from firmware_msgs import codec
+from firmware_msgs import remote as remote_bytes
 from firmware_msgs.codec import IMUSTATE, LOWSTATE
 from firmware_msgs.remote import Key, RemoteState
-from firmware_msgs import remote as remote_bytes
 from g1runtime.transport.base import Role, Topic
 
 

@@ -22,9 +22,11 @@ def wait_for(predicate, timeout_s: float = 15.0, what: str = "condition"):
 
 def publish_until(wire, topic, data, predicate, what, timeout_s: float = 15.0):
     """Publish `data` repeatedly until `predicate()` holds (discovery, dropped samples)."""
+
     def step():
         wire.publish(topic, data)
         return predicate()
+
     return wait_for(step, timeout_s, what)
 
 

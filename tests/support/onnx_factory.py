@@ -12,12 +12,18 @@ from firmware_msgs import g1_joints as gj
 from g1runtime.policy.metadata import render
 
 SEATED_DEFAULT = {
-    "left_hip_pitch_joint": -1.57, "right_hip_pitch_joint": -1.57,
-    "left_knee_joint": 1.45, "right_knee_joint": 1.45,
-    "left_ankle_pitch_joint": 0.1, "right_ankle_pitch_joint": 0.1,
-    "left_shoulder_pitch_joint": 0.2, "right_shoulder_pitch_joint": 0.2,
-    "left_shoulder_roll_joint": 0.35, "right_shoulder_roll_joint": -0.35,
-    "left_elbow_joint": 1.28, "right_elbow_joint": 1.28,
+    "left_hip_pitch_joint": -1.57,
+    "right_hip_pitch_joint": -1.57,
+    "left_knee_joint": 1.45,
+    "right_knee_joint": 1.45,
+    "left_ankle_pitch_joint": 0.1,
+    "right_ankle_pitch_joint": 0.1,
+    "left_shoulder_pitch_joint": 0.2,
+    "right_shoulder_pitch_joint": 0.2,
+    "left_shoulder_roll_joint": 0.35,
+    "right_shoulder_roll_joint": -0.35,
+    "left_elbow_joint": 1.28,
+    "right_elbow_joint": 1.28,
 }
 
 TERMS_96 = ("base_ang_vel", "projected_gravity", "joint_pos", "joint_vel", "actions", "command")
@@ -57,7 +63,9 @@ def linear_actor(
     return path
 
 
-def mjlab_metadata(joint_names: tuple[str, ...] = gj.JOINT_NAMES, terms: tuple[str, ...] = TERMS_96, **overrides) -> dict[str, str]:
+def mjlab_metadata(
+    joint_names: tuple[str, ...] = gj.JOINT_NAMES, terms: tuple[str, ...] = TERMS_96, **overrides
+) -> dict[str, str]:
     """Metadata as an mjlab 1.6 export of a seated policy would carry (3 decimals)."""
     idx = gj.indices_by_name(joint_names)
     default = np.array([SEATED_DEFAULT.get(n, 0.0) for n in joint_names])

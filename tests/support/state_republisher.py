@@ -28,15 +28,19 @@ KNEE = JOINT_NAMES.index("left_knee_joint")
 def main() -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--domain", type=int, required=True)
-    p.add_argument("--topic", default=Topic.LOWSTATE.value, choices=[t.value for t in
-                                                                     (Topic.LOWSTATE, Topic.SECONDARY_IMU, Topic.BMS)])
+    p.add_argument(
+        "--topic",
+        default=Topic.LOWSTATE.value,
+        choices=[t.value for t in (Topic.LOWSTATE, Topic.SECONDARY_IMU, Topic.BMS)],
+    )
     p.add_argument("--knee-rad", type=float, default=0.3)
     args = p.parse_args()
     topic = Topic(args.topic)
     started = threading.Event()
-    with open_transport("dds", Role.MONITOR, iface="lo", domain=args.domain) as ears, \
-            open_transport("dds", Role.ROBOT, iface="lo", domain=args.domain) as mouth:
-
+    with (
+        open_transport("dds", Role.MONITOR, iface="lo", domain=args.domain) as ears,
+        open_transport("dds", Role.ROBOT, iface="lo", domain=args.domain) as mouth,
+    ):
         ours: collections.deque[bytes] = collections.deque(maxlen=16)  # what we sent comes back to our ears
 
         def forward(sample) -> None:

@@ -18,9 +18,21 @@ from g1runtime.transport.base import Sample
 def record(t: float, state: str = "HOLD", faults: int = 0) -> TickRecord:
     """A plausible control tick for telemetry sinks (seated pose + a per-joint offset)."""
     q = SEATED.joint_array() + 0.01 * np.arange(29)
-    return TickRecord(t=t, state=state, q=q, dq=np.full(29, 0.1), tau_est=np.full(29, 2.0), q_target=q + 0.001,
-                      command=np.array([0.3, 0.0, 0.1]), gravity=np.array([0.0, 0.0, -1.0]), tilt_rad=0.02,
-                      period_err_us=4.0, compute_us=250.0, inference_us=60.0, faults=faults)
+    return TickRecord(
+        t=t,
+        state=state,
+        q=q,
+        dq=np.full(29, 0.1),
+        tau_est=np.full(29, 2.0),
+        q_target=q + 0.001,
+        command=np.array([0.3, 0.0, 0.1]),
+        gravity=np.array([0.0, 0.0, -1.0]),
+        tilt_rad=0.02,
+        period_err_us=4.0,
+        compute_us=250.0,
+        inference_us=60.0,
+        faults=faults,
+    )
 
 
 def bms_sample(seq: int) -> Sample:
@@ -63,7 +75,7 @@ def listening_addresses_of(pid: int) -> list[tuple[str, int]]:
                 continue
             hex_addr, hex_port = local.split(":")
             if len(hex_addr) == 8:
-                addr = ".".join(str(int(hex_addr[i:i + 2], 16)) for i in (6, 4, 2, 0))
+                addr = ".".join(str(int(hex_addr[i : i + 2], 16)) for i in (6, 4, 2, 0))
             else:
                 addr = "::" if int(hex_addr, 16) == 0 else hex_addr
             out.append((addr, int(hex_port, 16)))

@@ -32,8 +32,14 @@ class PeerProcess:
         full_env = dict(os.environ, PYTHONPATH=str(ROOT))
         full_env.update(env or {})
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "tests.support.transport_peer", *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE, text=True, env=full_env, cwd=ROOT)
+            [sys.executable, "-m", "tests.support.transport_peer", *args],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=full_env,
+            cwd=ROOT,
+        )
         self._lines: queue.Queue[str | None] = queue.Queue()
         self.stderr = ""
         threading.Thread(target=self._pump, daemon=True).start()
@@ -48,15 +54,15 @@ class PeerProcess:
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                raise TimeoutError(f"peer printed no {prefix!r} within {timeout_s} s; "
-                                   f"stderr: {self._stderr_now()}")
+                raise TimeoutError(f"peer printed no {prefix!r} within {timeout_s} s; stderr: {self._stderr_now()}")
             try:
                 line = self._lines.get(timeout=remaining)
             except queue.Empty:
                 continue
             if line is None:
-                raise RuntimeError(f"peer exited (rc {self.proc.wait()}) before {prefix!r}; "
-                                   f"stderr: {self._stderr_now()}")
+                raise RuntimeError(
+                    f"peer exited (rc {self.proc.wait()}) before {prefix!r}; stderr: {self._stderr_now()}"
+                )
             if line.startswith(prefix):
                 return line
 
@@ -90,6 +96,7 @@ class PeerProcess:
 
 # ------------------------------------------------------------------------------------------------
 # the peer itself
+
 
 def _topic_file(topic: str) -> str:
     return topic.replace("/", "_") + ".bin"
@@ -150,8 +157,9 @@ def _rpc_server(wire, mode_name: str):
         state["name"] = ""
         return 0, "{}"
 
-    return RpcServer(wire, SERVICE, {Api.CHECK_MODE: check_mode, Api.RELEASE_MODE: release_mode},
-                     api_version=API_VERSION)
+    return RpcServer(
+        wire, SERVICE, {Api.CHECK_MODE: check_mode, Api.RELEASE_MODE: release_mode}, api_version=API_VERSION
+    )
 
 
 def _run_sdk_style(args, stop: threading.Event) -> None:
@@ -168,10 +176,10 @@ def _run_sdk_style(args, stop: threading.Event) -> None:
     types = {"rt/lowcmd": hg.LowCmd_, "rt/lowstate": hg.LowState_}
     domain = Domain(args.domain, SDK_STYLE_XML)
     dp = DomainParticipant(args.domain)
-    wqos = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.History.KeepLast(1),
-               Policy.Durability.Volatile)
-    rqos = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(1),
-               Policy.Durability.Volatile)
+    wqos = Qos(
+        Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.History.KeepLast(1), Policy.Durability.Volatile
+    )
+    rqos = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(1), Policy.Durability.Volatile)
     writers = []
     for name, data in _parse_pairs(args.publish):
         cls = types[name]

@@ -32,7 +32,8 @@ from typing import TYPE_CHECKING, Any, NoReturn, TextIO
 from g1runtime.transport.dds_domains import PRIVATE_DOMAINS, private_domain
 
 if TYPE_CHECKING:  # rich is loaded only when a bar is drawn on a terminal
-    from rich.progress import Progress as RichProgress, TaskID
+    from rich.progress import Progress as RichProgress
+    from rich.progress import TaskID
 
 LOG_FORMAT = "%(asctime)s %(levelname).1s %(name)s: %(message)s"
 LOG_DATEFMT = "%H:%M:%S"
@@ -75,8 +76,9 @@ class CliParser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
 
 
-def number(*, lo: float = -math.inf, hi: float = math.inf, integer: bool = False, lo_open: bool = False,
-           unit: str = "") -> Callable[[str], float]:
+def number(
+    *, lo: float = -math.inf, hi: float = math.inf, integer: bool = False, lo_open: bool = False, unit: str = ""
+) -> Callable[[str], float]:
     """An argparse `type`: a finite number in [lo, hi] (or (lo, hi]); argparse names the flag."""
     kind = "an integer" if integer else "a number"
     lo_text = "-inf" if lo == -math.inf else f"{lo:g}"
@@ -137,9 +139,16 @@ class WireOptions:
         return opts
 
 
-def add_wire_options(p: argparse.ArgumentParser, *, own_mirror: bool = False, listen: bool = True,
-                     zenoh_mode: bool = True, iface_default: str | None = DEFAULT_IFACE,
-                     domain_help: str | None = None, iface_help: str | None = None) -> None:
+def add_wire_options(
+    p: argparse.ArgumentParser,
+    *,
+    own_mirror: bool = False,
+    listen: bool = True,
+    zenoh_mode: bool = True,
+    iface_default: str | None = DEFAULT_IFACE,
+    domain_help: str | None = None,
+    iface_help: str | None = None,
+) -> None:
     """--transport, --iface, --domain, --zenoh-connect, --zenoh-listen, --zenoh-mode.
 
     `own_mirror`: the command starts a mirror, so --domain defaults to a private one.
@@ -148,34 +157,67 @@ def add_wire_options(p: argparse.ArgumentParser, *, own_mirror: bool = False, li
     """
     g = p.add_argument_group("wire")
     g.add_argument("--transport", choices=TRANSPORTS, default="dds", help="dds (the robot's own) or zenoh")
-    add_dds_options(g, own_mirror=own_mirror, iface_default=iface_default, domain_help=domain_help,
-                    iface_help=iface_help)
-    g.add_argument("--zenoh-connect", action="append", default=[], metavar="EP",
-                   help="zenoh endpoint to connect to, repeatable (default: tcp/127.0.0.1:7447 for a controller)")
+    add_dds_options(
+        g, own_mirror=own_mirror, iface_default=iface_default, domain_help=domain_help, iface_help=iface_help
+    )
+    g.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=[],
+        metavar="EP",
+        help="zenoh endpoint to connect to, repeatable (default: tcp/127.0.0.1:7447 for a controller)",
+    )
     if listen:
-        g.add_argument("--zenoh-listen", action="append", default=[], metavar="EP",
-                       help="zenoh endpoint to listen on, repeatable (default: tcp/127.0.0.1:7447 for the mirror, "
-                            "none otherwise)")
+        g.add_argument(
+            "--zenoh-listen",
+            action="append",
+            default=[],
+            metavar="EP",
+            help="zenoh endpoint to listen on, repeatable (default: tcp/127.0.0.1:7447 for the mirror, none otherwise)",
+        )
     if zenoh_mode:
         g.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer", help="zenoh session mode")
 
 
-def add_dds_options(g: argparse._ActionsContainer, *, own_mirror: bool = False, iface_default: str | None = DEFAULT_IFACE,
-                    domain_help: str | None = None, iface_help: str | None = None) -> None:
+def add_dds_options(
+    g: argparse._ActionsContainer,
+    *,
+    own_mirror: bool = False,
+    iface_default: str | None = DEFAULT_IFACE,
+    domain_help: str | None = None,
+    iface_help: str | None = None,
+) -> None:
     """--iface and --domain alone (a command that runs over both transports, e.g. g1bench)."""
-    g.add_argument("--iface", default=iface_default, metavar="IFACE",
-                   help=iface_help or f"DDS network interface (default {DEFAULT_IFACE}; the robot: its NIC on 192.168.123.x)")
-    g.add_argument("--domain", type=number(lo=0, hi=232, integer=True), default=None if own_mirror else SIM_DOMAIN,
-                   metavar="N", help=domain_help or (
-                       f"DDS domain id (default: a private one in {PRIVATE_DOMAINS[0]}..{PRIVATE_DOMAINS[1]} for the "
-                       "mirror this command starts)" if own_mirror else
-                       f"DDS domain id (default {SIM_DOMAIN}, the simulators'; the robot: {ROBOT_DOMAIN})"))
+    g.add_argument(
+        "--iface",
+        default=iface_default,
+        metavar="IFACE",
+        help=iface_help or f"DDS network interface (default {DEFAULT_IFACE}; the robot: its NIC on 192.168.123.x)",
+    )
+    g.add_argument(
+        "--domain",
+        type=number(lo=0, hi=232, integer=True),
+        default=None if own_mirror else SIM_DOMAIN,
+        metavar="N",
+        help=domain_help
+        or (
+            f"DDS domain id (default: a private one in {PRIVATE_DOMAINS[0]}..{PRIVATE_DOMAINS[1]} for the "
+            "mirror this command starts)"
+            if own_mirror
+            else f"DDS domain id (default {SIM_DOMAIN}, the simulators'; the robot: {ROBOT_DOMAIN})"
+        ),
+    )
 
 
 def wire_options(args: argparse.Namespace) -> WireOptions:
-    return WireOptions(transport=args.transport, iface=args.iface, domain=args.domain,
-                       zenoh_connect=tuple(args.zenoh_connect), zenoh_listen=tuple(getattr(args, "zenoh_listen", ())),
-                       zenoh_mode=getattr(args, "zenoh_mode", "peer"))
+    return WireOptions(
+        transport=args.transport,
+        iface=args.iface,
+        domain=args.domain,
+        zenoh_connect=tuple(args.zenoh_connect),
+        zenoh_listen=tuple(getattr(args, "zenoh_listen", ())),
+        zenoh_mode=getattr(args, "zenoh_mode", "peer"),
+    )
 
 
 def add_verbose(p: argparse.ArgumentParser) -> None:
@@ -201,10 +243,17 @@ class Progress:
         self._task: TaskID | None = None
         if getattr(self._stream, "isatty", lambda: False)():
             from rich.console import Console
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress as RichProgress, TimeElapsedColumn
+            from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn
+            from rich.progress import Progress as RichProgress
 
-            self._bar = RichProgress("[bold]{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                                     console=Console(file=self._stream), transient=False)
+            self._bar = RichProgress(
+                "[bold]{task.description}",
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                console=Console(file=self._stream),
+                transient=False,
+            )
             self._bar.start()
             self._task = self._bar.add_task(label, total=total)
 

@@ -1,10 +1,5 @@
-"""SIGINT and SIGTERM as an orderly stop, for the tools and CLIs that do not own a robot session.
-
-Python turns SIGINT into KeyboardInterrupt but lets SIGTERM kill the process on the spot, skipping
-every `finally` and `with` that would stop a child. `terminate_as_interrupt()` makes SIGTERM
-behave like Ctrl-C. `loop_stop_signals(get_loop)` is for a command running a `ControlLoop` (g1run,
-tools/soak.py): the first signal is an orderly stop (a driven robot settles first), the second a cut
-to damping, the third ends at once (`loop_stop_handler`).
+"""SIGINT and SIGTERM for a command running a `ControlLoop` (g1run, tools/soak.py): each press is an
+operator's stop request, escalating — settle, cut, end now, interrupt (`loop_stop_handler`).
 """
 
 from __future__ import annotations
@@ -13,28 +8,10 @@ import contextlib
 import queue
 import signal
 import threading
-from typing import Callable, Iterator, Protocol
+from collections.abc import Callable, Iterator
+from typing import Protocol
 
-
-def _on_main_thread() -> bool:
-    return threading.current_thread() is threading.main_thread()
-
-
-def _raise_interrupt(signum, _frame) -> None:
-    raise KeyboardInterrupt(signal.Signals(signum).name)
-
-
-@contextlib.contextmanager
-def terminate_as_interrupt() -> Iterator[None]:
-    """Within the block, SIGTERM raises KeyboardInterrupt (as SIGINT does)."""
-    if not _on_main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+from g1runtime.runtime.state_machine import Event
 
 
 class StoppableLoop(Protocol):
@@ -55,8 +32,6 @@ def loop_stop_handler(get_loop: Callable[[], StoppableLoop | None]) -> Callable[
     4. KeyboardInterrupt (the loop itself is stuck; damping is still attempted on the way out).
     Before a loop exists (pre-flight) the first signal is a KeyboardInterrupt: nothing was sent.
     """
-    from g1runtime.runtime.state_machine import Event
-
     count = {"n": 0}
 
     def on_signal(signum: int, frame: object) -> None:
@@ -79,7 +54,7 @@ def loop_stop_handler(get_loop: Callable[[], StoppableLoop | None]) -> Callable[
 @contextlib.contextmanager
 def loop_stop_signals(get_loop: Callable[[], StoppableLoop | None]) -> Iterator[None]:
     """Within the block, SIGINT/SIGTERM stop the loop `get_loop()` returns (`loop_stop_handler`)."""
-    if not _on_main_thread():
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
     handler = loop_stop_handler(get_loop)

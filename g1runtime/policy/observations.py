@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import enum
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -236,7 +236,9 @@ class ObservationBuilder:
             lo, hi = term.clip
             if not lo < hi:
                 raise ValueError(f"term '{term.name}': clip {term.clip} is empty")
-            self._terms.append((term, definition, size, scale, bool(np.isfinite(lo) or np.isfinite(hi)), bool(np.any(scale != 1))))
+            self._terms.append(
+                (term, definition, size, scale, bool(np.isfinite(lo) or np.isfinite(hi)), bool(np.any(scale != 1)))
+            )
         self.needs_torso_imu = any(d.needs_torso_imu(ctx) for _, d, _, _, _, _ in self._terms)
         self.width = sum(size * t.frames() for t, _, size, _, _, _ in self._terms)
         self._history: list[np.ndarray | None] = [None] * len(self._terms)
@@ -292,8 +294,16 @@ class ObservationWriter:
     in `out` itself (term-major, oldest → newest, refilled from the next frame after `reset()`).
     """
 
-    def __init__(self, terms: tuple[TermSpec, ...], ctx: TermContext, *, sources: Proprioception,
-                 last_action: np.ndarray, command: np.ndarray, out: np.ndarray):
+    def __init__(
+        self,
+        terms: tuple[TermSpec, ...],
+        ctx: TermContext,
+        *,
+        sources: Proprioception,
+        last_action: np.ndarray,
+        command: np.ndarray,
+        out: np.ndarray,
+    ):
         builder = ObservationBuilder(terms, ctx)  # validates names, scales and clips
         if out.shape != (builder.width,) or out.dtype != np.float32:
             raise ValueError(f"observation buffer is {out.dtype}{out.shape}; expected float32 ({builder.width},)")
@@ -307,8 +317,9 @@ class ObservationWriter:
             frames = term.frames()
             window = out[col : col + size * frames].reshape(frames, size)
             history = window if frames > 1 else None
-            self._steps.append((fill, scratch, term.clip if clipped else None, scale if scaled else None, history,
-                                window[-1]))
+            self._steps.append(
+                (fill, scratch, term.clip if clipped else None, scale if scaled else None, history, window[-1])
+            )
             col += size * frames
         self._refill = True
 
@@ -346,8 +357,9 @@ def _copy_into(out: np.ndarray, source: np.ndarray) -> Callable[[], object]:
     return functools.partial(out.__setitem__, Ellipsis, source)
 
 
-def _in_place_term(name: str, p: Proprioception, last_action: np.ndarray, command: np.ndarray,
-                   ctx: TermContext, out: np.ndarray) -> Callable[[], object]:
+def _in_place_term(
+    name: str, p: Proprioception, last_action: np.ndarray, command: np.ndarray, ctx: TermContext, out: np.ndarray
+) -> Callable[[], object]:
     """A no-argument function that computes term `name` into `out` from the bound arrays."""
     if name == "joint_pos":
         gathered = np.empty(len(ctx.joint_index), dtype=p.q.dtype)
