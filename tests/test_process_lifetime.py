@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -179,13 +180,20 @@ def test_g1sim_stops_cleanly_on_a_signal(sig):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
-        env=ENV,
+        env=dict(ENV, PYTHONFAULTHANDLER="1"),  # SIGABRT dumps every thread's stack: where a stop hangs
     )
+    tail: list[str] = []
     try:
         _wait_line(proc, "mirror started")
-        _drain(proc)
+        threading.Thread(target=lambda: tail.extend(proc.stderr), daemon=True).start()
         proc.send_signal(sig)
-        assert proc.wait(timeout=15) == 0
+        try:
+            status = proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:  # once under a loaded fresh-clone run; not reproduced since
+            proc.send_signal(signal.SIGABRT)
+            proc.wait(timeout=10)
+            pytest.fail("g1sim did not stop within 15 s of " + sig.name + "; its threads:\n" + "".join(tail[-120:]))
+        assert status == 0, "".join(tail[-40:])
     finally:
         proc.kill()
 

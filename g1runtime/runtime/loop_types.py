@@ -11,12 +11,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from g1runtime.runtime.hot_path import HOT_PATHS
+from g1runtime.geometry.rotations import projected_gravity, tilt_of_gravity
+from g1runtime.runtime.hot_path import HOT_PATHS, LeanPath, ReferencePath
+from g1runtime.runtime.intake import Measured, StateIntake
 from g1runtime.runtime.plausibility import PlausibilityLimits
 from g1runtime.runtime.robot_profile import ROBOT, RobotProfile
 from g1runtime.runtime.safety import SafetyConfig
 from g1runtime.runtime.settle import SettleConfig
-from g1runtime.runtime.state_machine import StateMachineConfig
+from g1runtime.runtime.state_machine import State, StateMachineConfig
 from g1runtime.system import rt
 
 
@@ -135,6 +137,22 @@ class TickRecord:
     """Stops of a driven robot that began or ended in this tick (`ControlLoop.stops` entries, copied)."""
 
 
+@dataclass(slots=True)
+class TickInputs:
+    """What one control tick consumed and decided beyond the loop's own state: the part of its
+    `TickRecord` that only the tick knows (a new one every tick)."""
+
+    faults_before: int
+    """How many faults there were when the tick began (the record carries the new ones)."""
+    imu_fresh: bool = False
+    events: tuple[tuple[str, str], ...] = ()
+    wanted: np.ndarray | None = None
+    obs: np.ndarray | None = None
+    action: np.ndarray | None = None
+    clamps: tuple[int, int, int] = (0, 0, 0)
+    stops: tuple[dict, ...] = ()
+
+
 class LoopError(RuntimeError):
     """The loop could not start (no state, bad state) — nothing unsafe was sent."""
 
@@ -152,3 +170,53 @@ FAULT_HINTS: dict[str, str] = {
 def _with_hint(kind: str, detail: str) -> str:
     hint = FAULT_HINTS.get(kind)
     return f"{detail}; tune with {hint}" if hint else detail
+
+
+def tick_record(
+    t: float,
+    *,
+    state: State,
+    measured: Measured,
+    inputs: TickInputs,
+    intake: StateIntake,
+    path: LeanPath | ReferencePath,
+    compute_us: float,
+    period_err_us: float,
+    inference_us: float,
+    faults: list[Fault],
+    fresh: bool,
+) -> TickRecord:
+    """The record of a tick that just ran (copies: the loop reuses its buffers)."""
+    m = measured
+    gravity = projected_gravity(m.pelvis_quat)
+    return TickRecord(
+        t=t,
+        state=state.value,
+        q=m.q.astype(np.float64),
+        dq=m.dq.copy(),
+        tau_est=m.tau.copy(),
+        q_target=np.array(path.q_target, dtype=np.float64),
+        command=np.array(path.command, dtype=np.float64),
+        gravity=gravity,
+        tilt_rad=float(tilt_of_gravity(gravity)),
+        period_err_us=period_err_us,
+        compute_us=compute_us,
+        inference_us=inference_us,
+        faults=len(faults),
+        mode_machine=m.mode_machine,
+        fresh=fresh,
+        state_seq=intake.seen_state_seq,
+        measured_seq=m.seq,
+        imu_seq=intake.seen_imu_seq,
+        torso_seq=intake.torso_seq if intake.torso is not None else 0,
+        imu_fresh=inputs.imu_fresh,
+        wanted=inputs.wanted,
+        events=inputs.events,
+        obs=inputs.obs,
+        action=inputs.action,
+        kp=np.array(path.kp, dtype=np.float64),
+        kd=np.array(path.kd, dtype=np.float64),
+        clamps=inputs.clamps,
+        new_faults=tuple(faults[inputs.faults_before :]),
+        stops=inputs.stops,
+    )

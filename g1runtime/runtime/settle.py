@@ -21,10 +21,16 @@ trusted); see state_machine.py.
 
 from __future__ import annotations
 
+import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from g1runtime.runtime.state_machine import State, Transition
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -115,3 +121,41 @@ class Settler:
     def _end(self, *, at_rest: bool) -> SettleOutcome:
         self.active = False
         return SettleOutcome(at_rest, self._ticks, self._ticks * self._period_s)
+
+
+class StopLog:
+    """Every stop of a driven robot, as the state machine takes it: a settle (how it ended, how
+    long it took) or a cut to damping. `note` reads the new transitions; each call returns the stop
+    entries that began or changed, for the tick's record."""
+
+    def __init__(self, settler: Settler, control_period_s: float):
+        self._settler, self._period_s = settler, control_period_s
+        self.stops: list[dict] = []
+        self._seen = 0
+
+    def note(self, transitions: Sequence[Transition]) -> list[dict]:
+        changed = []
+        for tr in transitions[self._seen :]:
+            if tr.source is State.POLICY and tr.target is State.SETTLE:
+                self.stops.append({"t": round(tr.t, 4), "reason": tr.reason, "kind": "settle"})
+                changed.append(self._update(outcome=None, settle_s=None))
+                log.info("stop (%s): settling — the policy brings the chair to rest at a zero command", tr.reason)
+            elif tr.source is State.SETTLE and tr.target is State.DAMPING:
+                ticks = self._settler.abandon()
+                changed.append(self._update(outcome=f"cut: {tr.reason}", settle_s=round(ticks * self._period_s, 3)))
+            elif tr.source is State.POLICY and tr.target is State.DAMPING:
+                self.stops.append({"t": round(tr.t, 4), "reason": tr.reason, "kind": "cut"})
+                changed.append(self._update(outcome="damping", settle_s=0.0))
+        self._seen = len(transitions)
+        return changed
+
+    def settled(self, outcome: SettleOutcome) -> dict:
+        """The current settle ended (at rest or timed out); the entry as it stands now."""
+        (log.info if outcome.at_rest else log.warning)("settle: %s", outcome.reason)
+        return self._update(
+            outcome="at rest" if outcome.at_rest else "timed out", settle_s=round(outcome.duration_s, 3)
+        )
+
+    def _update(self, **fields) -> dict:
+        self.stops[-1].update(fields)
+        return dict(self.stops[-1])
