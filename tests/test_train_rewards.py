@@ -68,6 +68,19 @@ def test_regularization_penalties_grow_with_the_fault():
     assert rw.zero_command_deviation(np.array([[0.3, 0.0, 0.0]]), dev)[0] == 0.0
 
 
+def test_zero_command_motion_charges_joint_motion_only_at_a_zero_command():
+    zero, moving = np.zeros((1, 3)), np.array([[0.3, 0.0, 0.0]])
+    stepping = np.full((1, 29), 2.0)
+    assert rw.zero_command_motion(zero, stepping)[0] == pytest.approx(29 * 4.0)
+    assert rw.zero_command_motion(zero, np.zeros((1, 29)))[0] == 0.0
+    assert rw.zero_command_motion(moving, stepping)[0] == 0.0
+    cfg = dataclasses.replace(RewardConfig(), zero_command_motion=-0.01)
+    term = rw.weighted_terms(_inputs(dq=np.tile(stepping, (2, 1))), cfg)["zero_command_motion"]
+    assert term[0] == 0.0 and term[1] == pytest.approx(-0.01 * 29 * 4.0 * 0.02)  # the second env's command is zero
+    with pytest.raises(ValueError, match="must be <= 0"):
+        RewardConfig(zero_command_motion=0.5)
+
+
 def test_zero_command_still_pays_for_stillness_only_at_a_zero_command():
     zero, moving = np.zeros((1, 3)), np.array([[0.3, 0.0, 0.0]])
     turn = np.array([[0.0, 0.0, 0.05]])

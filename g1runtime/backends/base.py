@@ -8,6 +8,7 @@ may observe (the mirror's ground truth), and what it must stop at the end. Nothi
 
 from __future__ import annotations
 
+import concurrent.futures
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -106,6 +107,10 @@ class Backend(Protocol):
     def __exit__(self, *exc) -> None: ...
 
 
+SUPERVISOR_START_S = 30.0
+"""How long the pre-flight's end waits for the supervisor process to be up."""
+
+
 class WireBackend:
     """Shared plumbing: the transport opened with this backend's wire settings and tagged with the
     session (`single_writer`), the single-writer check, the supervisor, everything closed at the end."""
@@ -123,28 +128,41 @@ class WireBackend:
         self._opened_at = 0.0
         self._monitors: list[Transport] = []
         self._supervisor: Supervisor | None = None
+        self._supervisor_start: concurrent.futures.ThreadPoolExecutor | None = None
+        self._supervisor_future: concurrent.futures.Future[Supervisor] | None = None
         self._state_sources: Sources | None = None
         """Who wrote each state topic at the pre-flight (`single_writer.state_sources`)."""
 
     def _open(self) -> Transport:
-        """The controller's transport, and the supervisor started beside it: spawning a process takes a
-        good part of a second, which must not lie between the pre-flight and the first command (a
-        simulator's G1 slumps until then). Unarmed — no heartbeat yet — it sends nothing, ever."""
+        """The controller's transport, and the supervisor starting beside it while the pre-flight runs:
+        spawning a process takes a good part of a second, which must not lie between the pre-flight and
+        the first command (a simulator's G1 slumps until then). Spawned from a helper thread: a signal
+        that lands in the main thread's fork (its at-fork hooks) would be swallowed there, and Ctrl-C
+        during the pre-flight must interrupt it. Unarmed — no heartbeat yet — it sends nothing, ever."""
         self._transport = open_transport(
             self.wire.transport, Role.CONTROLLER, tag=self.session.tag("loop"), **self._wire_kwargs
         )
         self._opened_at = time.monotonic()
-        if self.supervisor_config.enabled and self._supervisor is None:
-            try:
-                self._supervisor = Supervisor.start(
-                    transport=self.wire.transport,
-                    wire=self._other_endpoint_kwargs(),
-                    tag=self.session.tag("supervisor"),
-                    config=self.supervisor_config,
-                )
-            except RuntimeError as exc:
-                raise PreflightError(str(exc)) from exc
+        if self.supervisor_config.enabled and self._supervisor_start is None:
+            self._supervisor_start = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="supervisor-spawn")
+            self._supervisor_future = self._supervisor_start.submit(
+                Supervisor.start,
+                transport=self.wire.transport,
+                wire=self._other_endpoint_kwargs(),
+                tag=self.session.tag("supervisor"),
+                config=self.supervisor_config,
+            )
         return self._transport
+
+    def _started_supervisor(self) -> Supervisor | None:
+        """The supervisor once its spawn finished (PreflightError if it could not start)."""
+        if self._supervisor is None and self._supervisor_future is not None:
+            future, self._supervisor_future = self._supervisor_future, None
+            try:
+                self._supervisor = future.result(timeout=SUPERVISOR_START_S)
+            except (RuntimeError, concurrent.futures.TimeoutError) as exc:
+                raise PreflightError(f"the controller-death supervisor did not start: {exc}") from exc
+        return self._supervisor
 
     def _other_endpoint_kwargs(self) -> dict:
         kwargs = dict(self._wire_kwargs)
@@ -170,8 +188,9 @@ class WireBackend:
         """The guards and hooks every session gets (SessionExtras fields): the single-writer guards, the
         supervisor's heartbeat."""
         hooks: tuple = ()
-        if self._supervisor is not None:
-            hooks = (self._supervisor.beat,)
+        supervisor = self._started_supervisor()
+        if supervisor is not None:
+            hooks = (supervisor.beat,)
         sources = self._state_sources if self._state_sources is not None else state_sources(transport, self.session)
         guards = (ForeignWriterGuard(transport, self.session), StateSourceGuard(transport, self.session, sources))
         return {"guards": guards, "hooks": hooks}
@@ -184,6 +203,12 @@ class WireBackend:
         return SessionExtras(telemetry_source=transport, **self.session_parts(transport))
 
     def close(self) -> None:
+        if self._supervisor_start is not None:  # a spawn in flight (a refused pre-flight): let it finish, then stop it
+            self._supervisor_start.shutdown(wait=True)
+            self._supervisor_start = None
+            if self._supervisor_future is not None and self._supervisor_future.exception() is None:
+                self._supervisor = self._supervisor_future.result()
+            self._supervisor_future = None
         if self._supervisor is not None:
             self._supervisor.close()
             self._supervisor = None

@@ -164,6 +164,8 @@ class RewardConfig:
     """−Σ distance beyond the soft limits (90 % of the range)."""
     zero_command_deviation: float = -0.5
     """−I(u = 0)·Σ Δq² (legs included): sit still in the default posture when told to."""
+    zero_command_motion: float = 0.0
+    """−I(u = 0)·Σ q̇² (all joints): no stepping when told to keep still (stage F's slow turn came from it)."""
     zero_command_still: float = 0.0
     """I(u = 0)·exp(−|filtered twist|²/σ²): no slow turn at a zero command (the tracking kernels are too wide)."""
     zero_command_still_std: float = 0.1
@@ -196,6 +198,7 @@ class RewardConfig:
             "joint_acc",
             "joint_limits",
             "zero_command_deviation",
+            "zero_command_motion",
             "termination",
         )
         bad = [n for n in penalties if getattr(self, n) > 0.0]

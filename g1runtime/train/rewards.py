@@ -157,6 +157,18 @@ def zero_command_still(
     return still * exp_kernel(np.sum(np.square(twist_filtered), axis=-1), std)
 
 
+def zero_command_motion(command: np.ndarray, dq: np.ndarray, threshold: float = 1e-6) -> np.ndarray:
+    """I(u = 0)·Σ_j q̇_j² (B, n) → (B,): under a zero command, the joints keep still.
+
+    Why: at a zero command stage F's actor kept stepping — over a 10 s hold the chair base turned
+    −0.33 rad on its casters and the seat swivelled −0.20 rad (g1eval's "slow turn", −0.056 rad/s).
+    Leg motion is the cause; this charges it where it happens, as the soft stop's at-rest test
+    (every |q̇| ≤ 0.6 rad/s) judges it.
+    """
+    still = np.all(np.abs(command) < threshold, axis=-1)
+    return still * np.sum(np.square(dq), axis=-1)
+
+
 def zero_command_deviation(command: np.ndarray, joint_dev_rad: np.ndarray, threshold: float = 1e-6) -> np.ndarray:
     """I(u = 0)·Σ_j Δq_j²: under a zero command, stay in the seated default. command (B, 3)."""
     still = np.all(np.abs(command) < threshold, axis=-1)
@@ -272,6 +284,7 @@ def weighted_terms(x: RewardInputs, cfg: RewardConfig) -> dict[str, np.ndarray]:
         "joint_acc": cfg.joint_acc * joint_acc_sq(x.dq, x.prev_dq, dt),
         "joint_limits": cfg.joint_limits * joint_limit_violation(x.q, x.q_lower, x.q_upper),
         "zero_command_deviation": cfg.zero_command_deviation * zero_command_deviation(x.command, x.joint_dev),
+        "zero_command_motion": cfg.zero_command_motion * zero_command_motion(x.command, x.dq),
         "zero_command_still": cfg.zero_command_still
         * zero_command_still(x.command, x.twist_filtered, cfg.zero_command_still_std),
     }
