@@ -9,13 +9,15 @@ the byte, and so must the summaries (clamp counts, faults, transitions).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from firmware_msgs.codec import LOWSTATE, decode_lowstate
+from g1runtime.bench.reference_path import HOT_PATHS
 from g1runtime.policy import DEFAULT_POLICY, load_policy
 from g1runtime.runtime.commands import FixedCommand
-from g1runtime.runtime.hot_path import HOT_PATHS
 from g1runtime.runtime.loop import ControlLoop, LoopConfig
 from g1runtime.runtime.safety import SafetyConfig
 from g1runtime.runtime.settle import SettleConfig
@@ -59,7 +61,8 @@ def recorded(policy) -> list[tuple[bytes, bytes]]:
         transport=bus.endpoint(Role.CONTROLLER),
         policy=policy,
         commands=FixedCommand((0.4, 0.0, 0.3)),
-        config=_config(2.0, hot_path="reference", settle=SettleConfig(rest_s=0.0, timeout_s=0.0)),
+        config=_config(2.0, settle=SettleConfig(rest_s=0.0, timeout_s=0.0)),
+        hot_path=HOT_PATHS["reference"],
     )
     mirror.start()  # (no settle at the end: 2 s of ramp, hold and policy is what the replay needs)
     loop.run()
@@ -129,7 +132,8 @@ def _replay(policy, frames, hot_path: str) -> tuple[list[bytes], dict]:
         transport=bus.endpoint(Role.CONTROLLER),
         policy=policy,
         commands=FixedCommand((0.4, 0.0, 0.3)),
-        config=_config(10.0, hot_path=hot_path, safety=TIGHT),
+        config=_config(10.0, safety=TIGHT),
+        hot_path=HOT_PATHS[hot_path],
     )
     state, imu = frames[0]
     robot.publish(Topic.SECONDARY_IMU, imu)
@@ -178,9 +182,13 @@ def test_without_the_native_kernels_the_lean_path_sends_the_same_bytes(policy, r
     assert summary["crc_rejected"] == 1 and summary["faults"]
 
 
-def test_unknown_hot_path_is_refused():
-    with pytest.raises(ValueError, match=r"hot_path 'fast': expected one of lean, reference"):
-        LoopConfig(hot_path="fast")
+def test_no_command_line_reaches_the_reference_path():
+    """The reference implementation exists to be measured and compared against, not to be run."""
+    from g1runtime.cli.run import parse_args
+
+    assert not any(field.name == "hot_path" for field in dataclasses.fields(LoopConfig))
+    with pytest.raises(SystemExit):
+        parse_args(["--backend", "mujoco", "--hot-path", "reference"])
 
 
 def test_real_time_loop_with_rehearsal_and_spin_reaches_the_policy_without_faults(policy):

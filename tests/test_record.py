@@ -275,6 +275,27 @@ def _copy(src: Path, dst: Path, *, metadata=lambda name, data: data) -> None:
         w.finish()
 
 
+def _with_loop_config(src: Path, dst: Path, **fields) -> None:
+    def edit(name: str, meta: dict) -> dict:
+        if name != "g1runtime.loop_config":
+            return meta
+        return {**meta, "json": json.dumps({**json.loads(meta["json"]), **fields})}
+
+    _copy(src, dst, metadata=edit)
+
+
+def test_a_recording_that_chose_a_hot_path_still_replays_and_an_unknown_field_is_refused(dry_run, tmp_path):
+    """Recordings made while `LoopConfig.hot_path` existed carry it; both paths sent the same bytes."""
+    old, foreign = tmp_path / "hot_path.mcap", tmp_path / "foreign_field.mcap"
+    _with_loop_config(dry_run[0], old, hot_path="reference")
+    assert read_recording(old).loop_config["hot_path"] == "reference"
+    result = _g1replay(str(old))
+    assert result.returncode == 0 and "bit-exact" in result.stdout, result.stderr[-2000:]
+    _with_loop_config(dry_run[0], foreign, warp_drive=True)
+    refused = _g1replay(str(foreign))
+    assert refused.returncode == 2 and "fields this g1runtime does not know: ['warp_drive']" in refused.stderr
+
+
 def test_bad_input_gets_a_clear_error(dry_run, tmp_path):
     path = dry_run[0]
     data = path.read_bytes()

@@ -84,14 +84,12 @@ def test_stall_monitor_counts_only_overshoots_beyond_the_threshold():
     assert summary["stall_share_pct"] == pytest.approx(100 * 0.080 / ft.t, rel=1e-3)
 
 
-def test_g1run_runs_the_lean_path_with_rehearsal_and_spin_by_default_and_takes_the_options():
+def test_g1run_runs_with_rehearsal_and_spin_by_default_and_takes_the_options():
     from g1runtime.cli.run import parse_args
 
     loop = parse_args(["--backend", "mujoco"]).loop
-    assert loop.hot_path == "lean"
     assert loop.realtime == rt.RealtimeConfig(spin_s=0.0005, rehearse_s=0.001)
-    loop = parse_args(["--hot-path", "reference", "--spin-us", "0", "--rehearse-us", "0", "--cpus", "0"]).loop
-    assert loop.hot_path == "reference"
+    loop = parse_args(["--spin-us", "0", "--rehearse-us", "0", "--cpus", "0"]).loop
     assert loop.realtime == rt.RealtimeConfig(cpus=(0,))
 
 

@@ -17,6 +17,7 @@ from g1runtime.policy.observations import ObservationBuilder, Proprioception, Te
 from g1runtime.train.config import EnvConfig, NoiseConfig
 from g1runtime.train.contract import ACTOR_WIDTH, noise_amplitudes
 from g1runtime.train.env import PRIVILEGED_WIDTH, SeatedLocomotionEnv
+from g1runtime.train.sims import ThreadedSims
 from g1runtime.train.terminations import termination_flags
 
 N_ENVS = 3
@@ -39,7 +40,7 @@ def clean_env(request):
 def _synced_sims(env):
     """The reference path's per-env SeatedG1Sim instances (batched rows are compared with SeatedG1Sim in
     test_train_sims.py; the reading code after the buffers is the same for both paths)."""
-    if env.sims.stepping != "reference":
+    if not isinstance(env.sims, ThreadedSims):
         pytest.skip("batched stepping keeps envs as state rows; see test_train_sims.py")
     return env.sims.sims
 

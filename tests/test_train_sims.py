@@ -13,7 +13,7 @@ from g1runtime.sim.motors import MotorCommand
 from g1runtime.sim.physics import SeatedG1Sim
 from g1runtime.train.config import DomainRandomizationConfig, EnvConfig
 from g1runtime.train.contract import load_contract
-from g1runtime.train.sims import SimBatch
+from g1runtime.train.sims import RolloutSims, make_sim_batch
 
 B = 4
 
@@ -24,7 +24,7 @@ def hold() -> MotorCommand:
     return MotorCommand.hold(spec.default_q_motor, kp=spec.kp_motor, kd=spec.kd_motor)
 
 
-def _twins(batch: SimBatch, hold: MotorCommand) -> list[SeatedG1Sim]:
+def _twins(batch: RolloutSims, hold: MotorCommand) -> list[SeatedG1Sim]:
     """One plain SeatedG1Sim per row, started from that row's state."""
     twins = []
     for i, model in enumerate(batch.models):
@@ -41,7 +41,7 @@ def test_batched_rows_equal_seatedg1sim_stepped_one_by_one(hold, dr):
     """Same targets, same start: bit-identical sensors and velocities (rollout starts each call's solver
     cold, so the twin clears its warm start before each control step too), with DR's per-env models."""
     cfg = dataclasses.replace(EnvConfig(), domain_randomization=DomainRandomizationConfig(enabled=dr))
-    batch = SimBatch(cfg, num_envs=B, num_threads=2, seed=1, hold=hold, stepping="batched")
+    batch = make_sim_batch(cfg, num_envs=B, num_threads=2, seed=1, hold=hold, stepping="batched")
     try:
         batch.reset(np.arange(B), np.random.default_rng(0), joint_noise_rad=0.03)
         twins = _twins(batch, hold)
@@ -72,7 +72,7 @@ def test_batched_rows_equal_seatedg1sim_stepped_one_by_one(hold, dr):
 
 def test_a_row_that_blows_up_is_flagged_and_reset_recovers(hold, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to ./MUJOCO_LOG.TXT
-    batch = SimBatch(EnvConfig(), num_envs=B, num_threads=2, seed=1, hold=hold, stepping="batched")
+    batch = make_sim_batch(EnvConfig(), num_envs=B, num_threads=2, seed=1, hold=hold, stepping="batched")
     try:
         rng = np.random.default_rng(0)
         batch.reset(np.arange(B), rng, joint_noise_rad=0.0)
@@ -89,4 +89,4 @@ def test_a_row_that_blows_up_is_flagged_and_reset_recovers(hold, tmp_path, monke
 
 def test_unknown_stepping_is_refused(hold):
     with pytest.raises(ValueError, match="stepping='fast'; expected one of"):
-        SimBatch(EnvConfig(), num_envs=1, num_threads=1, seed=0, hold=hold, stepping="fast")
+        make_sim_batch(EnvConfig(), num_envs=1, num_threads=1, seed=0, hold=hold, stepping="fast")

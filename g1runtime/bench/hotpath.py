@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import random
 import subprocess
 import sys
 import time
@@ -38,6 +37,7 @@ import numpy as np
 
 from g1runtime.bench.timing import print_and_save
 from g1runtime.system.rt import StallMonitor, sleep_until
+from g1runtime.transport.dds_domains import private_domain
 
 PERIOD_S = 0.02
 CONDITIONS = (
@@ -96,7 +96,8 @@ def _loop_config(duration_s: float, **kw):
 class Replay:
     """A fresh ControlLoop fed one recorded frame per tick over an in-process bus."""
 
-    def __init__(self, frames: list[tuple[bytes, bytes]], **loop_kw):
+    def __init__(self, frames: list[tuple[bytes, bytes]], hot_path: str = "lean", **loop_kw):
+        from g1runtime.bench.reference_path import HOT_PATHS
         from g1runtime.policy import DEFAULT_POLICY, load_policy
         from g1runtime.runtime.commands import FixedCommand
         from g1runtime.runtime.loop import ControlLoop
@@ -111,6 +112,7 @@ class Replay:
             policy=load_policy(DEFAULT_POLICY),
             commands=FixedCommand((0.3, 0.0, 0.0)),
             config=_loop_config(len(frames) * PERIOD_S, lockstep=True, **loop_kw),
+            hot_path=HOT_PATHS[hot_path],
         )
         self._k = 0
         self._feed()
@@ -206,18 +208,18 @@ def run(
     progress: Callable[[str], None] = lambda s: None,
 ) -> dict:
     """Every condition × hot path; returns {condition: {path: {p50, p99, max}}, "stalls": …}."""
-    from g1runtime.runtime.loop import HOT_PATHS
+    from g1runtime.bench.reference_path import HOT_PATHS
     from g1runtime.transport import Role
     from g1runtime.transport.dds import DdsConfig, DdsTransport
 
-    paths = paths or HOT_PATHS
+    paths = paths or tuple(HOT_PATHS)
     frames = record(ticks + 10)
     results: dict = {"ticks": ticks, "conditions": {}}
     with StallMonitor() as stalls:
         for name in conditions:
             receiver = publisher = None
             if name in ("dds_receiver", "gc_frozen"):
-                domain = random.randint(100, 200)
+                domain = private_domain()
                 publisher = _publisher(domain, 2 * len(paths) * ticks * PERIOD_S + 10)
                 receiver = DdsTransport(Role.CONTROLLER, DdsConfig(iface="lo", domain=domain))
                 if name == "gc_frozen":

@@ -68,8 +68,9 @@ def _after() -> dict:
     }
 
 
-def lockstep(seconds: float = 20.0, **loop_kw) -> dict:
+def lockstep(seconds: float = 20.0, hot_path: str = "lean", **loop_kw) -> dict:
     """Closed loop in one process: the numbers of the loop itself, free of OS scheduling."""
+    from g1runtime.bench.reference_path import HOT_PATHS
     from g1runtime.policy import DEFAULT_POLICY, load_policy
     from g1runtime.runtime.commands import FixedCommand
     from g1runtime.runtime.loop import ControlLoop, LoopConfig
@@ -93,6 +94,7 @@ def lockstep(seconds: float = 20.0, **loop_kw) -> dict:
             **loop_kw,
             state_machine=StateMachineConfig(ramp_s=0.5, blend_s=0.1, stop_hold_s=0.1, damping_exit_s=0.0),
         ),
+        hot_path=HOT_PATHS[hot_path],
     )
     mirror.start()
     t0 = time.perf_counter()
@@ -133,10 +135,17 @@ def mirror_lockstep(steps: int = 2000) -> dict:
 
 
 def realtime(
-    transport: str, seconds: float, *, iface: str = DEFAULT_IFACE, domain: int | None = None, **loop_kw
+    transport: str,
+    seconds: float,
+    *,
+    iface: str = DEFAULT_IFACE,
+    domain: int | None = None,
+    hot_path: str = "lean",
+    **loop_kw,
 ) -> dict:
     """g1run's own path against a g1sim subprocess on loopback (DDS: `domain`, None = a private one)."""
     from g1runtime.backends import MirrorConfig, WireConfig, make_backend
+    from g1runtime.bench.reference_path import HOT_PATHS
     from g1runtime.policy import DEFAULT_POLICY, load_policy
     from g1runtime.runtime.commands import FixedCommand
     from g1runtime.runtime.loop import ControlLoop, LoopConfig
@@ -155,6 +164,7 @@ def realtime(
             policy=policy,
             commands=FixedCommand(),
             config=LoopConfig(autostart=True, duration_s=seconds, **loop_kw),
+            hot_path=HOT_PATHS[hot_path],
         )
         loop.run()
     s = loop.summary()

@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import random
 import resource
 import signal
 import socket
@@ -45,6 +44,7 @@ from firmware_msgs.codec import LOWSTATE, LowCmdEncoder
 from g1runtime.commandline.options import CliParser
 from g1runtime.system.process import spawn
 from g1runtime.transport.base import Role, Topic, TransportError
+from g1runtime.transport.dds_domains import private_domain
 
 CASES = ("dds", "dds-listener", "dds-typed", "zenoh", "dds-stalled-reader")
 STALL_NS = 10_000_000
@@ -298,7 +298,7 @@ def run_stalled_reader(args) -> None:
 
 def run_case(case: str, args) -> None:
     args.case = case
-    args.domain = random.randint(100, 200)
+    args.domain = private_domain()
     args.port = _free_port()
     if case == "dds-stalled-reader":
         run_stalled_reader(args)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 
-from g1runtime.runtime.hot_path import HOT_PATHS
 from g1runtime.system.rt import RealtimeConfig
 
 
@@ -22,15 +21,8 @@ def _cpu_list(text: str) -> tuple[int, ...]:
 
 
 def add_arguments(p: argparse.ArgumentParser, ranged: Callable[..., Callable[[str], float]]) -> None:
-    """--hot-path, --spin-us, --rehearse-us, --cpus, --supervisor-damping-s (`ranged`: g1run's
+    """--spin-us, --rehearse-us, --cpus, --supervisor-damping-s (`ranged`: g1run's
     checked-number type)."""
-    p.add_argument(
-        "--hot-path",
-        choices=HOT_PATHS,
-        default="lean",
-        help="how a tick computes its numbers: lean (buffers allocated once, default) or reference "
-        "(the earlier code; the same commands, bit for bit)",
-    )
     p.add_argument(
         "--spin-us",
         type=ranged(lo=0, hi=5000, unit="µs", integer=True),
@@ -61,11 +53,11 @@ def add_arguments(p: argparse.ArgumentParser, ranged: Callable[..., Callable[[st
 
 
 def loop_fields(p: argparse.ArgumentParser, args: argparse.Namespace) -> dict:
-    """`LoopConfig` fields of the parsed arguments (hot_path, realtime); an unavailable CPU is a
+    """`LoopConfig` fields of the parsed arguments (realtime); an unavailable CPU is a
     one-line error (exit 2)."""
     try:
         realtime = RealtimeConfig(spin_s=args.spin_us * 1e-6, rehearse_s=args.rehearse_us * 1e-6, cpus=args.cpus)
     except ValueError as exc:
         p.error(f"--cpus: {exc}")
         raise
-    return {"hot_path": args.hot_path, "realtime": realtime}
+    return {"realtime": realtime}

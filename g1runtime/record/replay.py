@@ -90,10 +90,16 @@ class RecordedCommand:
         return self.value
 
 
+RETIRED_FIELDS = {"LoopConfig": ("hot_path",)}
+"""Fields older recordings carry that no longer configure anything: `hot_path` chose between two
+implementations that send the same bytes (the reference one now lives in `g1runtime.bench`)."""
+
+
 def _build(cls, data: dict, where: str):
     """A frozen config dataclass from its `dataclasses.asdict` form (nested configs included)."""
     base, kwargs = cls(), {}
     names = {f.name for f in dataclasses.fields(cls)}
+    data = {k: v for k, v in data.items() if k not in RETIRED_FIELDS.get(where, ())}
     unknown = sorted(set(data) - names)
     if unknown:
         raise RecordingError(

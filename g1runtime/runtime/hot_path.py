@@ -1,46 +1,67 @@
 """The numbers of a control tick: observation → action → targets and gains → safety clamps → LowCmd_.
 
 The loop decides *what* a tick does (state machine, faults, which targets); a hot path computes
-it. Two implementations give the same commands bit for bit (tests/test_hot_path.py replays a
-recorded state sequence through both and compares the LowCmd_ bytes):
+it. `LeanPath` is the one the runtime runs: every buffer allocated once, the observation written
+in place into the ONNX input (`ObservationWriter` over the intake's live views), ONNX Runtime
+with bound input and output, targets and clamps computed with `out=`, constant gains and their
+effort reach precomputed, the command kept as a C image (`LowCmdBuffer`); the targets and the
+clamps are one call each into the C kernels (`native.kernel`; without the build the same steps
+run in numpy). It exists because a tick that runs right after the core woke from an 18 ms sleep
+pays for every Python call and every touched cache line several times over (`g1bench hotpath`).
 
-- `ReferencePath`: the straightforward numpy of the earlier loop — a new array per operation,
-  the observation built from a `Proprioception`, the ONNX session called with a feed dict, the
-  command encoded from arrays. Kept as the baseline `g1bench` measures against.
-- `LeanPath`: every buffer allocated once, the observation written in place into the ONNX
-  input (`ObservationWriter` over the intake's live views), ONNX Runtime with bound input and
-  output, targets and clamps computed with `out=`, constant gains and their effort reach
-  precomputed, the command kept as a C image (`LowCmdBuffer`); the targets and the clamps are
-  one call each into the C kernels (`_kernel.c`, built by the install; `native=False`, or a tree
-  without the build, runs the same steps in numpy). It exists because a tick that
-  runs right after the core woke from an 18 ms sleep pays for every Python call and every
-  touched cache line several times over (`g1bench hotpath`); fewer of both is what helps.
-
-Both write each result with the operation the reference uses (same operands, same dtype, same
-order), which is why they agree to the bit and not merely to a tolerance.
+The straightforward numpy of the earlier loop (a new array per operation) lives in
+`g1runtime.bench.reference_path`: `g1bench` measures against it and tests/test_hot_path.py
+replays a recorded state sequence through both and compares the LowCmd_ bytes. Each result is
+written with the operation the reference uses (same operands, same dtype, same order), which is
+why they agree to the bit and not merely to a tolerance.
 """
 
 from __future__ import annotations
 
+from typing import ClassVar, Protocol
+
 import numpy as np
 
 from firmware_msgs import g1_joints as gj
-from firmware_msgs.codec import LowCmdBuffer, LowCmdEncoder
+from firmware_msgs.codec import LowCmdBuffer
 from g1runtime.policy import LoadedPolicy
-from g1runtime.policy.observations import ObservationBuilder, ObservationWriter, Proprioception, TermContext
+from g1runtime.policy.observations import ObservationWriter, TermContext
 from g1runtime.runtime.intake import StateIntake
-from g1runtime.runtime.safety import ClampReport, SafetyConfig, TargetBounds, bound_gains, clamp_targets
-
-try:
-    from g1runtime.runtime import _kernel
-except ImportError:  # a source tree without the built extension: the lean path's numpy steps
-    _kernel = None  # type: ignore[assignment]
-
-HOT_PATHS = ("lean", "reference")
-"""The implementations of a control tick's numbers (`LoopConfig.hot_path`)."""
+from g1runtime.runtime.native import kernel as _kernel
+from g1runtime.runtime.safety import ClampReport, SafetyConfig, TargetBounds, bound_gains
 
 
-def _term_context(policy: LoadedPolicy) -> TermContext:
+class HotPath(Protocol):
+    """What the loop asks of a tick's numbers (`LeanPath`; the bench's reference path too)."""
+
+    name: ClassVar[str]
+    in_place_intake: ClassVar[bool]
+    """Whether it reads the intake's live arrays (the intake must then be built in place)."""
+    q_target: np.ndarray
+    command: np.ndarray
+    """(3,) the velocity command the observation holds."""
+    kp: np.ndarray
+    kd: np.ndarray
+    passive_kd: np.ndarray
+    damping_kd: np.ndarray
+
+    def __init__(self, policy: LoadedPolicy, safety: SafetyConfig, intake: StateIntake) -> None: ...
+    def constant_frame(self, kd: np.ndarray) -> None: ...
+    def set_command(self, command: np.ndarray) -> None: ...
+    def enter_ramp(self, q_measured: np.ndarray) -> None: ...
+    def enter_hold(self) -> None: ...
+    def enter_policy(self) -> None: ...
+    def observe(self) -> np.ndarray: ...
+    def infer(self, obs: np.ndarray) -> np.ndarray: ...
+    def policy_targets(self, action: np.ndarray, blend: float) -> None: ...
+    def ramp_targets(self, progress: float) -> None: ...
+    def hold_targets(self, progress: float) -> None: ...
+    def clamp(self, q_measured: np.ndarray) -> ClampReport: ...
+    def rehearse(self, q_measured: np.ndarray) -> None: ...
+    def encode(self, mode_machine: int) -> bytes: ...
+
+
+def term_context(policy: LoadedPolicy) -> TermContext:
     spec = policy.spec
     return TermContext(
         joint_index=spec.joint_index,
@@ -50,12 +71,12 @@ def _term_context(policy: LoadedPolicy) -> TermContext:
     )
 
 
-def _constant(values: np.ndarray) -> np.ndarray:
+def constant(values: np.ndarray) -> np.ndarray:
     values.setflags(write=False)
     return values
 
 
-class _Common:
+class PathCommon:
     """What both paths hold: the spec's constants and the current command frame."""
 
     def __init__(self, policy: LoadedPolicy, safety: SafetyConfig, intake: StateIntake):
@@ -63,9 +84,9 @@ class _Common:
         self.policy, self.safety, self.intake = policy, safety, intake
         self.bounds = TargetBounds.of(safety, spec.control_period_s)
         n = gj.NUM_JOINTS
-        self.zeros = _constant(np.zeros(n))
-        self.passive_kd = _constant(np.full(n, safety.passive_kd))
-        self.damping_kd = _constant(np.full(n, safety.damping_kd))
+        self.zeros = constant(np.zeros(n))
+        self.passive_kd = constant(np.full(n, safety.passive_kd))
+        self.damping_kd = constant(np.full(n, safety.damping_kd))
         self.q_target: np.ndarray = self.zeros
         """(29,) float64 rad, motor order: the safe target of the latest tick."""
         self.kp: np.ndarray = self.zeros
@@ -76,97 +97,19 @@ class _Common:
         self.q_target, self.kp, self.kd = self.zeros, self.zeros, kd
 
 
-class ReferencePath(_Common):
-    """The earlier loop's numbers, one new array per operation (the baseline)."""
-
-    name = "reference"
-
-    def __init__(self, policy: LoadedPolicy, safety: SafetyConfig, intake: StateIntake):
-        super().__init__(policy, safety, intake)
-        self._obs = ObservationBuilder(self.spec.terms, _term_context(policy))
-        self._encoder = LowCmdEncoder()
-        self.last_action = np.zeros(self.spec.n_actions, dtype=np.float32)
-        self.command = np.zeros(3)
-        self._blend_from = np.zeros(gj.NUM_JOINTS)
-        self._pending = self.zeros
-        self._gains = (self.zeros, self.zeros)
-
-    def set_command(self, command: np.ndarray) -> None:
-        self.command = command
-
-    def enter_ramp(self, q_measured: np.ndarray) -> None:
-        self._blend_from = q_measured.astype(np.float64)
-        self.q_target = self._blend_from.copy()
-
-    def enter_hold(self) -> None:
-        self._blend_from = self.q_target.copy()
-
-    def enter_policy(self) -> None:
-        self._obs.reset()
-        self.last_action[:] = 0.0
-
-    def observe(self) -> np.ndarray:
-        m, torso = self.intake.measured, self.intake.torso
-        if m is None:
-            raise ValueError("observe: no state has been taken yet")
-        torso_quat, torso_gyro = torso if torso is not None else (None, None)
-        proprio = Proprioception(
-            q=m.q,
-            dq=m.dq,
-            pelvis_quat=m.pelvis_quat,
-            pelvis_gyro=m.pelvis_gyro,
-            torso_quat=torso_quat,
-            torso_gyro=torso_gyro,
-        )
-        return self._obs.build(proprio, self.last_action, self.command)
-
-    def infer(self, obs: np.ndarray) -> np.ndarray:
-        return self.policy.actor(obs)
-
-    def policy_targets(self, action: np.ndarray, blend: float) -> None:
-        spec = self.spec
-        self.last_action[:] = action
-        self._pending, self._gains = spec.motor_targets(action, blend), (spec.kp_motor, spec.kd_motor)
-
-    def ramp_targets(self, progress: float) -> None:
-        spec, passive = self.spec, self.safety.passive_kd
-        self._pending = self._blend_from + progress * (spec.default_q_motor - self._blend_from)
-        self._gains = (progress * spec.kp_motor, passive + progress * (spec.kd_motor - passive))
-
-    def hold_targets(self, progress: float) -> None:
-        spec = self.spec
-        self._pending = self._blend_from + progress * (spec.default_q_motor - self._blend_from)
-        self._gains = (spec.kp_motor, spec.kd_motor)
-
-    def clamp(self, q_measured: np.ndarray) -> ClampReport:
-        spec = self.spec
-        kp, kd = bound_gains(*self._gains, spec.kp_motor, np.maximum(spec.kd_motor, self.safety.passive_kd))
-        target, report = clamp_targets(
-            self._pending, q_measured=q_measured, q_previous_target=self.q_target, kp=kp, bounds=self.bounds
-        )
-        self.q_target, self.kp, self.kd = target, kp, kd
-        return report
-
-    def rehearse(self, q_measured: np.ndarray) -> None:
-        """The earlier loop had no rehearsal (see `LeanPath.rehearse`)."""
-
-    def encode(self, mode_machine: int) -> bytes:
-        return self._encoder.encode(
-            q=self.q_target, dq=self.zeros, tau=self.zeros, kp=self.kp, kd=self.kd, mode=1, mode_machine=mode_machine
-        )
-
-
-class LeanPath(_Common):
+class LeanPath(PathCommon):
     """The same numbers with every buffer allocated once (see the module docstring).
 
     Needs an in-place intake: the observation is bound to its live arrays.
     """
 
-    name = "lean"
+    name: ClassVar[str] = "lean"
+    in_place_intake: ClassVar[bool] = True
 
     def __init__(self, policy: LoadedPolicy, safety: SafetyConfig, intake: StateIntake, *, native: bool = True):
         super().__init__(policy, safety, intake)
-        self.native = native and _kernel is not None
+        self._kernel = _kernel if native else None
+        self.native = self._kernel is not None
         """Targets and clamps by the C kernels (else numpy; the same numbers, tests/test_native.py)."""
         spec, n = self.spec, gj.NUM_JOINTS
         self._bound = policy.actor.bind()
@@ -174,7 +117,7 @@ class LeanPath(_Common):
         self.command = np.zeros(3)
         self._writer = ObservationWriter(
             spec.terms,
-            _term_context(policy),
+            term_context(policy),
             sources=intake.in_place_sources(),
             last_action=self.last_action,
             command=self.command,
@@ -182,12 +125,12 @@ class LeanPath(_Common):
         )
         self._cmd = LowCmdBuffer(n)
         # Constants of the spec, computed once with the reference's own operations.
-        self._kd_max = _constant(np.maximum(spec.kd_motor, safety.passive_kd))
-        self._kd_span = _constant(spec.kd_motor - safety.passive_kd)
+        self._kd_max = constant(np.maximum(spec.kd_motor, safety.passive_kd))
+        self._kd_span = constant(spec.kd_motor - safety.passive_kd)
         kp_hold, kd_hold = bound_gains(spec.kp_motor, spec.kd_motor, spec.kp_motor, self._kd_max)
-        self._kp_hold, self._kd_hold = _constant(kp_hold), _constant(kd_hold)
-        self._reach_hold = _constant(gj.EFFORT_LIMIT_NM / np.maximum(kp_hold, 1e-6))
-        self._default_policy = _constant(spec.default_q_motor[spec.joint_index])
+        self._kp_hold, self._kd_hold = constant(kp_hold), constant(kd_hold)
+        self._reach_hold = constant(gj.EFFORT_LIMIT_NM / np.maximum(kp_hold, 1e-6))
+        self._default_policy = constant(spec.default_q_motor[spec.joint_index])
         # Scratch, (29,) float64 unless noted.
         self._blend_from, self._span, self._pending = np.zeros(n), np.zeros(n), np.zeros(n)
         self._kp_ramp, self._kd_ramp, self._reach_ramp = np.zeros(n), np.zeros(n), np.zeros(n)
@@ -230,8 +173,9 @@ class LeanPath(_Common):
         spec, delta = self.spec, self._delta
         self.last_action[...] = action  # (`a[...] = b`: the same cast as np.copyto, a third of its cost)
         self._gains = (self._kp_hold, self._kd_hold, self._reach_hold)
-        if self.native:
-            _kernel.policy_targets(
+        kernel = self._kernel
+        if kernel is not None:
+            kernel.policy_targets(
                 self._pending,
                 spec.default_q_motor,
                 self._default_policy,
@@ -292,10 +236,11 @@ class LeanPath(_Common):
 
     def _clamp_into(self, target: np.ndarray, q_measured: np.ndarray) -> ClampReport:
         reach = self._gains[2]
-        if self.native:
+        kernel = self._kernel
+        if kernel is not None:
             b = self.bounds
             return ClampReport(
-                *_kernel.clamp(
+                *kernel.clamp(
                     self._pending, q_measured, self.q_target, reach, b.max_step_rad, b.lower_rad, b.upper_rad, target
                 )
             )
@@ -324,14 +269,3 @@ class LeanPath(_Common):
         cmd = self._cmd
         cmd.q[...], cmd.kp[...], cmd.kd[...] = self.q_target, self.kp, self.kd
         return cmd.encode(mode_machine=mode_machine)
-
-
-def make_hot_path(
-    name: str, policy: LoadedPolicy, safety: SafetyConfig, intake: StateIntake
-) -> ReferencePath | LeanPath:
-    """The hot path called `name` (one of `HOT_PATHS`); the lean one needs an in-place intake."""
-    if name == "lean":
-        return LeanPath(policy, safety, intake)
-    if name == "reference":
-        return ReferencePath(policy, safety, intake)
-    raise ValueError(f"hot_path {name!r}: expected one of {', '.join(HOT_PATHS)}")

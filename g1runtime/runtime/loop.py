@@ -29,7 +29,7 @@ from g1runtime.runtime.cycle import Stats
 from g1runtime.runtime.estop import EstopSource
 from g1runtime.runtime.fault_monitor import FaultMonitor
 from g1runtime.runtime.guards import Guard
-from g1runtime.runtime.hot_path import HOT_PATHS, make_hot_path
+from g1runtime.runtime.hot_path import HotPath, LeanPath
 from g1runtime.runtime.intake import Measured, StateIntake
 from g1runtime.runtime.loop_types import Fault, LoopConfig, LoopError, TickInputs, TickRecord, tick_record
 from g1runtime.runtime.operator_input import REMOTE_EVENTS, OperatorInput
@@ -44,7 +44,7 @@ from g1runtime.transport.base import Topic, Transport
 
 log = logging.getLogger(__name__)
 
-__all__ = ["HOT_PATHS", "REMOTE_EVENTS", "ControlLoop", "Fault", "LoopConfig", "LoopError", "TickRecord"]
+__all__ = ["REMOTE_EVENTS", "ControlLoop", "Fault", "LoopConfig", "LoopError", "TickRecord"]
 
 
 class ControlLoop:
@@ -62,18 +62,15 @@ class ControlLoop:
         guards: tuple[Guard, ...] = (),
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        hot_path: type[HotPath] = LeanPath,
     ):
         spec = self.spec = policy.spec
         self.transport, self.policy, self.config, self.hooks, self.estop = transport, policy, config, hooks, estop
         self._clock = clock
         self.sm = StateMachine(config.state_machine)
-        self.intake = StateIntake(
-            transport,
-            StateBounds.of(config.plausibility),
-            in_place=config.hot_path == "lean",
-            profile=config.robot_profile,
-        )
-        self._path = make_hot_path(config.hot_path, policy, config.safety, self.intake)
+        bounds = StateBounds.of(config.plausibility)
+        self.intake = StateIntake(transport, bounds, in_place=hot_path.in_place_intake, profile=config.robot_profile)
+        self._path: HotPath = hot_path(policy, config.safety, self.intake)
         self.monitor = FaultMonitor(
             config,
             control_period_s=spec.control_period_s,
@@ -102,9 +99,7 @@ class ControlLoop:
         self.sends = 0
         self.clamp_counts = {"joint_limit": 0, "effort": 0, "step": 0}
         self.max_abs_action = 0.0
-        self.compute = Stats()
-        self.inference = Stats()
-        self.latency = Stats()
+        self.compute, self.inference, self.latency = Stats(), Stats(), Stats()
 
     # ------------------------------------------------------------------------------- the parts
     @property
@@ -347,4 +342,5 @@ class ControlLoop:
             pacer=self._pacer,
             commands_clamped_ticks=self._commands.clamped_ticks,
             max_tilt_rad=self.monitor.max_tilt_rad,
+            hot_path=self._path.name,
         )

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from g1runtime.geometry.rotations import projected_gravity, tilt_of_gravity
-from g1runtime.runtime.hot_path import HOT_PATHS, LeanPath, ReferencePath
+from g1runtime.runtime.hot_path import HotPath
 from g1runtime.runtime.intake import Measured, StateIntake
 from g1runtime.runtime.plausibility import PlausibilityLimits
 from g1runtime.runtime.robot_profile import ROBOT, RobotProfile
@@ -50,9 +50,6 @@ class LoopConfig:
     """With a remote e-stop: no keep-alive across this long of control ticks → DAMPING."""
     realtime: rt.RealtimeConfig = field(default_factory=rt.RealtimeConfig)
     """Scheduling aids of the real-time loop (spin, rehearsal, affinity, SCHED_FIFO); off by default."""
-    hot_path: str = "lean"
-    """Which implementation computes a tick's numbers (`hot_path.HOT_PATHS`): "lean" (buffers
-    allocated once) or "reference" (the earlier code, for comparison); the commands are the same."""
     state_machine: StateMachineConfig = field(default_factory=StateMachineConfig)
     settle: SettleConfig = field(default_factory=SettleConfig)
     """How an operator stop of a driven robot brings the chair to rest before the hold."""
@@ -72,8 +69,6 @@ class LoopConfig:
             raise ValueError("rearm_s must be in [0, 60] s and final_damping_s in [0, 5] s")
         if not 0.05 <= self.estop_timeout_s <= 10.0:
             raise ValueError("estop_timeout_s must be in [0.05, 10] s")
-        if self.hot_path not in HOT_PATHS:
-            raise ValueError(f"hot_path {self.hot_path!r}: expected one of {', '.join(HOT_PATHS)}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -179,7 +174,7 @@ def tick_record(
     measured: Measured,
     inputs: TickInputs,
     intake: StateIntake,
-    path: LeanPath | ReferencePath,
+    path: HotPath,
     compute_us: float,
     period_err_us: float,
     inference_us: float,

@@ -24,7 +24,7 @@ from typing import Protocol
 from firmware_msgs.codec import lowstate_tick
 from g1runtime.policy.spec import PolicySpec
 from g1runtime.runtime.cycle import DeadlineSchedule, Stats
-from g1runtime.runtime.hot_path import LeanPath, ReferencePath
+from g1runtime.runtime.hot_path import HotPath
 from g1runtime.runtime.intake import StateIntake
 from g1runtime.runtime.state_machine import State, StateMachine
 from g1runtime.system import rt
@@ -60,7 +60,7 @@ class Paced(Protocol):
     transport: Transport
     intake: StateIntake
     sm: StateMachine
-    _path: ReferencePath | LeanPath
+    _path: HotPath
     _frame: bytes | None
     _abort_reason: str | None
     _t_last: float

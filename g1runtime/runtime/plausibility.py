@@ -23,11 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_msgs import g1_joints as gj
-
-try:
-    from g1runtime.runtime import _kernel
-except ImportError:  # a source tree without the built extension: numpy only
-    _kernel = None  # type: ignore[assignment]
+from g1runtime.runtime.native import kernel as _kernel
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -36,7 +36,7 @@ class Ran(Protocol):
     def stops(self) -> list[dict]: ...
 
 
-def run_summary(loop: Ran, *, pacer: Pacer, commands_clamped_ticks: int, max_tilt_rad: float) -> dict:
+def run_summary(loop: Ran, *, pacer: Pacer, commands_clamped_ticks: int, max_tilt_rad: float, hot_path: str) -> dict:
     """The summary of `loop`'s run so far."""
     period, intake = pacer.period_err.summary_us(), loop.intake
     return {
@@ -53,7 +53,7 @@ def run_summary(loop: Ran, *, pacer: Pacer, commands_clamped_ticks: int, max_til
             "period_err_max_us": period["max"],
             "missed_deadlines": pacer.missed_deadlines,
             "lockstep": loop.config.lockstep,
-            "hot_path": loop.config.hot_path,
+            "hot_path": hot_path,
             "rehearsals": pacer.rehearsals,
         },
         "tick_compute_us": loop.compute.summary_us(),

@@ -57,7 +57,7 @@ from g1runtime.train.layout import (
     privileged_block,
 )
 from g1runtime.train.metrics import TrainingMetrics
-from g1runtime.train.sims import SimBatch
+from g1runtime.train.sims import SimBatch, make_sim_batch
 from g1runtime.train.snapshot import Snapshot, snapshot_of, to_heading
 from g1runtime.train.terminations import termination_flags
 
@@ -92,7 +92,7 @@ class SeatedLocomotionEnv:
         self.num_actions = spec.n_actions
         self._rng = np.random.default_rng(seed)
         self._hold = MotorCommand.hold(spec.default_q_motor, kp=spec.kp_motor, kd=spec.kd_motor)
-        self.sims = SimBatch(
+        self.sims: SimBatch = make_sim_batch(
             cfg, num_envs=num_envs, num_threads=num_threads, seed=seed, hold=self._hold, stepping=cfg.stepping
         )
         self.index = ix = self.sims.index

@@ -65,8 +65,6 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     if args.lr_max is not None and base.ppo.learning_rate > args.lr_max:
         ppo_overrides["learning_rate"] = args.lr_max
     ppo = dataclasses.replace(base.ppo, symmetry=args.sy, freeze_normalizer=args.freeze_normalizer, **ppo_overrides)
-    if args.stepping is not None:
-        env = dataclasses.replace(env, stepping=args.stepping)
     overrides = {
         k: v
         for k, v in (
@@ -134,7 +132,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--lr-min", type=float, help="lower bound of the KL-adaptive learning rate (default 1e-4)")
     p.add_argument("--desired-kl", type=float, help="KL target of the adaptive learning rate (default 0.01)")
     p.add_argument("--torch-threads", type=int, help="torch threads (default: --threads)")
-    p.add_argument("--stepping", choices=("batched", "reference"), help="simulator stepping (default batched)")
     p.add_argument("--no-checks", action="store_true", help="skip the deterministic checks after each checkpoint")
     p.add_argument("--export", type=Path, help="write the final actor to this ONNX path")
     p.add_argument("--report", action="store_true", help="only (re)write learning_curve.png and training_record.json")
