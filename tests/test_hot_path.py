@@ -16,13 +16,13 @@ import pytest
 
 from firmware_msgs.codec import LOWSTATE, decode_lowstate
 from g1runtime.bench.reference_path import HOT_PATHS
+from g1runtime.mirror.node import Mirror, MirrorConfig
 from g1runtime.policy import DEFAULT_POLICY, load_policy
 from g1runtime.runtime.commands import FixedCommand
 from g1runtime.runtime.loop import ControlLoop, LoopConfig
 from g1runtime.runtime.safety import SafetyConfig
 from g1runtime.runtime.settle import SettleConfig
 from g1runtime.runtime.state_machine import StateMachineConfig
-from g1runtime.sim.mirror import Mirror, MirrorConfig
 from g1runtime.sim.physics import SeatedG1Sim
 from g1runtime.system.rt import RealtimeConfig
 from g1runtime.transport import InprocBus, Role, Topic

@@ -141,7 +141,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("geometry", "system"),
     ("transport",),
     ("policy", "sim", "commandline"),
-    ("runtime",),
+    ("runtime", "mirror"),
     ("backends",),
     ("record", "telemetry", "power"),
     ("eval", "train"),
@@ -150,9 +150,10 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 )
 """g1runtime's packages from the bottom up: each imports only packages of the layers below its own
 (firmware_msgs lies under all of them). `policy` holds the observation terms and the contract that
-the runtime and the trainer share; `sim` the scene and its randomisation, which training and
-evaluation share; `commandline` the parsing every command (the trainer and the benchmarks too)
-uses; the observers never import the loop module, only its types; `cli` is on top, thin."""
+the runtime and the trainer share; `sim` the physics scene and its randomisation, which training
+and evaluation share; `mirror` the node that puts the scene on the robot's topics; `commandline`
+the parsing every command (the trainer and the benchmarks too) uses; the observers never import
+the loop module, only its types; `cli` is on top, thin."""
 DRIVES_THE_LOOP = {"g1runtime.record.replay"}
 """Observers that run a ControlLoop themselves (replay re-runs a recording through it)."""
 

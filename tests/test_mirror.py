@@ -16,11 +16,11 @@ from firmware_msgs.bms import bms_fields_from, power_from_bms
 from firmware_msgs.codec import BMSSTATE, LOWCMD, TRUTH, LowCmdEncoder, decode_lowcmd, decode_lowstate
 from firmware_msgs.g1_joints import KD_MJLAB, KP_MJLAB
 from firmware_msgs.remote import Key
+from g1runtime.mirror.node import Mirror, MirrorConfig
+from g1runtime.mirror.virtual_remote import parse_remote_script
 from g1runtime.sim.battery import Battery
-from g1runtime.sim.mirror import Mirror, MirrorConfig
 from g1runtime.sim.model import SEATED
 from g1runtime.sim.physics import SeatedG1Sim
-from g1runtime.sim.virtual_remote import parse_remote_script
 from g1runtime.transport import InprocBus, Role, Topic
 
 ZEROS = np.zeros(29)
@@ -345,7 +345,7 @@ def test_gamepad_events_become_remote_keys_and_sticks():
     import struct
     import time
 
-    from g1runtime.sim.virtual_remote import GamepadRemote, VirtualRemote
+    from g1runtime.mirror.virtual_remote import GamepadRemote, VirtualRemote
 
     read_fd, write_fd = os.pipe()
     pad = GamepadRemote(read_fd, "pipe")

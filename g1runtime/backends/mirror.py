@@ -2,7 +2,7 @@
 
 It gets a private DDS domain (or a private zenoh port), so the dry run exercises the real wire;
 it is stopped with the session. An evaluator can instead run the mirror in-process
-(`g1runtime.sim.mirror`).
+(`g1runtime.mirror.node`).
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ class MirrorBackend(WireBackend):
         return {"mode_machine": int(state["mode_machine"]), "pelvis_tilt_deg": round(tilt, 1)}
 
     def extras(self, transport: Transport) -> SessionExtras:
-        from g1runtime.sim.truth_stats import LegStats, SeatStats
+        from g1runtime.mirror.truth_stats import LegStats, SeatStats
 
         seat_stats = SeatStats()
         legs = LegStats(seat_stats)

@@ -55,10 +55,10 @@ CONDITIONS = (
 
 def record(ticks: int) -> list[tuple[bytes, bytes]]:
     """(LowState_, IMUState_) bytes answering each of `ticks` lockstep control ticks (autostart)."""
+    from g1runtime.mirror.node import Mirror, MirrorConfig
     from g1runtime.policy import DEFAULT_POLICY, load_policy
     from g1runtime.runtime.commands import FixedCommand
     from g1runtime.runtime.loop import ControlLoop
-    from g1runtime.sim.mirror import Mirror, MirrorConfig
     from g1runtime.sim.physics import SeatedG1Sim
     from g1runtime.transport import InprocBus, Role, Topic
 

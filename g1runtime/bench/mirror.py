@@ -34,10 +34,10 @@ from firmware_msgs.g1_joints import KD_MJLAB, KP_MJLAB
 from g1runtime.bench.sim import physics_cases, settle
 from g1runtime.bench.timing import time_repeats
 from g1runtime.commandline.options import CliParser
-from g1runtime.sim.mirror import Mirror, MirrorConfig
+from g1runtime.mirror.node import Mirror, MirrorConfig
+from g1runtime.mirror.wire import StateWriter
 from g1runtime.sim.model import SEATED
 from g1runtime.sim.physics import SeatedG1Sim
-from g1runtime.sim.wire import StateWriter
 from g1runtime.transport import InprocBus, Role, Topic
 
 

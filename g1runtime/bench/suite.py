@@ -71,11 +71,11 @@ def _after() -> dict:
 def lockstep(seconds: float = 20.0, hot_path: str = "lean", **loop_kw) -> dict:
     """Closed loop in one process: the numbers of the loop itself, free of OS scheduling."""
     from g1runtime.bench.reference_path import HOT_PATHS
+    from g1runtime.mirror.node import Mirror, MirrorConfig
     from g1runtime.policy import DEFAULT_POLICY, load_policy
     from g1runtime.runtime.commands import FixedCommand
     from g1runtime.runtime.loop import ControlLoop, LoopConfig
     from g1runtime.runtime.state_machine import StateMachineConfig
-    from g1runtime.sim.mirror import Mirror, MirrorConfig
     from g1runtime.sim.physics import SeatedG1Sim
     from g1runtime.transport import InprocBus, Role
 
@@ -114,7 +114,7 @@ def mirror_lockstep(steps: int = 2000) -> dict:
     """Mirror physics + wire per control period, driven by raw commands (no loop, no policy)."""
     from firmware_msgs import g1_joints as gj
     from firmware_msgs.codec import LowCmdEncoder
-    from g1runtime.sim.mirror import Mirror, MirrorConfig
+    from g1runtime.mirror.node import Mirror, MirrorConfig
     from g1runtime.sim.model import SEATED
     from g1runtime.sim.physics import SeatedG1Sim
     from g1runtime.transport import InprocBus, Role, Topic

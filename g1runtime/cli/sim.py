@@ -32,9 +32,9 @@ from g1runtime.commandline.options import (
     number,
     wire_options,
 )
-from g1runtime.sim.mirror import Mirror, MirrorConfig
+from g1runtime.mirror.node import Mirror, MirrorConfig
+from g1runtime.mirror.peer_profile import PEER_PROFILES, ROBOT_QUIRKS
 from g1runtime.sim.model import POSES, SceneConfig
-from g1runtime.sim.peer_profile import PEER_PROFILES, ROBOT_QUIRKS
 from g1runtime.system.process import watch_lifeline
 from g1runtime.transport.base import Role, TransportError
 

@@ -286,7 +286,7 @@ def robot_mass_kg(sim) -> float:
 
 def run_rollout(spec: RolloutSpec) -> RolloutResult:
     """Run one rollout (see the module docstring)."""
-    from g1runtime.sim.mirror import Mirror, MirrorConfig
+    from g1runtime.mirror.node import Mirror, MirrorConfig
 
     t_wall = time.perf_counter()
     policy = _policy(spec.policy, spec.spec)

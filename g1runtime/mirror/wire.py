@@ -27,8 +27,8 @@ from firmware_msgs.bms import BatteryLike, bms_fields_from
 from firmware_msgs.codec import BMSSTATE, IMUSTATE, LOWSTATE, TRUTH, Record
 from firmware_msgs.g1_joints import NUM_JOINTS
 from g1runtime.geometry.rotations import rpy_into, yaw_scalar
+from g1runtime.mirror.peer_profile import ROBOT_QUIRKS, PeerQuirks
 from g1runtime.sim.motors import MotorCommand
-from g1runtime.sim.peer_profile import ROBOT_QUIRKS, PeerQuirks
 from g1runtime.sim.physics import GroundTruth, SeatedG1Sim
 
 IMU_TEMPERATURE_C = 35
@@ -67,7 +67,7 @@ class StateWriter:
     """Reused records + views for one `SeatedG1Sim`; encodes the robot's messages."""
 
     def __init__(self, sim: SeatedG1Sim, *, mode_machine: int, quirks: PeerQuirks = ROBOT_QUIRKS):
-        """`quirks`: a peer that leaves LowState_.tick and .crc at 0 (g1runtime.sim.peer_profile)."""
+        """`quirks`: a peer that leaves LowState_.tick and .crc at 0 (g1runtime.mirror.peer_profile)."""
         self._quirks = quirks
         if not 0 <= mode_machine <= 255:
             raise ValueError(f"mode_machine={mode_machine}; expected 0..255 (uint8; 5 on a 29-DoF G1)")

@@ -7,10 +7,10 @@ import logging
 import math
 from dataclasses import dataclass, field
 
+from g1runtime.mirror.peer_profile import ROBOT_QUIRKS, PeerQuirks
+from g1runtime.mirror.virtual_remote import parse_remote_script
 from g1runtime.sim.battery import BatteryConfig
 from g1runtime.sim.model import CONTROL_DECIMATION, POSES
-from g1runtime.sim.peer_profile import ROBOT_QUIRKS, PeerQuirks
-from g1runtime.sim.virtual_remote import parse_remote_script
 
 logger = logging.getLogger(__name__)
 
@@ -42,7 +42,7 @@ class MirrorConfig:
     operator has sat the robot down. False starts limp (motors disabled), and a seated robot then
     slumps before a controller connects, as one in zero-torque mode would."""
     remote_script: str = ""
-    """Scripted remote events, e.g. "start@1,A@3,select@10" (g1runtime.sim.virtual_remote)."""
+    """Scripted remote events, e.g. "start@1,A@3,select@10" (g1runtime.mirror.virtual_remote)."""
     builtin_mode: str = ""
     """Non-empty: a built-in motion mode owns the robot (CheckMode answers it, LowCmd_ is
     ignored) until the motion switcher's ReleaseMode. DDS only. "" = debug mode, as the runtime
@@ -72,7 +72,7 @@ class MirrorConfig:
     viewer_rate_hz: float = 30.0
     """How often the passive viewer is synced."""
     quirks: PeerQuirks = ROBOT_QUIRKS
-    """How the wire differs from the G1's when the mirror plays another peer (g1runtime.sim.peer_profile)."""
+    """How the wire differs from the G1's when the mirror plays another peer (g1runtime.mirror.peer_profile)."""
 
     def __post_init__(self) -> None:
         rates = {

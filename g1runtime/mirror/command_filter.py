@@ -23,9 +23,9 @@ import logging
 from collections.abc import Callable
 
 from firmware_msgs.codec import WireFormatError, decode_lowcmd
-from g1runtime.sim.mirror_config import MirrorCounts
+from g1runtime.mirror.config import MirrorCounts
+from g1runtime.mirror.wire import motor_block_bytes, motor_command_of
 from g1runtime.sim.motors import MotorCommand, MotorDriver
-from g1runtime.sim.wire import motor_block_bytes, motor_command_of
 
 logger = logging.getLogger(__name__)
 

@@ -54,7 +54,7 @@ class MirrorViewer:
             return None
         logger.info(
             "viewer open; remote keys: Tab start, Esc select, A/B/X/Y, Shift L2/R2, Ctrl L1/R1, "
-            "arrows D-pad, I/K J/L U/O sticks, Space centres (g1runtime.sim.virtual_remote)"
+            "arrows D-pad, I/K J/L U/O sticks, Space centres (g1runtime.mirror.virtual_remote)"
         )
         return cls(handle, lock)
 

@@ -11,7 +11,7 @@ CRC, tick, mode_machine, rpy, remote), `rt/secondary_imu` (torso IMU, same rate)
 what only a simulator knows.
 
 Every LowCmd_ sample (a listener: none missed) goes through `CommandFilter`, which accepts what the
-robot would (motors run on the last good one); `sim.peer_profile` plays other peers (unitree_mujoco).
+robot would (motors run on the last good one); `peer_profile` plays other peers (unitree_mujoco).
 
 Two ways to run:
 
@@ -50,18 +50,18 @@ from collections.abc import Callable
 import numpy as np
 
 from firmware_msgs.g1_joints import NUM_JOINTS
+from g1runtime.mirror.command_filter import CommandFilter
+from g1runtime.mirror.config import MirrorConfig, MirrorCounts, MirrorStats, StatusLog
+from g1runtime.mirror.peer_profile import held_torque_of
+from g1runtime.mirror.viewer import MirrorViewer
+from g1runtime.mirror.virtual_remote import GamepadRemote, VirtualRemote, parse_remote_script
+from g1runtime.mirror.wire import StateWriter
+from g1runtime.mirror.writer_report import WriterReport
 from g1runtime.sim.battery import Battery, BatteryReading
-from g1runtime.sim.command_filter import CommandFilter
-from g1runtime.sim.mirror_config import MirrorConfig, MirrorCounts, MirrorStats, StatusLog
 from g1runtime.sim.model import POSES
 from g1runtime.sim.motors import MotorCommand
-from g1runtime.sim.peer_profile import held_torque_of
 from g1runtime.sim.physics import SeatedG1Sim, SimulationDivergedError
 from g1runtime.sim.thermal import MotorThermal
-from g1runtime.sim.viewer import MirrorViewer
-from g1runtime.sim.virtual_remote import GamepadRemote, VirtualRemote, parse_remote_script
-from g1runtime.sim.wire import StateWriter
-from g1runtime.sim.writer_report import WriterReport
 from g1runtime.transport.base import Role, Sample, Topic, Transport
 from g1runtime.transport.motion_switcher import MotionSwitcherServer
 

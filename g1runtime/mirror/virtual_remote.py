@@ -283,7 +283,7 @@ class GamepadRemote:
         except OSError as exc:
             logger.debug("no gamepad at %s (%s)", path, exc.strerror)
             return None
-        logger.info("gamepad %s opened (xpad layout, see g1runtime.sim.virtual_remote)", path)
+        logger.info("gamepad %s opened (xpad layout, see g1runtime.mirror.virtual_remote)", path)
         return cls(fd, path)
 
     def _read(self) -> None:
