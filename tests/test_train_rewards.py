@@ -168,3 +168,15 @@ def test_filtered_tracking_keeps_a_sustained_push_and_jitter_is_paid_for():
         == 0.0
         < rw.twist_jitter(np.ones((1, 3)), np.zeros((1, 3)))[0]
     )
+
+
+def test_every_weight_has_a_declared_term_and_every_term_a_weight():
+    """`REWARD_TERMS` and `RewardConfig` name the same terms (the rest of the config are parameters)."""
+    weights = {f.name for f in dataclasses.fields(RewardConfig) if f.type in ("float", float)}
+    parameters = {n for n in weights if n.endswith(("_std", "_mps", "_radps", "_m", "_s", "_threshold"))}
+    assert set(rw.REWARD_TERMS) == weights - parameters - {"termination"}
+    cfg = RewardConfig()
+    terms = rw.weighted_terms(_inputs(), cfg)
+    assert set(terms) == set(rw.REWARD_TERMS)
+    zeroed = dataclasses.replace(cfg, **{name: 0.0 for name in rw.REWARD_TERMS})
+    assert all(not np.any(v) for v in rw.weighted_terms(_inputs(), zeroed).values())

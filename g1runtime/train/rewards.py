@@ -3,13 +3,16 @@
 Every function takes batched numpy arrays with a leading batch dimension B and returns (B,)
 float64. Positive terms are rewards in [0, 1] (exp kernels, indicators); penalty terms return a
 non-negative *magnitude* that `weighted_terms` multiplies by its (negative) weight, so a test can
-check each term's direction on hand-made inputs. `weighted_terms` is the only place where
-weights and the control period meet: r = Σ_k w_k · term_k · dt (mjlab's convention; the paper's
-r = r_task + r_posture + r_seat + r_foot + r_reg).
+check each term's direction on hand-made inputs. `REWARD_TERMS` declares them by name (mjlab's
+`{name: term(func, weight, params)}`, the weight and parameters in `RewardConfig`);
+`weighted_terms` is the only place where weights and the control period meet:
+r = Σ_k w_k · term_k · dt (mjlab's convention; the paper's r = r_task + r_posture + r_seat +
+r_foot + r_reg).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -258,34 +261,57 @@ class RewardInputs:
     """Control period."""
 
 
+@dataclass(frozen=True)
+class Term:
+    """One reward term: its function of the step's inputs and its parameters, and the sign its
+    `RewardConfig` weight (the field of the term's name) is applied with."""
+
+    value: Callable[[RewardInputs, RewardConfig], np.ndarray]
+    """(B,) the term before weighting: a reward in [0, 1] or a penalty magnitude ≥ 0."""
+    sign: float = 1.0
+    """−1 where the weight is given as a positive number and subtracted (the paper's w_slip)."""
+
+
+REWARD_TERMS: dict[str, Term] = {
+    "track_lin_fine": Term(
+        lambda x, c: track_lin_vel(x.command[:, :2], x.twist_filtered[:, :2], c.track_lin_fine_std_mps)
+    ),
+    "track_lin_coarse": Term(
+        lambda x, c: track_lin_vel(x.command[:, :2], x.twist_filtered[:, :2], c.track_lin_coarse_std_mps)
+    ),
+    "track_yaw_fine": Term(
+        lambda x, c: track_yaw_rate(x.command[:, 2], x.twist_filtered[:, 2], c.track_yaw_fine_std_radps)
+    ),
+    "track_yaw_coarse": Term(
+        lambda x, c: track_yaw_rate(x.command[:, 2], x.twist_filtered[:, 2], c.track_yaw_coarse_std_radps)
+    ),
+    "twist_jitter": Term(lambda x, c: twist_jitter(x.twist, x.twist_filtered)),
+    "torso_upright": Term(lambda x, c: upright(x.torso_gravity, c.torso_upright_std)),
+    "chair_upright": Term(lambda x, c: upright(x.chair_gravity, c.chair_upright_std)),
+    "posture": Term(lambda x, c: posture(x.joint_dev, x.posture_std)),
+    "seat_pos": Term(lambda x, c: seat_position(x.seat_offset_xy, c.seat_pos_std_m)),
+    "seat_contact": Term(lambda x, c: indicator(x.seat_contact)),
+    "foot_clearance": Term(lambda x, c: foot_clearance(x.foot_height, x.foot_vel_xy, c.foot_clearance_target_m)),
+    "foot_slip": Term(
+        lambda x, c: foot_slip(x.command, x.foot_contact, x.foot_vel_xy, c.foot_slip_command_threshold), sign=-1.0
+    ),
+    "foot_impact": Term(lambda x, c: foot_impact(x.foot_first_contact, x.foot_normal_force)),
+    "torso_ang_vel": Term(lambda x, c: ang_vel_xy_sq(x.torso_ang_vel)),
+    "action_rate": Term(lambda x, c: action_rate(x.action, x.prev_action)),
+    "action_acc": Term(lambda x, c: action_acc(x.action, x.prev_action, x.prev2_action)),
+    "joint_acc": Term(lambda x, c: joint_acc_sq(x.dq, x.prev_dq, x.dt_s)),
+    "joint_limits": Term(lambda x, c: joint_limit_violation(x.q, x.q_lower, x.q_upper)),
+    "zero_command_deviation": Term(lambda x, c: zero_command_deviation(x.command, x.joint_dev)),
+    "zero_command_motion": Term(lambda x, c: zero_command_motion(x.command, x.dq)),
+    "zero_command_still": Term(lambda x, c: zero_command_still(x.command, x.twist_filtered, c.zero_command_still_std)),
+}
+"""The MDP's reward, declared: name → term; the weight is `RewardConfig.<name>` (per second).
+A new term is a function above, its entry here and its weight in `RewardConfig` (plus a
+`RewardInputs` field if it reads something new); tests/test_train_rewards.py checks that every
+weight has a term and every term a weight."""
+
+
 def weighted_terms(x: RewardInputs, cfg: RewardConfig) -> dict[str, np.ndarray]:
     """Each term's contribution w·term·dt, (B,) each; their sum is the step reward."""
     dt = x.dt_s
-    v, w = x.twist_filtered[:, :2], x.twist_filtered[:, 2]
-    terms = {
-        "track_lin_fine": cfg.track_lin_fine * track_lin_vel(x.command[:, :2], v, cfg.track_lin_fine_std_mps),
-        "track_lin_coarse": cfg.track_lin_coarse * track_lin_vel(x.command[:, :2], v, cfg.track_lin_coarse_std_mps),
-        "track_yaw_fine": cfg.track_yaw_fine * track_yaw_rate(x.command[:, 2], w, cfg.track_yaw_fine_std_radps),
-        "track_yaw_coarse": cfg.track_yaw_coarse * track_yaw_rate(x.command[:, 2], w, cfg.track_yaw_coarse_std_radps),
-        "twist_jitter": cfg.twist_jitter * twist_jitter(x.twist, x.twist_filtered),
-        "torso_upright": cfg.torso_upright * upright(x.torso_gravity, cfg.torso_upright_std),
-        "chair_upright": cfg.chair_upright * upright(x.chair_gravity, cfg.chair_upright_std),
-        "posture": cfg.posture * posture(x.joint_dev, x.posture_std),
-        "seat_pos": cfg.seat_pos * seat_position(x.seat_offset_xy, cfg.seat_pos_std_m),
-        "seat_contact": cfg.seat_contact * indicator(x.seat_contact),
-        "foot_clearance": cfg.foot_clearance
-        * foot_clearance(x.foot_height, x.foot_vel_xy, cfg.foot_clearance_target_m),
-        "foot_slip": -cfg.foot_slip
-        * foot_slip(x.command, x.foot_contact, x.foot_vel_xy, cfg.foot_slip_command_threshold),
-        "foot_impact": cfg.foot_impact * foot_impact(x.foot_first_contact, x.foot_normal_force),
-        "torso_ang_vel": cfg.torso_ang_vel * ang_vel_xy_sq(x.torso_ang_vel),
-        "action_rate": cfg.action_rate * action_rate(x.action, x.prev_action),
-        "action_acc": cfg.action_acc * action_acc(x.action, x.prev_action, x.prev2_action),
-        "joint_acc": cfg.joint_acc * joint_acc_sq(x.dq, x.prev_dq, dt),
-        "joint_limits": cfg.joint_limits * joint_limit_violation(x.q, x.q_lower, x.q_upper),
-        "zero_command_deviation": cfg.zero_command_deviation * zero_command_deviation(x.command, x.joint_dev),
-        "zero_command_motion": cfg.zero_command_motion * zero_command_motion(x.command, x.dq),
-        "zero_command_still": cfg.zero_command_still
-        * zero_command_still(x.command, x.twist_filtered, cfg.zero_command_still_std),
-    }
-    return {name: value * dt for name, value in terms.items()}
+    return {name: (term.sign * getattr(cfg, name)) * term.value(x, cfg) * dt for name, term in REWARD_TERMS.items()}
