@@ -23,6 +23,15 @@ from firmware_msgs.g1_joints import JOINT_NAMES
 from g1runtime.transport import Role, Topic, open_transport
 
 KNEE = JOINT_NAMES.index("left_knee_joint")
+_stdout = threading.Lock()
+
+
+def _say(line: str) -> None:
+    """One whole line per write: "publishing" comes from DDS's listener thread, and print()'s
+    separate write of the newline let it land inside "ready" ("readypublishing")."""
+    with _stdout:
+        sys.stdout.write(line + "\n")
+        sys.stdout.flush()
 
 
 def main() -> int:
@@ -56,10 +65,10 @@ def main() -> int:
             mouth.publish(topic, data)
             if not started.is_set():
                 started.set()
-                print("publishing", flush=True)
+                _say("publishing")
 
         ears.add_listener(topic, forward)
-        print("ready", flush=True)
+        _say("ready")
         sys.stdin.read()  # until the test closes our stdin
     return 0
 
