@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -287,3 +288,28 @@ def test_a_zero_hold_that_turns_is_not_still():
     creeping = check(np.tile([0.01, -0.01, 0.0], (500, 1)))
     assert creeping["right_direction"] and creeping["rmse_axis"] == pytest.approx(0.01)
     assert "zero (worst axis wz)" in report.markdown({"policy": "p.onnx", "checks": {"zero": turning}})
+
+
+def test_joint_friction_reaches_every_rollout_and_stalls_the_shipped_policy_at_small_commands(tmp_path):
+    """`g1eval --joint-friction`: the drives' gear friction in every rollout (nominal or paper). The
+    shipped ±0.6 policy, trained without any, stalls under unitree_mujoco's 0.2 N·m at +0.3 m/s
+    forward (docs/unitree_mujoco.md) — the measurement this option exists for."""
+    from g1runtime.eval.rollout import _sim
+
+    rough = RolloutSpec(policy="p.onnx", segments=((1.0, (0.0, 0.0, 0.0)),), joint_friction_nm=0.2)
+    for spec in (rough, dataclasses.replace(rough, conditions="paper")):
+        sim = _sim(spec)
+        assert np.all(sim.model.dof_frictionloss[sim.index.joint_dof] == 0.2)
+    smooth = _sim(dataclasses.replace(rough, joint_friction_nm=0.0))
+    assert not np.any(smooth.model.dof_frictionloss)  # the cached nominal scene is another model
+
+    forward = ((10.0, (0.3, 0.0, 0.0)),)
+    moved = {}
+    for friction in (0.0, 0.2):
+        r = run_rollout(RolloutSpec(policy="policies/seated.onnx", segments=forward, joint_friction_nm=friction))
+        moved[friction] = float(np.mean(r.series.measured[-200:, 0]))
+    assert moved[0.0] > 0.2 and abs(moved[0.2]) < 0.05, moved
+
+    assert eval_cli.main(["--protocol", "checks", "--joint-friction", "0.2", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "eval.json").read_text())
+    assert summary["joint_friction_nm"] == 0.2 and "joint friction 0.2 N·m" in (tmp_path / "eval.md").read_text()

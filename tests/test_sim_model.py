@@ -285,3 +285,33 @@ def test_lowest_point_of_primitives(model, index):
     assert lowest_point_z(model, data, cushion) == pytest.approx(cfg.seat_top_height_m - cfg.seat_thickness_m)
     assert lowest_point_z(model, data, index.caster_geoms) == pytest.approx(0.0, abs=1e-9)
     assert math.isinf(lowest_point_z(model, data, np.array([], dtype=int)))
+
+
+def test_joint_friction_is_put_on_the_robot_joints_only(index):
+    rough = build_model(SceneConfig(joint_friction_nm=0.2), with_keyframes=False)
+    ix = SceneIndex.from_model(rough)
+    assert np.all(rough.dof_frictionloss[ix.joint_dof] == 0.2)
+    others = np.setdiff1d(np.arange(rough.nv), np.arange(rough.nv)[ix.joint_dof])
+    assert others.size > 0 and not np.any(rough.dof_frictionloss[others])  # free joints, casters, seat
+    smooth = build_model(SceneConfig(), with_keyframes=False)
+    assert not np.any(smooth.dof_frictionloss)  # the model the policies were trained on
+    with pytest.raises(ValueError, match="joint_friction_nm=-0.1; expected 0..5"):
+        SceneConfig(joint_friction_nm=-0.1)
+
+
+def test_joint_friction_randomisation_draws_after_the_table_iii_draws():
+    """Off by default (a run without it draws what it drew before); on, per joint within its range."""
+    from g1runtime.sim.randomization import DomainRandomizationConfig, randomized_model
+
+    def draw(**kw):
+        return randomized_model(DomainRandomizationConfig(enabled=True, **kw), np.random.default_rng(7))
+
+    base, rough = draw(), draw(joint_friction_nm=(0.05, 0.3))
+    ix = SceneIndex.from_model(base)
+    assert not np.any(base.dof_frictionloss[ix.joint_dof])
+    friction = rough.dof_frictionloss[ix.joint_dof]
+    assert np.all((friction >= 0.05) & (friction <= 0.3)) and len(set(friction.tolist())) == len(JOINT_NAMES)
+    np.testing.assert_array_equal(rough.geom_friction, base.geom_friction)  # the earlier draws unchanged
+    np.testing.assert_array_equal(rough.body_ipos, base.body_ipos)
+    with pytest.raises(ValueError, match="expected 0 <= lo <= hi <= 5"):
+        DomainRandomizationConfig(joint_friction_nm=(0.3, 0.1))

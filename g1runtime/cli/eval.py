@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import logging
 import os
@@ -81,6 +82,9 @@ class EvalConfig:
     """Chair parameters from the paper's DR ranges, per rollout seed (every protocol)."""
     conditions: str = "nominal"
     """One of eval.conditions.CONDITIONS (paper: Table III scene, pushes and actor noise kept)."""
+    joint_friction_nm: float = 0.0
+    """Coulomb friction on every robot joint (N·m) in every rollout: how the policy copes with the
+    drives' gear friction (unitree_mujoco's G1: 0.2)."""
     workers: int | None = 1
     """Rollout processes (None: one per core); with `ray`, the most rollouts in flight (None: no cap)."""
     ray: str | None = None
@@ -134,6 +138,14 @@ def parse_args(argv: list[str] | None = None) -> EvalConfig:
         "as the paper's random-command evaluation (every protocol)",
     )
     p.add_argument(
+        "--joint-friction",
+        type=number(lo=0.0, hi=5.0, unit="N·m"),
+        default=0.0,
+        metavar="NM",
+        help="Coulomb friction on every robot joint in every rollout (default 0: the trained model; "
+        "unitree_mujoco's G1 has 0.2): does the policy still move the chair against the drives' friction?",
+    )
+    p.add_argument(
         "--workers",
         type=number(lo=1, hi=256, integer=True),
         help="rollout processes (default: one per core); with --ray, the most rollouts in flight at "
@@ -163,6 +175,7 @@ def parse_args(argv: list[str] | None = None) -> EvalConfig:
         speeds=tuple(a.speeds),
         randomize_chair=a.randomize_chair,
         conditions=a.conditions,
+        joint_friction_nm=a.joint_friction,
         workers=workers,
         ray=a.ray,
         seed=a.seed,
@@ -226,12 +239,15 @@ def _evaluate(cfg: EvalConfig, ray: RaySession | None, lower: np.ndarray, upper:
         "ranges": {"lower": lower.tolist(), "upper": upper.tolist()},
         "conditions": cfg.conditions,
         "randomize_chair": cfg.randomize_chair,
+        "joint_friction_nm": cfg.joint_friction_nm,
     }
     scene: dict[str, Any] = {"randomize_chair": cfg.randomize_chair, "conditions": cfg.conditions}
     sim_s, wall_s = 0.0, 0.0
 
     def rollouts(specs, label):
         nonlocal sim_s, wall_s
+        if cfg.joint_friction_nm:
+            specs = [dataclasses.replace(s, joint_friction_nm=cfg.joint_friction_nm) for s in specs]
         workers = cfg.workers if cfg.workers is None else min(cfg.workers, len(specs))
         results = run_all(specs, workers=workers, label=label, ray=ray)
         sim_s += sum(r.sim_s for r in results)

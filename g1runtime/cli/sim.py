@@ -49,6 +49,8 @@ class SimConfig:
     """Transport, interface, domain (default 1 on lo), zenoh endpoints (the mirror listens)."""
     robot_xml: Path | None = None
     """Robot MJCF instead of the built-in one."""
+    joint_friction_nm: float = 0.0
+    """Coulomb friction on every robot joint (`SceneConfig.joint_friction_nm`)."""
     duration_s: float | None = None
     """Stop after this much wall time; None runs until SIGINT/SIGTERM."""
     verbose: bool = False
@@ -121,6 +123,13 @@ def parse_args(argv: list[str] | None = None) -> SimConfig:
         "--gamepad", default="/dev/input/js0", metavar="DEV", help="joystick device for the remote, 'none' to disable"
     )
     ap.add_argument("--robot-xml", type=Path, default=None, metavar="PATH", help="robot MJCF instead of the built-in")
+    ap.add_argument(
+        "--joint-friction",
+        type=number(lo=0.0, hi=5.0, unit="N·m"),
+        default=0.0,
+        metavar="NM",
+        help="Coulomb friction on every robot joint (default 0, as trained; unitree_mujoco's G1: 0.2)",
+    )
     add_verbose(ap)
     args = ap.parse_args(argv)
     quirks, peer = PEER_PROFILES[args.peer_profile] if args.peer_profile else (ROBOT_QUIRKS, {})
@@ -145,6 +154,7 @@ def parse_args(argv: list[str] | None = None) -> SimConfig:
         return SimConfig(
             wire=wire_options(args),
             robot_xml=args.robot_xml,
+            joint_friction_nm=args.joint_friction,
             duration_s=args.duration,
             verbose=args.verbose,
             mirror=mirror,
@@ -169,7 +179,9 @@ def run(config: SimConfig) -> int:
     from g1runtime.sim.physics import SeatedG1Sim
 
     try:
-        sim = SeatedG1Sim.from_config(SceneConfig(robot_xml=config.robot_xml))
+        sim = SeatedG1Sim.from_config(
+            SceneConfig(robot_xml=config.robot_xml, joint_friction_nm=config.joint_friction_nm)
+        )
         wire = _open_wire(config)
     except (ValueError, TransportError) as exc:
         log.error("%s", exc)

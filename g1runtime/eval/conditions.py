@@ -70,11 +70,12 @@ class DisturbedSim(SeatedG1Sim):
             sd[quat] = out
 
 
-def build_sim(conditions: str, *, seed: int, randomize_chair: bool) -> SeatedG1Sim:
+def build_sim(conditions: str, *, seed: int, randomize_chair: bool, joint_friction_nm: float = 0.0) -> SeatedG1Sim:
     """The simulator a rollout runs on. `randomize_chair` alone draws only the chair (nominal
-    sensors); "paper" draws the whole Table III scene and disturbs it."""
+    sensors); "paper" draws the whole Table III scene and disturbs it; `joint_friction_nm` > 0 puts
+    that Coulomb friction on every robot joint."""
     from g1runtime.sim.chair import ChairConfig, with_randomization
-    from g1runtime.sim.model import SceneConfig, with_chair
+    from g1runtime.sim.model import SceneConfig, SceneIndex, with_chair
 
     if conditions not in CONDITIONS:
         raise ValueError(f"conditions={conditions!r}; expected one of {CONDITIONS}")
@@ -83,8 +84,10 @@ def build_sim(conditions: str, *, seed: int, randomize_chair: bool) -> SeatedG1S
 
         dr, noise = DomainRandomizationConfig(enabled=True), NoiseConfig(enabled=True)
         model = randomized_model(dr, np.random.default_rng([seed, 0xD0]))
+        if joint_friction_nm > 0.0:
+            model.dof_frictionloss[SceneIndex.from_model(model).joint_dof] = joint_friction_nm
         return DisturbedSim(model, seed=seed, dr=dr, noise=noise)
-    cfg = SceneConfig()
+    cfg = SceneConfig(joint_friction_nm=joint_friction_nm)
     if randomize_chair:
         cfg = with_chair(cfg, with_randomization(ChairConfig(), np.random.default_rng(seed)))
     return SeatedG1Sim.from_config(cfg)

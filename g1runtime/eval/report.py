@@ -193,7 +193,8 @@ def markdown(summary: dict) -> str:
         f"# g1eval: {summary['policy']}",
         "",
         f"Conditions: {summary.get('conditions', 'nominal')}"
-        f"{', randomized chair' if summary.get('randomize_chair') else ''}.",
+        f"{', randomized chair' if summary.get('randomize_chair') else ''}"
+        f"{f', joint friction {friction:g} N·m' if (friction := summary.get('joint_friction_nm')) else ''}.",
         "",
     ]
     if "random_command" in summary:

@@ -62,6 +62,9 @@ class RolloutSpec:
     """Draw the chair's parameters from the paper's domain-randomization ranges (Table III)."""
     conditions: str = "nominal"
     """"nominal" or "paper" (Table III scene, pushes, actor noise; g1runtime.eval.conditions)."""
+    joint_friction_nm: float = 0.0
+    """Coulomb friction on every robot joint (`SceneConfig.joint_friction_nm`; with "paper", it
+    replaces the DR draw)."""
     label: str = ""
     stop: str = "cut"
     """How the rollout ends after its schedule: one of STOP_PATHS."""
@@ -251,7 +254,7 @@ def _policy(path: str, spec: str | None) -> LoadedPolicy:
 
 
 @lru_cache(maxsize=2)
-def _scene(randomized_seed: int | None):
+def _scene(randomized_seed: int | None, joint_friction_nm: float = 0.0):
     """(MjModel, SceneIndex): one compiled scene per worker process (and per randomized chair).
 
     Only the compiled model is cached, never a simulator: MjData, the motor drivers and their
@@ -260,7 +263,7 @@ def _scene(randomized_seed: int | None):
     from g1runtime.sim.chair import ChairConfig, with_randomization
     from g1runtime.sim.model import SceneConfig, SceneIndex, build_model, with_chair
 
-    cfg = SceneConfig()
+    cfg = SceneConfig(joint_friction_nm=joint_friction_nm)
     if randomized_seed is not None:
         cfg = with_chair(cfg, with_randomization(ChairConfig(), np.random.default_rng(randomized_seed)))
     model = build_model(cfg)
@@ -273,8 +276,13 @@ def _sim(spec: RolloutSpec):
     from g1runtime.sim.physics import SeatedG1Sim
 
     if spec.conditions != "nominal":
-        return build_sim(spec.conditions, seed=spec.seed, randomize_chair=spec.randomize_chair)
-    model, index = _scene(spec.seed if spec.randomize_chair else None)
+        return build_sim(
+            spec.conditions,
+            seed=spec.seed,
+            randomize_chair=spec.randomize_chair,
+            joint_friction_nm=spec.joint_friction_nm,
+        )
+    model, index = _scene(spec.seed if spec.randomize_chair else None, spec.joint_friction_nm)
     return SeatedG1Sim(model, index)
 
 

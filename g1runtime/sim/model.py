@@ -159,6 +159,11 @@ class SceneConfig:
     """Collide robot geoms with each other (mjlab FULL_COLLISION does)."""
     floor_friction: float = 1.0
     """Floor sliding friction; feet, casters and seat have priority 1, so it only matters for other robot geoms."""
+    joint_friction_nm: float = 0.0
+    """Coulomb friction (MuJoCo frictionloss) on every robot joint, N·m; 0 leaves the robot MJCF's
+    (ours has none: the model the policies were trained on). unitree_mujoco's G1 has 0.2 (wrists
+    0.1) for the drives' gear friction; under it seated.onnx stalls at small commands
+    (docs/unitree_mujoco.md)."""
 
     def __post_init__(self) -> None:
         if self.robot_xml is not None and not Path(self.robot_xml).is_file():
@@ -168,6 +173,8 @@ class SceneConfig:
             )
         if not (math.isfinite(self.floor_friction) and self.floor_friction >= 0.0):
             raise ValueError(f"SceneConfig.floor_friction={self.floor_friction}; expected >= 0")
+        if not (math.isfinite(self.joint_friction_nm) and 0.0 <= self.joint_friction_nm <= 5.0):
+            raise ValueError(f"SceneConfig.joint_friction_nm={self.joint_friction_nm}; expected 0..5 N·m")
 
 
 # --------------------------------------------------------------------------------------------
@@ -296,6 +303,9 @@ def build_spec(cfg: SceneConfig | None = None) -> mujoco.MjSpec:
     spec.modelname = "g1_seated_on_caster_chair"
     apply_solver_options(spec, cfg.solver)
     _prepare_robot(spec, cfg.robot_self_collision)
+    if cfg.joint_friction_nm > 0.0:
+        for name in JOINT_NAMES:
+            spec.joint(name).frictionloss = cfg.joint_friction_nm
 
     world = spec.worldbody
     floor = world.add_geom(

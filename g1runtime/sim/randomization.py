@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from firmware_msgs.g1_joints import JOINT_NAMES
 from g1runtime.sim.chair import ChairConfig, with_randomization
 from g1runtime.sim.model import SceneConfig, SceneIndex, build_model, with_chair
 
@@ -51,15 +52,28 @@ class DomainRandomizationConfig:
     """± shift of the torso's centre of mass."""
     chair: bool = True
     """Chair DR of g1runtime.sim.chair.with_randomization (CoM, height, casters, frictions, dampings)."""
+    joint_friction_nm: tuple[float, float] = (0.0, 0.0)
+    """Coulomb friction per robot joint U(lo, hi) N·m (not in Table III; drawn only when hi > 0, so
+    the draws of a run without it are unchanged). The drives have gear friction; a policy trained
+    without any stalls under unitree_mujoco's 0.2 N·m at small commands."""
+
+    def __post_init__(self) -> None:
+        lo, hi = self.joint_friction_nm
+        if not 0.0 <= lo <= hi <= 5.0:
+            raise ValueError(f"joint_friction_nm={self.joint_friction_nm}; expected 0 <= lo <= hi <= 5 N·m")
 
 
 def randomized_model(dr: DomainRandomizationConfig, rng: np.random.Generator) -> mujoco.MjModel:
     """One scene with Table III's model parameters drawn from `rng`: the chair (if `dr.chair`), the
-    soles' friction and the torso's CoM (the encoder bias is a reading error, drawn by the caller)."""
+    soles' friction and the torso's CoM, then the joints' friction (the encoder bias is a reading
+    error, drawn by the caller)."""
     chair = with_randomization(ChairConfig(), rng) if dr.chair else ChairConfig()
     model = build_model(with_chair(SceneConfig(), chair), with_keyframes=False)
     ix = SceneIndex.from_model(model)
     lo, hi = dr.foot_friction
     model.geom_friction[ix.sole_geoms, 0] = rng.uniform(lo, hi)
     model.body_ipos[ix.torso_body] += rng.uniform(-1, 1, 3) * np.asarray(dr.torso_com_offset_m)
+    lo, hi = dr.joint_friction_nm
+    if hi > 0.0:
+        model.dof_frictionloss[ix.joint_dof] = rng.uniform(lo, hi, len(JOINT_NAMES))
     return model
