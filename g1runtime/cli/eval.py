@@ -35,6 +35,7 @@ from g1runtime.commandline.options import (
     EXIT_OK,
     EXIT_USAGE,
     CliParser,
+    add_joint_friction,
     add_verbose,
     configure_logging,
     number,
@@ -137,14 +138,7 @@ def parse_args(argv: list[str] | None = None) -> EvalConfig:
         help="nominal, or paper: Table III scene, velocity pushes and actor observation noise kept, "
         "as the paper's random-command evaluation (every protocol)",
     )
-    p.add_argument(
-        "--joint-friction",
-        type=number(lo=0.0, hi=5.0, unit="N·m"),
-        default=0.0,
-        metavar="NM",
-        help="Coulomb friction on every robot joint in every rollout (default 0: the trained model; "
-        "unitree_mujoco's G1 has 0.2): does the policy still move the chair against the drives' friction?",
-    )
+    add_joint_friction(p, " in every rollout")
     p.add_argument(
         "--workers",
         type=number(lo=1, hi=256, integer=True),

@@ -26,6 +26,7 @@ from g1runtime.commandline.options import (
     POSITIVE_S,
     CliParser,
     WireOptions,
+    add_joint_friction,
     add_verbose,
     add_wire_options,
     configure_logging,
@@ -123,13 +124,7 @@ def parse_args(argv: list[str] | None = None) -> SimConfig:
         "--gamepad", default="/dev/input/js0", metavar="DEV", help="joystick device for the remote, 'none' to disable"
     )
     ap.add_argument("--robot-xml", type=Path, default=None, metavar="PATH", help="robot MJCF instead of the built-in")
-    ap.add_argument(
-        "--joint-friction",
-        type=number(lo=0.0, hi=5.0, unit="N·m"),
-        default=0.0,
-        metavar="NM",
-        help="Coulomb friction on every robot joint (default 0, as trained; unitree_mujoco's G1: 0.2)",
-    )
+    add_joint_friction(ap, "")
     add_verbose(ap)
     args = ap.parse_args(argv)
     quirks, peer = PEER_PROFILES[args.peer_profile] if args.peer_profile else (ROBOT_QUIRKS, {})

@@ -224,6 +224,19 @@ def add_verbose(p: argparse.ArgumentParser) -> None:
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
+def add_joint_friction(p: argparse.ArgumentParser, what: str) -> None:
+    """`--joint-friction NM` (g1sim, g1eval): Coulomb friction on every robot joint, for the drives'
+    gear friction the trained model has none of."""
+    p.add_argument(
+        "--joint-friction",
+        type=number(lo=0.0, hi=5.0, unit="N·m"),
+        default=0.0,
+        metavar="NM",
+        help=f"Coulomb friction on every robot joint{what} (default 0: the mirror's own model; "
+        "unitree_mujoco's G1 has 0.2)",
+    )
+
+
 # ------------------------------------------------------------------------------------- logging
 def configure_logging(verbose: bool = False, *, quiet: bool = False) -> None:
     """The one log format; INFO (WARNING if `quiet`, DEBUG if `verbose`) to stderr."""
