@@ -209,6 +209,20 @@ def test_the_profile_is_for_the_real_backend_and_damping_kd_is_bounded():
         assert match in result.stderr
 
 
+def test_the_profile_commands_within_a_tenth_of_a_second_of_the_physics_start():
+    """unitree_mujoco steps its physics before any LowCmd_ arrives; its limp G1 rolls back on its rounded
+    pelvis mesh, and no joint target rolls it forward again. Measured on their G1 (docs/unitree_mujoco.md):
+    0.1 s limp -> 0.3 deg at the first command, the hold at 3.2 deg, damping ends at 7.6 deg; 0.2 s limp ->
+    19 deg at the hold and damping falls over (74 deg); 0.3 s of stream check (the old window) fell in stock
+    unitree_mujoco. The stream check is the profile's only wait after the physics starts."""
+    from g1runtime.runtime.robot_profile import ROBOT, UNITREE_MUJOCO, RobotProfile
+
+    assert UNITREE_MUJOCO.stream_window_s <= 0.1 < ROBOT.stream_window_s
+    assert any("0.05 s" in line for line in UNITREE_MUJOCO.relaxations())
+    with pytest.raises(ValueError, match=r"stream_window_s must be in \[0.05, 5\] s"):
+        RobotProfile(stream_window_s=0.04)
+
+
 @pytest.fixture
 def fast_robot():
     """A FakeRobot on DDS streaming fast (a G1's rate); it never answers the motion switcher (3 s wait)."""

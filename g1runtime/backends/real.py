@@ -112,7 +112,7 @@ class RealBackend(WireBackend):
         stream = measure_stream(transport, profile.stream_window_s, profile)
         facts.update(stream.as_dict())
         log.info(
-            "state stream: %.0f Hz over %.1f s, tick %s, content %s; freshness judged by %s",
+            "state stream: %.0f Hz over %.2g s, tick %s, content %s; freshness judged by %s",
             stream.rate_hz,
             profile.stream_window_s,
             "advancing" if stream.tick_advances else "not advancing",

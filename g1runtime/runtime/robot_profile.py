@@ -63,8 +63,8 @@ class RobotProfile:
     def __post_init__(self):
         if not (math.isfinite(self.min_state_rate_hz) and 1.0 <= self.min_state_rate_hz <= 2000.0):
             raise ValueError(f"min_state_rate_hz {self.min_state_rate_hz} must be in [1, 2000] Hz")
-        if not (0.1 <= self.stream_window_s <= 5.0 and 1.0 <= self.first_state_timeout_s <= 120.0):
-            raise ValueError("stream_window_s must be in [0.1, 5] s and first_state_timeout_s in [1, 120] s")
+        if not (0.05 <= self.stream_window_s <= 5.0 and 1.0 <= self.first_state_timeout_s <= 120.0):
+            raise ValueError("stream_window_s must be in [0.05, 5] s and first_state_timeout_s in [1, 120] s")
         for name in ("damping_kd", "passive_kd"):
             value = getattr(self, name)
             if value is not None and not 0.0 < value <= 20.0:
@@ -129,14 +129,16 @@ UNITREE_MUJOCO = RobotProfile(
     passive_kd=1.0,
     stale_periods=(25, 50),
     motion_switcher=False,
-    stream_window_s=0.3,
+    stream_window_s=0.05,
     first_state_timeout_s=60.0,
 )
 """unitree_mujoco's simulate_python (G1 29-DoF): crc, tick and mode_machine 0, ~200 Hz, no motion
 switcher, and the PD torque computed once per LowCmd_ on state that updates every 5 ms and then held.
 Its physics starts with its first state and applies no torque until the first LowCmd_: a limp G1
 on the seated scene (sim/unitree_scene.py) tilts 16° in 0.5 s and falls off the chair within 2 s,
-so pre-flight is short (0.3 s of stream check, no switcher) and g1run is best started first. Damping with a
+so pre-flight is short (0.05 s of stream check, no switcher: the first command lands within
+~0.1 s of the physics start; after 0.2 s limp their G1 has rolled back ~15° on its pelvis mesh,
+for good) and g1run is best started first. Damping with a
 held torque rings above kd ≈ 1.5 (the wrists, the lightest joints): kd 8 saturates 19 of 29
 motors at up to 31 rad/s, kd 2 still 8 motors at 21 rad/s, kd 1.5 / 1 / 0.5 none, under 1.5 rad/s
 (README, "Dry run with unitree_mujoco"). kd 1 leaves a margin."""
