@@ -204,31 +204,26 @@ class StatusLog:
         wall = max(now - w0, 1e-9)
         sim_dt = sim_time_s - s0
         states = c.states - st0
+        commands = (
+            f"commands {c.applied} applied / {c.received} received, ignored: crc {c.bad_crc}, "
+            f"mode_machine {c.wrong_mode_machine}, mode_pr {c.ab_mode}, built-in {c.builtin_mode}, "
+            f"rejected {c.rejected}{extra}"
+        )
         if self._lockstep:
             logger.info(
-                "%smirror (lockstep): sim %.2f s, %.0f control steps/s (%.1f× real time), "
-                "commands %d applied / %d received, ignored: crc %d, mode_machine %d, mode_pr %d, "
-                "built-in %d, rejected %d%s",
+                "%smirror (lockstep): sim %.2f s, %.0f control steps/s (%.1f× real time), %s",
                 "final: " if final else "",
                 sim_time_s,
                 sim_dt / wall / self._control_period_s,
                 sim_dt / wall,
-                c.applied,
-                c.received,
-                c.bad_crc,
-                c.wrong_mode_machine,
-                c.ab_mode,
-                c.builtin_mode,
-                c.rejected,
-                extra,
+                commands,
             )
         else:
             load = (busy - b0) / wall
             capacity = sim_dt / (busy - b0) if busy > b0 else math.inf
             logger.info(
                 "%smirror: sim %.1f s, real-time factor %.3f (load %.0f %%, ~%.0f× capacity), "
-                "%.0f states/s, missed deadlines %d (+%d), stalls %d, commands %d applied / %d "
-                "received, ignored: crc %d, mode_machine %d, mode_pr %d, built-in %d, rejected %d%s",
+                "%.0f states/s, missed deadlines %d (+%d), stalls %d, %s",
                 "final: " if final else "",
                 sim_time_s,
                 sim_dt / wall,
@@ -238,13 +233,6 @@ class StatusLog:
                 c.missed,
                 c.missed - m0,
                 c.stalls,
-                c.applied,
-                c.received,
-                c.bad_crc,
-                c.wrong_mode_machine,
-                c.ab_mode,
-                c.builtin_mode,
-                c.rejected,
-                extra,
+                commands,
             )
         self.mark(now, sim_time_s)
