@@ -75,17 +75,18 @@ def build_sim(conditions: str, *, seed: int, randomize_chair: bool, joint_fricti
     sensors); "paper" draws the whole Table III scene and disturbs it; `joint_friction_nm` > 0 puts
     that Coulomb friction on every robot joint."""
     from g1runtime.sim.chair import ChairConfig, with_randomization
-    from g1runtime.sim.model import SceneConfig, SceneIndex, with_chair
+    from g1runtime.sim.model import SceneConfig, with_chair
 
     if conditions not in CONDITIONS:
         raise ValueError(f"conditions={conditions!r}; expected one of {CONDITIONS}")
     if conditions == "paper":
         from g1runtime.sim.randomization import DomainRandomizationConfig, NoiseConfig, randomized_model
 
-        dr, noise = DomainRandomizationConfig(enabled=True), NoiseConfig(enabled=True)
+        # A fixed friction is the DR draw over (f, f): drawn last, so the Table III draws are unchanged.
+        friction = (joint_friction_nm, joint_friction_nm)
+        dr = DomainRandomizationConfig(enabled=True, joint_friction_nm=friction)
+        noise = NoiseConfig(enabled=True)
         model = randomized_model(dr, np.random.default_rng([seed, 0xD0]))
-        if joint_friction_nm > 0.0:
-            model.dof_frictionloss[SceneIndex.from_model(model).joint_dof] = joint_friction_nm
         return DisturbedSim(model, seed=seed, dr=dr, noise=noise)
     cfg = SceneConfig(joint_friction_nm=joint_friction_nm)
     if randomize_chair:
