@@ -65,6 +65,8 @@ CASES = (
     + [
         ("g1run", ["--command", "0.1,0,0", "--command-schedule", "tour"], "--command-schedule"),
         ("g1run", ["--command-schedule", "3@0.3"], "--command-schedule"),
+        ("g1run", ["--exit-lean", "0.5"], "--exit-lean"),
+        ("g1run", ["--exit-lean", "-0.1"], "--exit-lean"),
     ]
 )
 
@@ -104,3 +106,11 @@ def test_the_console_entry_point_prints_no_traceback():
     assert proc.stderr.strip().splitlines() == [
         "g1sim: error: argument --domain: 'x': expected an integer in [0, 232] (see g1sim --help)"
     ]
+
+
+def test_g1run_exit_lean_reaches_the_loop():
+    from g1runtime.cli.run import parse_args
+    from g1runtime.runtime.settle import SettleConfig
+
+    assert parse_args(["--backend", "mujoco"]).loop.settle.exit_lean_rad == SettleConfig().exit_lean_rad
+    assert parse_args(["--backend", "mujoco", "--exit-lean", "0"]).loop.settle.exit_lean_rad == 0.0

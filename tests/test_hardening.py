@@ -223,6 +223,7 @@ def test_rearm_only_by_the_operator_and_only_after_a_second_of_healthy_state(cap
         "DAMPING",
         "RAMP",
         "HOLD",
+        "HOLD",  # key 'q' in the hold: a fresh one toward the exit posture
         "DAMPING",
         "EXIT",
     ]

@@ -14,14 +14,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from firmware_msgs.codec import LOWSTATE, decode_lowstate
+from firmware_msgs.codec import LOWSTATE, decode_lowcmd, decode_lowstate
 from g1runtime.bench.reference_path import HOT_PATHS
 from g1runtime.mirror.node import Mirror, MirrorConfig
 from g1runtime.policy import DEFAULT_POLICY, load_policy
 from g1runtime.runtime.commands import FixedCommand
 from g1runtime.runtime.loop import ControlLoop, LoopConfig
 from g1runtime.runtime.safety import SafetyConfig
-from g1runtime.runtime.settle import SettleConfig
+from g1runtime.runtime.settle import SettleConfig, exit_posture
 from g1runtime.runtime.state_machine import StateMachineConfig
 from g1runtime.sim.physics import SeatedG1Sim
 from g1runtime.system.rt import RealtimeConfig
@@ -214,3 +214,38 @@ def test_real_time_loop_with_rehearsal_and_spin_reaches_the_policy_without_fault
     assert "POLICY" in [tr["to"] for tr in summary["transitions"]]
     assert summary["loop"]["hot_path"] == "lean"
     assert 0 < summary["loop"]["rehearsals"] <= summary["ticks"]  # at most one per tick; none when late
+
+
+def _orderly_exit_bytes(policy, hot_path: str) -> tuple[list[bytes], list[str]]:
+    """A lockstep run against the real mirror that ends in order: settle, the exit hold, damping."""
+    bus = InprocBus()
+    sent: list[bytes] = []
+    robot = bus.endpoint(Role.ROBOT)
+    robot.add_listener(Topic.LOWCMD, lambda s: sent.append(s.data))
+    mirror = Mirror(SeatedG1Sim.from_config(), robot, MirrorConfig(lockstep=True))
+    loop = ControlLoop(
+        transport=bus.endpoint(Role.CONTROLLER),
+        policy=policy,
+        commands=FixedCommand((0.3, 0.0, 0.0)),
+        config=dataclasses.replace(
+            _config(1.0, settle=SettleConfig(rest_s=0.1, timeout_s=0.3)),
+            state_machine=dataclasses.replace(MACHINE, stop_hold_s=0.5),  # the blend completes in the hold
+        ),
+        hot_path=HOT_PATHS[hot_path],
+    )
+    mirror.start()
+    loop.run()
+    mirror.close()
+    return sent, [tr["to"] for tr in loop.summary()["transitions"]]
+
+
+def test_both_paths_send_the_same_exit_posture_before_damping(policy):
+    (ref, ref_states), (lean, lean_states) = (_orderly_exit_bytes(policy, p) for p in ("reference", "lean"))
+    assert ref_states == lean_states and ref_states[-4:] == ["SETTLE", "HOLD", "DAMPING", "EXIT"]
+    assert ref == lean
+    # The last stiff command before damping holds the exit posture: both hips leaned forward.
+    stiff = [decode_lowcmd(b) for b in lean if decode_lowcmd(b)["motor_cmd"]["kp"][:29].any()]
+    q = stiff[-1]["motor_cmd"]["q"][:29]
+    default = policy.spec.default_q_motor
+    np.testing.assert_allclose(q, exit_posture(default, SettleConfig().exit_lean_rad), atol=1e-6)
+    assert not np.allclose(q[[0, 6]], default[[0, 6]], atol=0.1)

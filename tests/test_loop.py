@@ -10,6 +10,7 @@ from firmware_msgs.remote import Key
 from g1runtime.policy import DEFAULT_POLICY, POLICIES_DIR, load_policy
 from g1runtime.runtime.commands import FixedCommand
 from g1runtime.runtime.loop import ControlLoop, LoopConfig, LoopError
+from g1runtime.runtime.settle import exit_posture
 from g1runtime.runtime.state_machine import Event, StateMachineConfig
 from g1runtime.transport.base import Role
 from g1runtime.transport.inproc import InprocBus
@@ -52,8 +53,11 @@ def test_autostart_session_goes_through_every_state_in_order():
     assert states_of(loop) == ["RAMP", "HOLD", "POLICY", "SETTLE", "HOLD", "DAMPING", "EXIT"]
     s = loop.summary()
     assert s["final_state"] == "EXIT" and s["faults"] == [] and s["crc_rejected"] == 0
-    # It held the seated default (the hold policy's action is zero) with the spec's gains.
-    np.testing.assert_allclose(robot.q, loop.spec.default_q_motor, atol=0.05)
+    # The hold policy's action is zero: it drove the seated default, and the hold before damping was
+    # the exit posture (both hips leaned forward, settle.exit_posture), reached with the spec's gains.
+    leaned = exit_posture(loop.spec.default_q_motor, loop.config.settle.exit_lean_rad)
+    assert leaned[0] - loop.spec.default_q_motor[0] == pytest.approx(0.15)
+    np.testing.assert_allclose(robot.q, leaned, atol=0.05)
     # Every command enabled the 29 motors, echoed mode_machine, and left slots 29..34 off.
     for rec in robot.commands:
         assert list(rec["motor_cmd"]["mode"][:29]) == [1] * 29 and not rec["motor_cmd"]["mode"][29:].any()

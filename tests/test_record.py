@@ -35,8 +35,11 @@ from g1runtime.record import (
     read_recording,
     replay,
 )
+from g1runtime.record import schema as S
+from g1runtime.record.replay import loop_config_of
 from g1runtime.record.schema import IDL_PATH
 from g1runtime.runtime.loop import Fault, LoopConfig, TickRecord
+from g1runtime.runtime.settle import SettleConfig
 from g1runtime.system.process import stop_process
 from g1runtime.transport.base import Role, Topic
 from g1runtime.transport.inproc import InprocBus
@@ -480,3 +483,20 @@ def test_real_backend_in_real_time_records_and_replays_bit_exact(tmp_path):
     assert len(rec.raw[Topic.LOWCMD]) == summary["sends"] > 2 * summary["ticks"]  # 500 Hz re-sends between ticks
     replayed = replay(rec)
     assert replayed.bit_exact and replayed.ticks_replayed == summary["ticks"], replayed.mismatch
+
+
+def test_a_recording_from_before_the_exit_posture_replays_with_the_hold_it_had(dry_run, tmp_path):
+    """`SettleConfig.exit_lean_rad` is newer than the first recordings: a recording without it held the
+    seated default before damping, so replay must too (`replay.INTRODUCED_FIELDS`), not today's lean."""
+    recorded = read_recording(dry_run[0]).loop_config
+    assert recorded["settle"]["exit_lean_rad"] == SettleConfig().exit_lean_rad > 0.0
+    older = tmp_path / "before_exit_posture.mcap"
+    _with_loop_config(dry_run[0], older, settle={k: v for k, v in recorded["settle"].items() if k != "exit_lean_rad"})
+    assert loop_config_of(read_recording(older)).settle.exit_lean_rad == 0.0
+    assert loop_config_of(read_recording(dry_run[0])).settle.exit_lean_rad == SettleConfig().exit_lean_rad
+    # This recording did lean, so replayed as an older one it differs: first at a hip, in the exit hold.
+    result = _g1replay(str(older))
+    assert result.returncode == 1 and "q_target joint left_hip_pitch_joint differs" in result.stderr, result.stderr
+    tick = int(result.stderr.split("tick ")[1].split()[0])
+    states = read_recording(dry_run[0]).by_tick(S.CH_STATE)
+    assert states[tick]["state"] == "HOLD" and any(m["state"] == "SETTLE" for k, m in states.items() if k < tick)

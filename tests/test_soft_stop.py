@@ -25,7 +25,7 @@ from g1runtime.eval import protocols, report
 from g1runtime.eval.rollout import run_rollout
 from g1runtime.eval.runner import run_all
 from g1runtime.policy import POLICIES_DIR
-from g1runtime.runtime.settle import SettleConfig, Settler
+from g1runtime.runtime.settle import SettleConfig, Settler, exit_posture
 from g1runtime.runtime.state_machine import Event
 from g1runtime.runtime.stop_signals import loop_stop_handler
 from tests.support.loopback import free_port, fresh_domain
@@ -83,6 +83,16 @@ def test_settle_config_is_validated():
         SettleConfig(lin_decel_mps2=0.0)
     with pytest.raises(ValueError, match="rest_s"):
         SettleConfig(rest_s=6.0, timeout_s=5.0)
+    for lean in (-0.05, 0.31, float("nan")):
+        with pytest.raises(ValueError, match="exit_lean_rad"):
+            SettleConfig(exit_lean_rad=lean)
+
+
+def test_the_exit_posture_leans_only_the_hips_forward():
+    default = np.linspace(-1.0, 1.0, 29)
+    q = exit_posture(default, 0.15)
+    assert np.flatnonzero(q != default).tolist() == [0, 6]  # left and right hip pitch, motor order
+    assert np.allclose(q[[0, 6]] - default[[0, 6]], 0.15) and np.array_equal(exit_posture(default, 0.0), default)
 
 
 # ------------------------------------------------------------------ every path, every direction
@@ -108,14 +118,21 @@ def test_every_stop_path_from_every_direction_settles_at_rest_and_stays_upright(
     assert stop_matrix["all_ok"]
 
 
-def test_the_same_stop_without_the_settle_tips_the_robot_over():
-    """The counter-example (what every stop did before the settle): hold at once while rolling forward."""
+@pytest.mark.parametrize("exit_lean_rad", [0.0, SettleConfig().exit_lean_rad])
+def test_without_the_settle_only_the_exit_posture_keeps_the_robot_up(exit_lean_rad):
+    """The counter-example (what every stop did before the settle): hold at once while rolling forward.
+    With the seated default as the hold it tips the robot over; the exit posture's forward lean alone
+    keeps it up (a second layer under the settle, settle.py)."""
     (spec,) = [
         s for s in protocols.stops(SEATED, None, speed=0.5, drive_s=4.0, paths=("exit",)) if s.label.endswith("+vx")
     ]
-    result = run_rollout(dataclasses.replace(spec, settle=SettleConfig(rest_s=0.0, timeout_s=0.0)))
+    no_settle = SettleConfig(rest_s=0.0, timeout_s=0.0, exit_lean_rad=exit_lean_rad)
+    result = run_rollout(dataclasses.replace(spec, settle=no_settle))
     (row,) = report.stops([result])["rows"]
-    assert row["max_pelvis_tilt_deg"] > 45.0 and not row["ok"], row
+    if exit_lean_rad == 0.0:
+        assert row["max_pelvis_tilt_deg"] > 45.0 and not row["ok"], row
+    else:
+        assert row["max_pelvis_tilt_deg"] <= 20.0 and row["faults"] == [] and row["ok"], row
 
 
 # ---------------------------------------------------------------------------------- signals

@@ -90,12 +90,24 @@ def test_a_second_stop_or_a_fault_during_a_settle_cuts_to_damping():
         assert sm.update(5.1) and sm.state is State.EXIT  # the exit asked before the cut still ends the run
 
 
-def test_an_exit_in_a_fresh_hold_damps_only_once_the_hold_has_lasted_stop_hold_s():
+def test_an_exit_in_a_hold_starts_a_fresh_hold_toward_the_exit_posture_then_damps_after_stop_hold_s():
     sm = _driven()
     sm.handle(Event.DISENGAGE, 4.0)
     sm.settled(5.0, "at rest")
-    assert not sm.handle(Event.EXIT, 5.02, "key q") and sm.state is State.HOLD
-    assert not sm.update(5.9) and sm.update(6.0) and sm.state is State.DAMPING
+    assert sm.handle(Event.EXIT, 5.02, "key q") and sm.state is State.HOLD
+    assert sm.transitions[-1].source is State.HOLD and "exit posture" in sm.transitions[-1].reason
+    assert not sm.handle(Event.EXIT, 5.5, "key q")  # asked again: the same hold, not a longer one
+    assert not sm.update(5.02 + CFG.stop_hold_s - 0.01) and sm.update(5.02 + CFG.stop_hold_s)
+    assert sm.state is State.DAMPING and sm.transitions[-1].reason == "orderly stop"
+
+
+def test_a_hold_entered_from_a_settle_after_an_exit_damps_after_stop_hold_s():
+    sm = _driven()
+    sm.handle(Event.EXIT, 4.0, "end of --duration")
+    assert sm.settled(5.0, "at rest") and sm.state is State.HOLD
+    assert not sm.handle(Event.EXIT, 5.02, "SIGTERM")  # the exit hold is already the right one
+    assert not sm.update(5.0 + CFG.stop_hold_s - 0.01) and sm.update(5.0 + CFG.stop_hold_s)
+    assert sm.state is State.DAMPING
     with pytest.raises(ValueError, match="stop_hold_s .* must be >= blend_s"):
         StateMachineConfig(blend_s=0.5, stop_hold_s=0.2)
 

@@ -34,6 +34,7 @@ class ReferencePath(PathCommon):
         self.last_action = np.zeros(self.spec.n_actions, dtype=np.float32)
         self.command = np.zeros(3)
         self._blend_from = np.zeros(gj.NUM_JOINTS)
+        self._hold_to = self.spec.default_q_motor
         self._pending = self.zeros
         self._gains = (self.zeros, self.zeros)
 
@@ -44,8 +45,8 @@ class ReferencePath(PathCommon):
         self._blend_from = q_measured.astype(np.float64)
         self.q_target = self._blend_from.copy()
 
-    def enter_hold(self) -> None:
-        self._blend_from = self.q_target.copy()
+    def enter_hold(self, target: np.ndarray) -> None:
+        self._blend_from, self._hold_to = self.q_target.copy(), np.array(target, dtype=np.float64)
 
     def enter_policy(self) -> None:
         self._obs.reset()
@@ -81,7 +82,7 @@ class ReferencePath(PathCommon):
 
     def hold_targets(self, progress: float) -> None:
         spec = self.spec
-        self._pending = self._blend_from + progress * (spec.default_q_motor - self._blend_from)
+        self._pending = self._blend_from + progress * (self._hold_to - self._blend_from)
         self._gains = (spec.kp_motor, spec.kd_motor)
 
     def clamp(self, q_measured: np.ndarray) -> ClampReport:

@@ -34,6 +34,7 @@ from g1runtime.runtime.commands import (
 from g1runtime.runtime.estop import DEFAULT_ESTOP_ENDPOINT
 from g1runtime.runtime.loop import LoopConfig
 from g1runtime.runtime.safety import SafetyConfig
+from g1runtime.runtime.settle import MAX_EXIT_LEAN_RAD, SettleConfig
 from g1runtime.runtime.state_machine import StateMachineConfig
 from g1runtime.telemetry import parse_spec
 
@@ -165,6 +166,14 @@ def parse_args(argv: list[str] | None, doc: str | None) -> RunConfig:
         help="ramp from the measured posture to the seated default (0.5..60 s)",
     )
     p.add_argument(
+        "--exit-lean",
+        type=number(lo=0.0, hi=MAX_EXIT_LEAN_RAD, unit="rad"),
+        default=SettleConfig().exit_lean_rad,
+        help="the hold before damping at the end of a run raises both hip pitch targets this much, leaning the "
+        "pelvis forward so damping does not lay the robot back over the chair (default %(default)s; 0: the seated "
+        "default)",
+    )
+    p.add_argument(
         "--max-tilt-deg",
         type=number(lo=0.0, hi=70.0, unit="°", lo_open=True),
         default=45.0,
@@ -291,6 +300,7 @@ def parse_args(argv: list[str] | None, doc: str | None) -> RunConfig:
         exit_on_fault=on_fault == "exit",
         estop_timeout_s=args.estop_timeout_s,
         state_machine=StateMachineConfig(ramp_s=args.ramp_s),
+        settle=SettleConfig(exit_lean_rad=args.exit_lean),
         safety=SafetyConfig(
             max_tilt_rad=float(np.deg2rad(args.max_tilt_deg)),
             stale_control_periods=stale_periods,

@@ -95,11 +95,17 @@ RETIRED_FIELDS = {"LoopConfig": ("hot_path",)}
 implementations that send the same bytes (the reference one now lives in `g1runtime.bench`)."""
 
 
+INTRODUCED_FIELDS = {"LoopConfig.settle": {"exit_lean_rad": 0.0}}
+"""Fields added since the first recordings, with the value that does what the loop did before them
+(not today's default): a recording without `exit_lean_rad` held the seated default before damping."""
+
+
 def _build(cls, data: dict, where: str):
     """A frozen config dataclass from its `dataclasses.asdict` form (nested configs included)."""
     base, kwargs = cls(), {}
     names = {f.name for f in dataclasses.fields(cls)}
     data = {k: v for k, v in data.items() if k not in RETIRED_FIELDS.get(where, ())}
+    data = INTRODUCED_FIELDS.get(where, {}) | data
     unknown = sorted(set(data) - names)
     if unknown:
         raise RecordingError(

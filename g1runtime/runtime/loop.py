@@ -37,7 +37,7 @@ from g1runtime.runtime.pacing import Pacer
 from g1runtime.runtime.plausibility import StateBounds
 from g1runtime.runtime.run_summary import run_summary
 from g1runtime.runtime.safety import peak_abs
-from g1runtime.runtime.settle import Settler, StopLog
+from g1runtime.runtime.settle import Settler, StopLog, exit_posture
 from g1runtime.runtime.startup import take_first_state
 from g1runtime.runtime.state_machine import DRIVEN, Event, State, StateMachine
 from g1runtime.transport.base import Topic, Transport
@@ -86,6 +86,7 @@ class ControlLoop:
         """Thread-safe: keyboard threads and signal handlers put (event, reason) here."""
         self._commands = CommandIntake(commands, spec.commands)
         self._settler = Settler(config.settle, spec.control_period_s)
+        self._exit_posture = exit_posture(spec.default_q_motor, config.settle.exit_lean_rad)
         self._stops = StopLog(self._settler, spec.control_period_s)
         self._pacer = Pacer(self, clock=clock, sleep=sleep)
         self._inputs = TickInputs(faults_before=0)
@@ -210,7 +211,7 @@ class ControlLoop:
             if sm.state is State.RAMP:
                 path.enter_ramp(self._measured.q)
             elif sm.state is State.HOLD:
-                path.enter_hold()
+                path.enter_hold(self._exit_posture if sm.exit_requested else self.spec.default_q_motor)
             elif sm.state is State.POLICY:
                 path.enter_policy()
         state, progress = sm.state, sm.progress(t)

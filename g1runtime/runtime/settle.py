@@ -15,6 +15,15 @@ only controller that knows how to take that momentum out, so the policy keeps dr
 - time is counted in control ticks the loop really ran (a stall of the machine is not time at
   rest), and the settle ends after `timeout_s` at the latest, at rest or not (then logged).
 
+At the end of a run the hold before damping is the *exit posture*: the seated default with both
+hip pitch targets raised by `exit_lean_rad`, which tips the pelvis forward on the seat. Why: on
+Unitree's G1 model (the robot's own pelvis mesh, in unitree_mujoco) a stiff hold at the seated
+default is not at rest — the pelvis rolls back on its rounded underside (2.7° after 1 s, 8.7° after
+2 s, 19° after 3 s) and damping from there lays the robot over the backrest (74°). Leaning 0.15 rad
+forward it holds at -6 to -8° and damping lets it sink back onto the backrest at +8°, or stay
+forward (docs/unitree_mujoco.md has the table). On the mirror's chair the lean changes the pelvis
+by 1.5° and damping ends at 0.2° either way.
+
 Faults and e-stops never settle (DAMPING at once: the policy's inputs or outputs cannot be
 trusted); see state_machine.py.
 """
@@ -28,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_msgs import g1_joints as gj
 from g1runtime.runtime.state_machine import State, Transition
 
 log = logging.getLogger(__name__)
@@ -49,6 +59,8 @@ class SettleConfig:
     """At rest this long (in control ticks run), after the command reached zero, ends the settle."""
     timeout_s: float = 5.0
     """The settle ends after this long whatever the robot does (the hold comes, and it is logged)."""
+    exit_lean_rad: float = 0.15
+    """The exit posture's forward lean: added to both hip pitch targets of the hold before damping."""
 
     def __post_init__(self) -> None:
         for name in ("lin_decel_mps2", "yaw_decel_radps2", "rest_joint_vel_radps", "rest_gyro_radps"):
@@ -59,6 +71,23 @@ class SettleConfig:
             raise ValueError(
                 f"SettleConfig: expected 0 <= rest_s ({self.rest_s}) <= timeout_s ({self.timeout_s}) <= 30 s"
             )
+        if not (math.isfinite(self.exit_lean_rad) and 0.0 <= self.exit_lean_rad <= MAX_EXIT_LEAN_RAD):
+            raise ValueError(
+                f"SettleConfig.exit_lean_rad={self.exit_lean_rad}: expected 0 to {MAX_EXIT_LEAN_RAD} rad "
+                "(a forward lean of the pelvis; more would lift the thighs off the seat)"
+            )
+
+
+MAX_EXIT_LEAN_RAD = 0.3
+_HIP_PITCH = np.array([j.index for j in gj.G1_JOINTS if j.name.endswith("_hip_pitch_joint")])
+
+
+def exit_posture(default_q_motor: np.ndarray, lean_rad: float) -> np.ndarray:
+    """The hold before damping at the end of a run (29,): the seated default, both hips `lean_rad`
+    less flexed, so the pelvis leans forward on the seat (module docstring)."""
+    q = np.array(default_q_motor, dtype=np.float64)
+    q[_HIP_PITCH] += lean_rad
+    return q
 
 
 @dataclass(frozen=True, slots=True)

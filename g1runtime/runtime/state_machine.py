@@ -20,8 +20,9 @@
   when the robot is at rest (`settle.py`); then `settled` → HOLD, blended out over `blend_s`. A
   fault or an e-stop cuts to DAMPING at once; so does a second stop request during the settle.
 - DAMPING: kp = 0, kd > 0, sent continuously until *exit*; entered on any fault or e-stop, and at
-  the end of an orderly exit (… → HOLD, → DAMPING once the hold has lasted `stop_hold_s`: damping
-  starts from the blended seated default, never from wherever the legs were).
+  the end of an orderly exit (… → HOLD toward the exit posture, `settle.exit_posture`; → DAMPING
+  once that hold has lasted `stop_hold_s`: damping starts from a blended, forward-leaning seated
+  posture, never from wherever the legs were). An exit asked in HOLD enters a fresh HOLD for it.
 - EXIT: after *exit* was requested and damping has been sent for at least `damping_exit_s`.
 
 Re-arming (DAMPING → RAMP, `rearm`) is never automatic: the loop calls it only for an explicit
@@ -78,8 +79,9 @@ class StateMachineConfig:
     """Duration of the ramp from the measured posture to the seated default."""
     blend_s: float = 0.5
     """Duration of the policy blend-in (and blend-out after a settle)."""
-    stop_hold_s: float = 1.0
-    """At the end of an orderly exit, hold the default this long before damping."""
+    stop_hold_s: float = 2.0
+    """At the end of an orderly exit, hold the exit posture this long before damping (`settle.py`:
+    from a pelvis already rolled back, the lean needs 1.5-2 s to bring it forward)."""
     damping_exit_s: float = 1.0
     """Damping is sent at least this long before EXIT."""
 
@@ -92,7 +94,7 @@ class StateMachineConfig:
         if self.stop_hold_s < self.blend_s:
             raise ValueError(
                 f"stop_hold_s ({self.stop_hold_s}) must be >= blend_s ({self.blend_s}): damping at the "
-                "end of a run starts from the blended seated default"
+                "end of a run starts from the blended exit posture"
             )
 
 
@@ -158,17 +160,22 @@ class StateMachine:
                 return True
             return False
         if event is Event.EXIT:
-            self._exit_requested = True
+            asked_before, self._exit_requested = self._exit_requested, True
             if s is State.POLICY:
                 self._go(State.SETTLE, t, why)
                 return True
             if s in (State.PASSIVE, State.RAMP):
                 self._go(State.DAMPING, t, why)
                 return True
-            # SETTLE: the settle goes on, the run ends after it. HOLD: damping once the hold has lasted
-            # `stop_hold_s` (`update`): a hold just entered from a settle has not yet blended the legs
-            # back to the default, and damping from the policy's last pose let the robot fall backwards
-            # off the chair (measured: 114° after a settle from -0.5 m/s and an exit 20 ms into the hold).
+            if (
+                s is State.HOLD and not asked_before
+            ):  # a hold that did not know the run ends: a fresh one, toward the exit posture
+                self._go(State.HOLD, t, f"{why}: the exit posture before damping")
+                return True
+            # SETTLE: the settle goes on, the run ends after it. A hold entered from it leads to damping
+            # once it has lasted `stop_hold_s` (`update`): damping from the policy's last pose let the
+            # robot fall backwards off the chair (measured: 114° after a settle from -0.5 m/s and an
+            # exit 20 ms into the hold).
             return False
         if event is Event.DISENGAGE:
             if s is State.POLICY:
