@@ -114,3 +114,12 @@ def test_g1run_exit_lean_reaches_the_loop():
 
     assert parse_args(["--backend", "mujoco"]).loop.settle.exit_lean_rad == SettleConfig().exit_lean_rad
     assert parse_args(["--backend", "mujoco", "--exit-lean", "0"]).loop.settle.exit_lean_rad == 0.0
+
+
+def test_the_unitree_mujoco_profile_ramps_in_one_second_unless_told():
+    from g1runtime.cli.run import parse_args
+
+    peer = ["--backend", "real", "--iface", "lo", "--domain", "61", "--robot-profile", "unitree_mujoco"]
+    assert parse_args(peer).loop.state_machine.ramp_s == 1.0
+    assert parse_args([*peer, "--ramp-s", "2"]).loop.state_machine.ramp_s == 2.0
+    assert parse_args(["--backend", "mujoco"]).loop.state_machine.ramp_s == 3.0

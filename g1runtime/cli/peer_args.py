@@ -1,8 +1,8 @@
 """`g1run`'s options for a simulator peer: `--robot-profile`, `--damping-kd`, `--imu-source`.
 
 Kept apart from run.py so a profile stays one small, typed thing: the names come from
-`g1runtime.runtime.robot_profile.PROFILES`, and the profile's own damping default applies unless
-`--damping-kd` is given.
+`g1runtime.runtime.robot_profile.PROFILES`, and the profile's own damping and ramp defaults apply
+unless `--damping-kd` / `--ramp-s` is given.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from g1runtime.policy.observations import ImuSource
 from g1runtime.runtime.robot_profile import PROFILES, ROBOT, RobotProfile
 from g1runtime.runtime.safety import SafetyConfig
+from g1runtime.runtime.state_machine import StateMachineConfig
 
 log = logging.getLogger("g1run")
 
@@ -31,6 +32,8 @@ class PeerSettings:
     """kd of the damping frame (kp = 0)."""
     passive_kd: float = SafetyConfig().passive_kd
     """kd of the PASSIVE frame before the ramp."""
+    ramp_s: float = StateMachineConfig().ramp_s
+    """The ramp's default length (`--ramp-s` overrides it)."""
 
 
 def add_arguments(p: argparse.ArgumentParser, number) -> None:
@@ -68,7 +71,8 @@ def settings(args: argparse.Namespace, p: argparse.ArgumentParser) -> PeerSettin
     defaults = SafetyConfig()
     damping = args.damping_kd if args.damping_kd is not None else (profile.damping_kd or defaults.damping_kd)
     passive = profile.passive_kd if profile.passive_kd is not None else defaults.passive_kd
-    return PeerSettings(profile=profile, damping_kd=damping, passive_kd=min(passive, damping))
+    ramp = profile.ramp_s if profile.ramp_s is not None else StateMachineConfig().ramp_s
+    return PeerSettings(profile=profile, damping_kd=damping, passive_kd=min(passive, damping), ramp_s=ramp)
 
 
 def stale_periods(args: argparse.Namespace) -> tuple[int, int] | None:

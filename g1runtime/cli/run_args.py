@@ -162,8 +162,8 @@ def parse_args(argv: list[str] | None, doc: str | None) -> RunConfig:
     p.add_argument(
         "--ramp-s",
         type=number(lo=0.5, hi=60.0, unit="s"),
-        default=3.0,
-        help="ramp from the measured posture to the seated default (0.5..60 s)",
+        help=f"ramp from the measured posture to the seated default (0.5..60 s; default "
+        f"{StateMachineConfig().ramp_s:g}, or the robot profile's)",
     )
     p.add_argument(
         "--exit-lean",
@@ -299,7 +299,7 @@ def parse_args(argv: list[str] | None, doc: str | None) -> RunConfig:
         autostart=args.autostart,
         exit_on_fault=on_fault == "exit",
         estop_timeout_s=args.estop_timeout_s,
-        state_machine=StateMachineConfig(ramp_s=args.ramp_s),
+        state_machine=StateMachineConfig(ramp_s=peer.ramp_s if args.ramp_s is None else args.ramp_s),
         settle=SettleConfig(exit_lean_rad=args.exit_lean),
         safety=SafetyConfig(
             max_tilt_rad=float(np.deg2rad(args.max_tilt_deg)),

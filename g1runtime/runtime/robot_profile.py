@@ -59,12 +59,16 @@ class RobotProfile:
     """How long pre-flight measures the state stream (rate, tick, content)."""
     first_state_timeout_s: float = 5.0
     """How long pre-flight waits for the first valid LowState_ (a simulator started after g1run takes longer)."""
+    ramp_s: float | None = None
+    """Default `--ramp-s` for this peer (None: the robot's 3 s)."""
 
     def __post_init__(self):
         if not (math.isfinite(self.min_state_rate_hz) and 1.0 <= self.min_state_rate_hz <= 2000.0):
             raise ValueError(f"min_state_rate_hz {self.min_state_rate_hz} must be in [1, 2000] Hz")
         if not (0.05 <= self.stream_window_s <= 5.0 and 1.0 <= self.first_state_timeout_s <= 120.0):
             raise ValueError("stream_window_s must be in [0.05, 5] s and first_state_timeout_s in [1, 120] s")
+        if self.ramp_s is not None and not 0.5 <= self.ramp_s <= 60.0:
+            raise ValueError(f"ramp_s {self.ramp_s} must be in [0.5, 60] s")
         for name in ("damping_kd", "passive_kd"):
             value = getattr(self, name)
             if value is not None and not 0.0 < value <= 20.0:
@@ -107,6 +111,11 @@ class RobotProfile:
                 f"the first state awaited for up to {self.first_state_timeout_s:g} s (robot: "
                 f"{ROBOT.first_state_timeout_s:g} s): start g1run first, then the simulator"
             )
+        if self.ramp_s is not None:
+            out.append(
+                f"ramp {self.ramp_s:g} s by default (robot: 3 s): the simulated G1 is limp until the first command, "
+                "and a slower ramp's gains, rising from zero, let it fall before they hold it"
+            )
         if self.stale_periods is not None:
             out.append(
                 f"stale watchdog {self.stale_periods[0]} control periods by default, at most "
@@ -128,6 +137,7 @@ UNITREE_MUJOCO = RobotProfile(
     damping_kd=1.0,
     passive_kd=1.0,
     stale_periods=(25, 50),
+    ramp_s=1.0,
     motion_switcher=False,
     stream_window_s=0.05,
     first_state_timeout_s=60.0,
