@@ -402,3 +402,47 @@ def test_an_update_that_leaves_nan_weights_stops_the_run_without_saving(tmp_path
     ):
         train_cli.main(["--run-dir", str(run), "--resume", "--iterations", "3"])
     assert (run / "checkpoint_latest.pt").read_bytes() == before
+
+
+def _checkpoint(actor, iteration: int) -> dict:
+    return {"iteration": iteration, "actor_state_dict": {k: v.clone() for k, v in actor.state_dict().items()}}
+
+
+def test_averaged_checkpoints_export_the_mean_of_their_actor_weights(tmp_path):
+    from g1runtime.train.checkpoint import average_actor_states
+
+    ppo = train_cli.TrainConfig().ppo
+    a, _ = build_models(dummy_observations(), ppo, 29)
+    b, _ = build_models(dummy_observations(), ppo, 29)
+    with torch.no_grad():
+        for m in (a, b):
+            m.obs_normalizer._mean.fill_(0.5)  # one frozen normalizer: the same input space
+        b.obs_normalizer._mean.copy_(a.obs_normalizer._mean)
+    mean = average_actor_states([_checkpoint(a, 10), _checkpoint(b, 20)])
+    sa, sb = a.state_dict(), b.state_dict()
+    for k in ("mlp.0.weight", "mlp.6.bias"):
+        assert not torch.equal(sa[k], sb[k])
+        torch.testing.assert_close(mean[k], (sa[k] + sb[k]) / 2)
+    assert torch.equal(mean["obs_normalizer._mean"], sa["obs_normalizer._mean"])
+    averaged, _ = build_models(dummy_observations(), ppo, 29)
+    averaged.load_state_dict(mean)
+    check_parity(averaged, export_actor(averaged, tmp_path / "mean.onnx", env_cfg=train_cli.TrainConfig().env))
+
+
+def test_checkpoints_with_different_normalizers_or_layers_are_not_averaged():
+    from g1runtime.train.checkpoint import average_actor_states
+
+    ppo = train_cli.TrainConfig().ppo
+    a, _ = build_models(dummy_observations(), ppo, 29)
+    b, _ = build_models(dummy_observations(), ppo, 29)
+    with torch.no_grad():
+        b.obs_normalizer._mean.fill_(0.1)
+    with pytest.raises(ValueError, match="normalize observations differently"):
+        average_actor_states([_checkpoint(a, 10), _checkpoint(b, 20)])
+    import dataclasses
+
+    small, _ = build_models(dummy_observations(), dataclasses.replace(ppo, actor_hidden_dims=(64, 64)), 29)
+    with pytest.raises(ValueError, match="another actor"):
+        average_actor_states([_checkpoint(a, 10), _checkpoint(small, 20)])
+    with pytest.raises(ValueError, match="no checkpoints"):
+        average_actor_states([])

@@ -68,6 +68,41 @@ def load_checkpoint_file(path: Path) -> dict:
         raise FileNotFoundError(f"checkpoint '{path}' does not exist; train first or pass --checkpoint") from None
 
 
+NORMALIZER_PREFIX = "obs_normalizer."
+
+
+def average_actor_states(states: list[dict]) -> dict[str, torch.Tensor]:
+    """The mean of several checkpoints' actor weights (checkpoints of one run, late in training).
+
+    Late PPO iterations move the policy by a noisy step each (KL ~0.01 per iteration here), so any
+    one checkpoint is a draw around where the run is; the weight average of nearby checkpoints is
+    that centre. Measured on stage H (g1eval, full range, n 200, seed 9137): the mean of iterations
+    3200..3650 gave RMSE 0.211 / 0.266 / 0.177, single checkpoints 0.214-0.219 / 0.263-0.289 /
+    0.183-0.185. Only a shared input space makes a mean meaningful: every checkpoint's observation
+    normalizer must be identical (a frozen normalizer), else ValueError.
+    """
+    if not states:
+        raise ValueError("average_actor_states: no checkpoints")
+    first = states[0]["actor_state_dict"]
+    for st in states[1:]:
+        actor = st["actor_state_dict"]
+        if actor.keys() != first.keys() or any(actor[k].shape != first[k].shape for k in first):
+            raise ValueError(f"checkpoint of iteration {st['iteration']} has another actor (layers or sizes)")
+        moved = [k for k in first if k.startswith(NORMALIZER_PREFIX) and not torch.equal(actor[k], first[k])]
+        if moved:
+            raise ValueError(
+                f"checkpoints of iterations {states[0]['iteration']} and {st['iteration']} normalize observations "
+                f"differently ({moved[0]}): their weights live in different input spaces and cannot be averaged "
+                "(average only checkpoints trained with a frozen normalizer)"
+            )
+    return {
+        k: v
+        if not v.is_floating_point()
+        else sum(st["actor_state_dict"][k].double() for st in states).div(len(states)).to(v.dtype)
+        for k, v in first.items()
+    }
+
+
 def actor_state_from_onnx(path: Path, actor: MLPModel) -> dict[str, torch.Tensor]:
     """`actor`'s state dict with the MLP and normalizer of the exported policy at `path`.
 

@@ -1,6 +1,9 @@
 """Trained actor → ONNX with the observation normalizer baked in and the policy contract embedded.
 
-    python -m g1runtime.train.export --run-dir runs/NAME [--checkpoint FILE] --output policies/seated.onnx
+    python -m g1runtime.train.export --run-dir runs/NAME [--checkpoint FILE ...] --output policies/seated.onnx
+
+Several `--checkpoint` files export the mean of their actor weights (`checkpoint.average_actor_states`:
+checkpoints of one run with a frozen observation normalizer, e.g. the last ten kept ones).
 
 The graph is rsl_rl's export wrapper (normalizer → MLP → Gaussian mean): input `obs` [1, 96]
 float32 → output `actions` [1, 29], opset 18, so the runtime feeds raw observations
@@ -117,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     from g1runtime.train.checkpoint import (
         CONFIG_FILE,
         LATEST_CHECKPOINT,
+        average_actor_states,
         build_models,
         dummy_observations,
         load_checkpoint_file,
@@ -125,19 +129,32 @@ def main(argv: list[str] | None = None) -> int:
 
     p = CliParser("python -m g1runtime.train.export", __doc__)
     p.add_argument("--run-dir", type=Path, required=True)
-    p.add_argument("--checkpoint", type=Path, help="default: <run-dir>/checkpoint_latest.pt")
+    p.add_argument(
+        "--checkpoint",
+        type=Path,
+        nargs="+",
+        help="default: <run-dir>/checkpoint_latest.pt; several: the mean of their actor weights",
+    )
     p.add_argument("--output", "-o", type=Path, required=True)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     import json
 
     cfg = from_dict(TrainConfig, json.loads((args.run_dir / CONFIG_FILE).read_text()))
-    state = load_checkpoint_file(args.checkpoint or args.run_dir / LATEST_CHECKPOINT)
+    states = [load_checkpoint_file(path) for path in args.checkpoint or [args.run_dir / LATEST_CHECKPOINT]]
+    try:
+        weights = average_actor_states(states)
+    except ValueError as exc:
+        p.error(str(exc))
+    state, iterations = states[-1], sorted(st["iteration"] for st in states)
     critic_width = state["critic_state_dict"]["obs_normalizer._mean"].shape[-1]
     actor, _ = build_models(dummy_observations(critic_width), cfg.ppo, 29)
-    actor.load_state_dict(state["actor_state_dict"])
-    export_actor(actor, args.output, env_cfg=cfg.env, run_path=f"{args.run_dir}@it{state['iteration']}")
-    print(f"exported {args.output} from iteration {state['iteration']} ({state['total_steps']} steps)")
+    actor.load_state_dict(weights)
+    n, first, last = len(iterations), iterations[0], iterations[-1]
+    tag = f"it{first}" if n == 1 else f"mean{n}-it{first}-it{last}"
+    export_actor(actor, args.output, env_cfg=cfg.env, run_path=f"{args.run_dir}@{tag}")
+    what = f"iteration {first}" if n == 1 else f"the mean of {n} checkpoints, iterations {first}..{last}"
+    print(f"exported {args.output} from {what} ({state['total_steps']} steps)")
     return 0
 
 
