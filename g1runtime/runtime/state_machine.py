@@ -167,9 +167,9 @@ class StateMachine:
             if s in (State.PASSIVE, State.RAMP):
                 self._go(State.DAMPING, t, why)
                 return True
-            if (
-                s is State.HOLD and not asked_before
-            ):  # a hold that did not know the run ends: a fresh one, toward the exit posture
+            if s is State.HOLD and not asked_before:
+                # A hold that did not know the run ends (after B, or before engaging): a fresh one,
+                # toward the exit posture, so damping never starts from the plain seated default.
                 self._go(State.HOLD, t, f"{why}: the exit posture before damping")
                 return True
             # SETTLE: the settle goes on, the run ends after it. A hold entered from it leads to damping
