@@ -34,6 +34,8 @@ class TrainingMetrics:
             "sq_err_n": 0,
             "cmd_sq": np.zeros(3),
             "sq_err_filtered": np.zeros(3),
+            "transient_sq": np.zeros(3),
+            "transient_n": 0,
             "dir_err": np.zeros(len(DIRECTIONS)),
             "dir_n": np.zeros(len(DIRECTIONS)),
             "seat_sq": 0.0,
@@ -75,6 +77,8 @@ class TrainingMetrics:
         m["sq_err_filtered"] += np.sum(np.square(twist_filtered[nonzero] - cmd[nonzero]), axis=0)
         m["sq_err_n"] += int(nonzero.sum())
         m["cmd_sq"] += np.sum(np.square(cmd[nonzero]), axis=0)
+        m["transient_sq"] += np.sum(np.square(err[~settled]), axis=0)
+        m["transient_n"] += int((~settled).sum())
         zero = settled & (commands.mode == ZERO)
         m["zero_sq"] += np.sum(np.square(err[zero]), axis=0)
         m["zero_n"] += int(zero.sum())
@@ -105,6 +109,7 @@ class TrainingMetrics:
             "terminations": {k: m[k] for k in TERMINATION_REASONS},
             "tracking_rmse": axes(np.sqrt(m["sq_err"] / n)),
             "tracking_rmse_filtered": axes(np.sqrt(m["sq_err_filtered"] / n)),
+            "tracking_rmse_transient": axes(np.sqrt(m["transient_sq"] / max(m["transient_n"], 1))),
             "still_baseline_rmse": axes(np.sqrt(m["cmd_sq"] / n)),
             "zero_command_rmse": axes(np.sqrt(m["zero_sq"] / max(m["zero_n"], 1))),
             "seat_offset_rms_m": math.sqrt(m["seat_sq"] / max(m["steps"], 1)),

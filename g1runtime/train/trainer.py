@@ -257,9 +257,10 @@ class Trainer:
 
 def _log_progress(r: dict) -> None:
     rmse = r["tracking_rmse"]
+    first_s = r["tracking_rmse_transient"]
     log.info(
         "it %d  steps %.2fM  %.0f steps/s  reward/step %.4f  ep %.1f s  timeout %s  rmse vx %.3f vy %.3f wz %.3f  "
-        "lr %.1e  std %.2f",
+        "(first 1 s: %.3f %.3f %.3f)  lr %.1e  std %.2f",
         r["iteration"],
         r["total_steps"] / 1e6,
         r["steps_per_s"],
@@ -269,6 +270,9 @@ def _log_progress(r: dict) -> None:
         rmse["vx"],
         rmse["vy"],
         rmse["wz"],
+        first_s["vx"],
+        first_s["vy"],
+        first_s["wz"],
         r["learning_rate"],
         r["action_std"],
     )
