@@ -34,7 +34,7 @@ def _step(metrics: TrainingMetrics, *, twist, command, mode, age) -> None:
 
 
 def test_the_first_second_after_a_change_is_its_own_statistic():
-    """A command 1 m/s away for its first second, then tracked: the settled RMSE hides the lag, the transient shows it."""
+    """1 m/s off for the first second, then on target: the settled RMSE hides that lag, the transient shows it."""
     metrics = TrainingMetrics(DT_S)
     settle = round(1.0 / DT_S)
     for age in range(2 * settle):
@@ -48,8 +48,8 @@ def test_the_first_second_after_a_change_is_its_own_statistic():
         )
     summary, _, _ = metrics.pop()
     assert summary["tracking_rmse"]["vx"] == pytest.approx(0.0)
-    # Half of the transient ticks (the BOX env's) are 1 m/s off; the ZERO env's transient is on target.
-    assert summary["tracking_rmse_transient"]["vx"] == pytest.approx(np.sqrt(0.5), abs=1e-4)  # summaries are rounded to 4 places
+    # Half of the transient ticks (the BOX env's) are 1 m/s off; the ZERO env's are on target. Summaries keep 4 places.
+    assert summary["tracking_rmse_transient"]["vx"] == pytest.approx(np.sqrt(0.5), abs=1e-4)
     assert summary["tracking_rmse_transient"]["vy"] == pytest.approx(0.0)
 
 
