@@ -227,6 +227,47 @@ def test_random_commands_are_scored_against_what_was_requested():
     assert "clamped 50.00 % of the ticks" in report.markdown({"policy": "p.onnx", "random_command": rc})
 
 
+def test_time_since_change_restarts_at_every_new_request():
+    requested = np.tile([0.5, 0.0, 0.0], (100, 1))
+    requested[40:, 1] = -0.2
+    age = m.time_since_change(_series(n=100, requested=requested))
+    assert age[0] == 0.0 and age[39] == pytest.approx(39 * 0.02)
+    assert age[40] == 0.0 and age[99] == pytest.approx(59 * 0.02)
+
+
+def test_the_random_report_splits_the_error_by_time_since_the_change():
+    """A chair that needs 1 s to answer each new command and then tracks it exactly: all of the
+    error is in the first second after each change, none of it later."""
+    from g1runtime.eval import report
+    from g1runtime.eval.rollout import RolloutResult
+
+    n = 200  # 4 s: +0.5 for 2 s, then -0.5 for 2 s
+    requested = np.tile([0.5, 0.0, 0.0], (n, 1))
+    requested[100:, 0] = -0.5
+    measured = requested.copy()
+    measured[:50, 0] = 0.0
+    measured[100:150, 0] = 0.0
+    series = _series(n=n, requested=requested, command=requested.copy(), measured=measured)
+    spec = RolloutSpec(policy="p.onnx", segments=((2.0, (0.5, 0.0, 0.0)), (2.0, (-0.5, 0.0, 0.0))))
+    result = RolloutResult(
+        spec=spec,
+        series=series,
+        terminated=None,
+        policy_start_s=0.0,
+        faults=(),
+        robot_mass_kg=33.0,
+        wall_s=1.0,
+        sim_s=4.0,
+    )
+    first, middle = report.random_command([result])["after_change"]  # no tick is 3 s after a change
+    assert (first["from_s"], first["to_s"], first["ticks_pct"]) == (0.0, 1.0, 50.0)
+    assert first["rmse"]["vx"] == pytest.approx(0.5) and first["mse_share_pct"]["vx"] == pytest.approx(100.0)
+    assert middle["rmse"]["vx"] == pytest.approx(0.0) and middle["mse_share_pct"]["vx"] == pytest.approx(0.0)
+    assert middle["to_s"] == 3.0 and middle["ticks_pct"] == 50.0
+    md = report.markdown({"policy": "p.onnx", "random_command": report.random_command([result])})
+    assert "| 0–1 s | 50.0 | 0.500 / 0.000 / 0.000 | 100 / 0 / 0 |" in md
+
+
 def test_max_speed_beyond_the_contract_requests_the_full_range(tmp_path, capsys):
     """--max-speed 1.0 on a ±0.6 policy draws from ±1.0 (the loop clamps what it sends): the report
     shows the requested range, the clamped share and the warning."""

@@ -75,6 +75,17 @@ def tracking_rmse(series: Series, *, against: str = "command") -> np.ndarray:
     return np.sqrt(np.mean((series.measured - getattr(series, against)) ** 2, axis=0))
 
 
+def time_since_change(series: Series) -> np.ndarray:
+    """(T,) seconds since the requested command last changed (the first sample counts as a change):
+    how long the chair has had to reach what it is scored against."""
+    if len(series) == 0:
+        return np.zeros(0)
+    changed = np.ones(len(series), dtype=bool)
+    changed[1:] = np.any(series.requested[1:] != series.requested[:-1], axis=1)
+    last_change = np.maximum.accumulate(np.where(changed, np.arange(len(series)), 0))
+    return series.t - series.t[last_change]
+
+
 def seat_relative_rms(series: Series) -> float:
     """RMS distance of the pelvis from its starting position on the seat (m)."""
     if len(series) == 0:

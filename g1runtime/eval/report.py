@@ -33,6 +33,39 @@ def _mean(values) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
+AFTER_CHANGE_WINDOWS_S = ((0.0, 1.0), (1.0, 3.0), (3.0, float("inf")))
+"""Time since the command changed: the response, its tail, and tracking once there."""
+
+
+def _rmse_after_change(results: list[RolloutResult]) -> list[dict]:
+    """The requested-command error split by time since the command changed: each window's RMSE, its
+    share of the ticks and of the squared error (where the random protocol's score comes from); a
+    window no tick reaches is left out."""
+    errors = [r.series.measured - r.series.requested for r in results if len(r.series)]
+    ages = [m.time_since_change(r.series) for r in results if len(r.series)]
+    if not errors:
+        return []
+    err, age = np.concatenate(errors), np.concatenate(ages)
+    total_sq = np.maximum(np.sum(err**2, axis=0), 1e-12)
+    out = []
+    for lo, hi in AFTER_CHANGE_WINDOWS_S:
+        inside = (age >= lo - 1e-9) & (age < hi - 1e-9)
+        if not inside.any():
+            continue  # rollouts shorter than the window's start
+        sq = np.sum(err[inside] ** 2, axis=0)
+        rmse = np.sqrt(sq / inside.sum())
+        out.append(
+            {
+                "from_s": lo,
+                "to_s": hi if np.isfinite(hi) else None,
+                "ticks_pct": round(100.0 * float(inside.mean()), 2),
+                "rmse": {a: round(float(v), 4) for a, v in zip(AXES, rmse)},
+                "mse_share_pct": {a: round(100.0 * float(v), 1) for a, v in zip(AXES, sq / total_sq)},
+            }
+        )
+    return out
+
+
 def random_command(results: list[RolloutResult]) -> dict:
     """Scored against the requested commands (the paper's): a policy whose contract clamps part of
     the ranges pays for it. `tracking_rmse_sent` scores against what the loop sent instead."""
@@ -47,6 +80,7 @@ def random_command(results: list[RolloutResult]) -> dict:
         "terminations": {k: sum(r.terminated == k for r in results) for k in {r.terminated for r in results} if k},
         "seat_relative_rms_m": round(_mean(m.seat_relative_rms(r.series) for r in results), 4),
         "torso_tilt_rms_rad": round(_mean(m.tilt_rms(r.series) for r in results), 4),
+        "after_change": _rmse_after_change(results),
     }
 
 
@@ -213,6 +247,21 @@ def markdown(summary: dict) -> str:
             f"vy {rc['tracking_rmse_sent']['vy']:.4f}, wz {rc['tracking_rmse_sent']['wz']:.4f}).",
             "",
         ]
+        if rc.get("after_change"):
+            lines += [
+                "By time since the command changed (the response to a new command, then tracking):",
+                "",
+                "| since the change | ticks [%] | RMSE vx / vy / wz | share of the squared error vx / vy / wz [%] |",
+                "|---|---|---|---|",
+            ]
+            for w in rc["after_change"]:
+                span = f"{w['from_s']:g}–{w['to_s']:g} s" if w["to_s"] is not None else f"from {w['from_s']:g} s"
+                r, share = w["rmse"], w["mse_share_pct"]
+                lines.append(
+                    f"| {span} | {w['ticks_pct']:.1f} | {r['vx']:.3f} / {r['vy']:.3f} / {r['wz']:.3f} | "
+                    f"{share['vx']:.0f} / {share['vy']:.0f} / {share['wz']:.0f} |"
+                )
+            lines.append("")
     if "checks" in summary:
         lines += [
             "## Directional checks (RMSE over the last 8 s)",
