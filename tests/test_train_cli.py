@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 
 import numpy as np
@@ -66,8 +67,14 @@ def test_train_checkpoint_resume_export(tmp_path):
         )
     finally:
         resumed.close()
+    # As a snapshot in the tree keeps it: the metrics gzipped. Read as they are; a resume unpacks and appends.
+    metrics = run / "metrics.jsonl"
+    (run / "metrics.jsonl.gz").write_bytes(gzip.compress(metrics.read_bytes()))
+    metrics.unlink()
+    assert [r["iteration"] for r in read_metrics(run)] == [1, 2]
     assert train_cli.main(["--run-dir", str(run), "--resume", "--iterations", "3", "--export", str(onnx_path)]) == 0
     assert [r["iteration"] for r in read_metrics(run)] == [1, 2, 3]
+    assert metrics.is_file() and not (run / "metrics.jsonl.gz").exists()
 
     # A staged run starts from these networks with a fresh iteration count.
     staged = tmp_path / "staged"

@@ -3,6 +3,7 @@ training_record.json written from them (`python -m g1runtime.train.train --run-d
 
 from __future__ import annotations
 
+import gzip
 import json
 from pathlib import Path
 
@@ -11,17 +12,34 @@ import numpy as np
 from g1runtime.train.checkpoint import CONFIG_FILE
 
 METRICS_FILE = "metrics.jsonl"
+METRICS_ARCHIVE = METRICS_FILE + ".gz"
+"""How a snapshot in the tree keeps the metrics (a fifth of the size; the trainer unpacks it on resume)."""
 CHECKS_FILE = "checks.jsonl"
 
 
 def read_metrics(run_dir: Path) -> list[dict]:
-    path = Path(run_dir) / METRICS_FILE
-    if not path.is_file():
+    path, archive = Path(run_dir) / METRICS_FILE, Path(run_dir) / METRICS_ARCHIVE
+    if path.is_file():
+        text = path.read_text()
+    elif archive.is_file():
+        text = gzip.decompress(archive.read_bytes()).decode()
+    else:
         return []
-    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    records = [json.loads(line) for line in text.splitlines() if line.strip()]
     # A resume re-runs the iterations after the last checkpoint: keep the latest line per iteration.
     latest = {r["iteration"]: r for r in records}
     return [latest[k] for k in sorted(latest)]
+
+
+def unpack_metrics(run_dir: Path) -> None:
+    """A run copied from a snapshot has only metrics.jsonl.gz: unpack it, so a resume appends to the
+    whole record (and the stale archive cannot shadow what comes after)."""
+    path, archive = Path(run_dir) / METRICS_FILE, Path(run_dir) / METRICS_ARCHIVE
+    if archive.is_file() and not path.is_file():
+        tmp = path.with_suffix(".tmp")
+        tmp.write_bytes(gzip.decompress(archive.read_bytes()))
+        tmp.replace(path)
+        archive.unlink()
 
 
 def read_checks(run_dir: Path) -> list[dict]:

@@ -31,7 +31,7 @@ from g1runtime.train.checks import CHECK_COMMANDS, check_score, run_checks
 from g1runtime.train.config import TrainConfig, to_dict
 from g1runtime.train.env import SeatedLocomotionEnv
 from g1runtime.train.ppo import build_algorithm
-from g1runtime.train.run_record import CHECKS_FILE, METRICS_FILE, read_checks
+from g1runtime.train.run_record import CHECKS_FILE, METRICS_FILE, read_checks, unpack_metrics
 
 log = logging.getLogger(__name__)
 
@@ -181,6 +181,7 @@ class Trainer:
         cfg, env, alg = self.cfg, self.env, self.alg
         obs = env.get_observations()
         alg.train_mode()
+        unpack_metrics(self.run_dir)
         metrics_path = self.run_dir / METRICS_FILE
         with metrics_path.open("a") as metrics_file:
             while self.iteration < cfg.iterations and not self.stop_requested:
