@@ -101,7 +101,7 @@ def write_report(run_dir: Path) -> dict:
         )
         first_s = [r.get("tracking_rmse_transient", {}).get(axis, np.nan) for r in records]  # older records lack it
         ax.plot(steps, _smooth(first_s), color=color, ls="--", label=f"{axis} first 1 s after a change")
-    ax.set_title("tracking RMSE: non-zero commands settled; dashed: first 1 s after a change")
+    ax.set_title("tracking RMSE, settled (dashed: first 1 s)")
     ax.legend(fontsize=7)
     ax = axes[1, 0]
     for d in records[-1]["direction_rel_error"]:
