@@ -36,6 +36,22 @@ def _series(n=100, dt=0.02, **over):
     return m.Series(**base)
 
 
+def _result(spec, series, *, sim_s):
+    """A finished, successful rollout of a hand-made series (for the report functions)."""
+    from g1runtime.eval.rollout import RolloutResult
+
+    return RolloutResult(
+        spec=spec,
+        series=series,
+        terminated=None,
+        policy_start_s=0.0,
+        faults=(),
+        robot_mass_kg=33.0,
+        wall_s=1.0,
+        sim_s=sim_s,
+    )
+
+
 def test_metrics_on_a_known_series():
     s = _series()
     np.testing.assert_allclose(m.tracking_rmse(s), [0.1, 0.0, 0.0])
@@ -169,20 +185,10 @@ def test_paper_conditions_push_and_noise_the_published_state_only():
 def test_checks_are_scored_against_the_command_the_loop_sent():
     """A 0.9 request clamped to the contract's 0.6: tracking 0.6 exactly is a perfect check."""
     from g1runtime.eval import report
-    from g1runtime.eval.rollout import RolloutResult
 
     spec = RolloutSpec(policy="p.onnx", segments=((10.0, (0.9, 0.0, 0.0)),), label="check/+vx")
     series = _series(n=500, command=np.tile([0.6, 0.0, 0.0], (500, 1)), measured=np.tile([0.6, 0.0, 0.0], (500, 1)))
-    result = RolloutResult(
-        spec=spec,
-        series=series,
-        terminated=None,
-        policy_start_s=0.0,
-        faults=(),
-        robot_mass_kg=33.0,
-        wall_s=1.0,
-        sim_s=10.0,
-    )
+    result = _result(spec, series, sim_s=10.0)
     c = report.checks([result])["+vx"]
     assert c["requested"] == 0.9 and c["command"] == pytest.approx(0.6)
     assert c["rmse_axis"] == pytest.approx(0.0) and c["right_direction"]
@@ -202,7 +208,6 @@ def test_random_commands_are_scored_against_what_was_requested():
     0.3 it did not deliver: the random protocol scores the request (the paper's full range is a fair
     comparison for any policy); the sent-command score and the clamped share are reported beside it."""
     from g1runtime.eval import report
-    from g1runtime.eval.rollout import RolloutResult
 
     spec = RolloutSpec(policy="p.onnx", segments=((10.0, (0.9, 0.0, 0.0)),), label="random/0")
     n = 500
@@ -210,16 +215,7 @@ def test_random_commands_are_scored_against_what_was_requested():
     requested[:250, 0] = 0.5  # half the ticks inside the contract
     sent = np.minimum(requested, 0.6)
     series = _series(n=n, requested=requested, command=sent, measured=sent.copy())
-    result = RolloutResult(
-        spec=spec,
-        series=series,
-        terminated=None,
-        policy_start_s=0.0,
-        faults=(),
-        robot_mass_kg=33.0,
-        wall_s=1.0,
-        sim_s=10.0,
-    )
+    result = _result(spec, series, sim_s=10.0)
     rc = report.random_command([result])
     assert rc["tracking_rmse"]["vx"] == pytest.approx(np.sqrt(0.5 * 0.3**2), abs=1e-4)
     assert rc["tracking_rmse_sent"]["vx"] == pytest.approx(0.0)
@@ -239,7 +235,6 @@ def test_the_random_report_splits_the_error_by_time_since_the_change():
     """A chair that needs 1 s to answer each new command and then tracks it exactly: all of the
     error is in the first second after each change, none of it later."""
     from g1runtime.eval import report
-    from g1runtime.eval.rollout import RolloutResult
 
     n = 200  # 4 s: +0.5 for 2 s, then -0.5 for 2 s
     requested = np.tile([0.5, 0.0, 0.0], (n, 1))
@@ -249,16 +244,7 @@ def test_the_random_report_splits_the_error_by_time_since_the_change():
     measured[100:150, 0] = 0.0
     series = _series(n=n, requested=requested, command=requested.copy(), measured=measured)
     spec = RolloutSpec(policy="p.onnx", segments=((2.0, (0.5, 0.0, 0.0)), (2.0, (-0.5, 0.0, 0.0))))
-    result = RolloutResult(
-        spec=spec,
-        series=series,
-        terminated=None,
-        policy_start_s=0.0,
-        faults=(),
-        robot_mass_kg=33.0,
-        wall_s=1.0,
-        sim_s=4.0,
-    )
+    result = _result(spec, series, sim_s=4.0)
     first, middle = report.random_command([result])["after_change"]  # no tick is 3 s after a change
     assert (first["from_s"], first["to_s"], first["ticks_pct"]) == (0.0, 1.0, 50.0)
     assert first["rmse"]["vx"] == pytest.approx(0.5) and first["mse_share_pct"]["vx"] == pytest.approx(100.0)
@@ -305,23 +291,12 @@ def test_max_speed_beyond_the_contract_requests_the_full_range(tmp_path, capsys)
 def test_a_zero_hold_that_turns_is_not_still():
     """The zero check scores the worst axis: a slow 0.1 rad/s turn fails it, a 0.01 creep does not."""
     from g1runtime.eval import report
-    from g1runtime.eval.rollout import RolloutResult
 
     spec = RolloutSpec(policy="p.onnx", segments=((10.0, (0.0, 0.0, 0.0)),), label="check/zero")
     zero = np.zeros((500, 3))
 
     def check(measured):
-        series = _series(n=500, command=zero, measured=measured)
-        result = RolloutResult(
-            spec=spec,
-            series=series,
-            terminated=None,
-            policy_start_s=0.0,
-            faults=(),
-            robot_mass_kg=33.0,
-            wall_s=1.0,
-            sim_s=10.0,
-        )
+        result = _result(spec, _series(n=500, command=zero, measured=measured), sim_s=10.0)
         return report.checks([result])["zero"]
 
     turning = check(np.tile([0.01, 0.0, 0.1], (500, 1)))
