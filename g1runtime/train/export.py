@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         weights = average_actor_states(states)
     except ValueError as exc:
         p.error(str(exc))
-    state, iterations = states[-1], sorted(st["iteration"] for st in states)
+    state, iterations = max(states, key=lambda st: st["iteration"]), sorted(st["iteration"] for st in states)
     critic_width = state["critic_state_dict"]["obs_normalizer._mean"].shape[-1]
     actor, _ = build_models(dummy_observations(critic_width), cfg.ppo, 29)
     actor.load_state_dict(weights)
