@@ -30,6 +30,7 @@ def _series(n=100, dt=0.02, **over):
         foot_normal_n=np.full((n, 2), 100.0),
         foot_tangential_n=np.full((n, 2), 10.0),
         positive_work_j=np.linspace(0.0, 50.0, n),
+        joint_speed_max=np.zeros(n),
     )
     base.update(over)
     base.setdefault("requested", base["command"].copy())
@@ -94,6 +95,14 @@ def test_seated_hold_rollout_through_the_real_loop():
     assert 30.0 < result.robot_mass_kg < 36.0
 
 
+def test_joints_at_rest_counts_the_ticks_where_every_joint_is_slow():
+    speed = np.r_[np.full(30, 0.1), np.full(10, 0.6), np.full(60, 2.5)]  # the limit itself counts as at rest
+    s = _series(joint_speed_max=speed)
+    assert m.joints_at_rest_fraction(s, 0.6) == pytest.approx(0.4)
+    assert m.joints_at_rest_fraction(s.window(1.0), 0.6) == 0.0  # from 1 s on, the legs keep moving
+    assert np.isnan(m.joints_at_rest_fraction(s.window(99.0), 0.6))
+
+
 def test_random_protocol_is_reproducible_and_in_range():
     a = random_command("p.onnx", None, n=5, lower=np.array([-0.5, -0.5, -0.5]), upper=np.array([0.5, 0.5, 0.5]), seed=3)
     b = random_command("p.onnx", None, n=5, lower=np.array([-0.5, -0.5, -0.5]), upper=np.array([0.5, 0.5, 0.5]), seed=3)
@@ -112,7 +121,9 @@ def test_cli_checks_writes_json_and_markdown(tmp_path, capsys):
     for c in summary["checks"].values():  # the posture hold never moves the chair
         assert not c["right_direction"] and c["success"] and c["rmse_axis"] == pytest.approx(0.3, abs=0.02)
     assert zero["right_direction"] and zero["success"] and zero["rmse_axis"] < 0.02  # ... and keeps still
-    assert "Directional checks" in (tmp_path / "eval.md").read_text()
+    assert zero["joints_at_rest_pct"] == 100.0  # ... its joints too
+    md = (tmp_path / "eval.md").read_text()
+    assert "Directional checks" in md and "Zero hold, joints" in md and "in 100.0 % of the scored ticks" in md
 
 
 @pytest.mark.parametrize("flag", ["--n", "--workers"])

@@ -42,6 +42,9 @@ class Series:
     foot_tangential_n: np.ndarray
     positive_work_j: np.ndarray
     """(T,) cumulative positive joint work since the start of the rollout."""
+    joint_speed_max: np.ndarray
+    """(T,) the largest |q̇| of the 29 motors as the runtime measured it (LowState_), rad/s: what the
+    soft stop's at-rest test reads. A chair can stand still while the legs keep tapping."""
 
     def window(self, start_s: float, end_s: float = np.inf) -> Series:
         """The samples with start_s <= t < end_s."""
@@ -96,6 +99,11 @@ def seat_relative_rms(series: Series) -> float:
 
 def tilt_rms(series: Series) -> float:
     return float(np.sqrt(np.mean(series.torso_tilt**2))) if len(series) else float("nan")
+
+
+def joints_at_rest_fraction(series: Series, limit_radps: float) -> float:
+    """Share of the ticks in which every joint's |q̇| is at most `limit_radps` (nan for no ticks)."""
+    return float(np.mean(series.joint_speed_max <= limit_radps)) if len(series) else float("nan")
 
 
 def path_length_m(series: Series) -> float:

@@ -9,6 +9,7 @@ import numpy as np
 from g1runtime.eval import metrics as m
 from g1runtime.eval.protocols import AXES
 from g1runtime.eval.rollout import RolloutResult
+from g1runtime.runtime.settle import SettleConfig
 
 
 def _pooled_rmse(results: list[RolloutResult], warmup_s: float = 0.0, *, against: str = "command") -> np.ndarray:
@@ -137,6 +138,9 @@ def direction_speed(results: list[RolloutResult], *, warmup_s: float = 5.0) -> d
 
 STILL_RMS = 0.05
 """Zero-command hold: every axis's RMS (m/s, rad/s) must stay under this to count as keeping still."""
+REST_JOINT_VEL_RADPS = SettleConfig().rest_joint_vel_radps
+"""The zero hold's joints are judged by the soft stop's own at-rest limit: a policy that keeps its
+legs moving at a zero command never lets a stop settle, however still the chair stands."""
 
 
 def _zero_check(r: RolloutResult, w) -> dict:
@@ -150,6 +154,7 @@ def _zero_check(r: RolloutResult, w) -> dict:
         "rmse_all": [round(float(v), 4) for v in rms],
         "mean_response": round(float(np.mean(w.measured[:, worst])) if len(w) else float("nan"), 4),
         "right_direction": bool(len(w) and np.all(rms <= STILL_RMS)),
+        "joints_at_rest_pct": round(100.0 * m.joints_at_rest_fraction(w, REST_JOINT_VEL_RADPS), 1),
         "success": r.success,
     }
 
@@ -275,6 +280,13 @@ def markdown(summary: dict) -> str:
                 f"| {label} | {c['rmse_axis']:.3f} | {c['mean_response']:+.3f} | "
                 f"{'yes' if c['right_direction'] else 'NO'} | {'yes' if c['success'] else 'NO'} |"
             )
+        zero = summary["checks"].get("zero")
+        if zero and "joints_at_rest_pct" in zero:
+            lines += [
+                "",
+                f"Zero hold, joints: every |q̇| ≤ {REST_JOINT_VEL_RADPS:g} rad/s (the soft stop's at-rest test) in "
+                f"{zero['joints_at_rest_pct']:.1f} % of the scored ticks.",
+            ]
         lines.append("")
     if "direction_speed" in summary:
         lines += [

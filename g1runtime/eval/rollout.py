@@ -116,6 +116,7 @@ class _Recorder:
         "foot_normal_n",
         "foot_tangential_n",
         "positive_work_j",
+        "joint_speed_max",
     )
 
     def __init__(
@@ -160,6 +161,7 @@ class _Recorder:
         r["foot_normal_n"].append(truth["foot_normal_force_n"].astype(np.float64))
         r["foot_tangential_n"].append(truth["foot_tangential_force_n"].astype(np.float64))
         r["positive_work_j"].append(float(truth["positive_work_j"]))
+        r["joint_speed_max"].append(float(np.max(np.abs(record.dq))))
         self._lost = 0 if truth["seat_contact"] else self._lost + 1
         if truth["torso_tilt_rad"] > TILT_TERMINATION_RAD:
             self.terminated = "torso_tilt"
