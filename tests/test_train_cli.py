@@ -243,6 +243,40 @@ def test_deterministic_checks_report_every_direction():
     assert set(result) == set(CHECK_COMMANDS)
     assert all(np.isfinite(v["rmse"]) and v["seated"] for v in result.values())
     assert result["+vx"]["rmse"] == pytest.approx(0.3, abs=0.1), "an untrained actor does not move the chair"
+    assert 0.0 <= result["zero"]["joints_at_rest"] <= 1.0 and "joints_at_rest" not in result["+vx"]
+
+
+def test_the_zero_check_counts_joints_at_rest_and_a_tapping_actor_is_not():
+    """A zero-action actor holds the seated default (at rest); one whose output swings at 2.5 Hz is not."""
+    from g1runtime.train.config import EnvConfig
+    from g1runtime.train.env import SeatedLocomotionEnv
+
+    actor, _ = build_models(dummy_observations(), train_cli.TrainConfig().ppo, 29)
+    last = actor.mlp[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.zero_()
+    env = SeatedLocomotionEnv(EnvConfig(), num_envs=len(CHECK_COMMANDS), num_threads=2, seed=0)
+    try:
+        still = run_checks(actor, env, hold_s=1.5, score_from_s=1.0)["zero"]["joints_at_rest"]
+
+        class Tapping(torch.nn.Module):
+            """±1 action on every joint, flipping every 4 steps (the DR actors' habit, exaggerated)."""
+
+            def __init__(self):
+                super().__init__()
+                self.k = 0
+
+            def forward(self, obs):
+                self.k += 1
+                sign = 1.0 if (self.k // 4) % 2 else -1.0
+                return torch.full((len(CHECK_COMMANDS), 29), sign)
+
+        tapping = run_checks(Tapping(), env, hold_s=1.5, score_from_s=1.0)["zero"]["joints_at_rest"]
+    finally:
+        env.close()
+    assert still == 1.0
+    assert tapping < 0.5
 
 
 def test_check_score_is_the_worst_check_zero_hold_included_and_a_fall_disqualifies():

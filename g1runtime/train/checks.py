@@ -7,6 +7,7 @@ import numpy as np
 import torch
 from rsl_rl.models import MLPModel
 
+from g1runtime.runtime.settle import SettleConfig
 from g1runtime.train.env import SeatedLocomotionEnv
 
 CHECK_COMMANDS: dict[str, tuple[float, float, float]] = {
@@ -19,20 +20,24 @@ CHECK_COMMANDS: dict[str, tuple[float, float, float]] = {
     "zero": (0.0, 0.0, 0.0),
 }
 """Issue #8's directional checks (±0.3 on each axis alone, 10 s, scored over the last 8 s) plus a hold."""
+REST_JOINT_VEL_RADPS = SettleConfig().rest_joint_vel_radps
+"""The hold's joints are judged by the soft stop's at-rest limit (`joints_at_rest`)."""
 
 
 def run_checks(actor: MLPModel, env: SeatedLocomotionEnv, *, hold_s: float = 10.0, score_from_s: float = 2.0) -> dict:
     """The deterministic actor (the Gaussian mean, as exported) on CHECK_COMMANDS, one env each, noise off.
 
     Returns {name: {"rmse": on the commanded axis (for "zero": the worst axis), "mean": mean response on
-    that axis, "right_direction": bool, "seated": no termination}}. `env` must have len(CHECK_COMMANDS) envs.
+    that axis, "right_direction": bool, "seated": no termination}}; "zero" also has "joints_at_rest",
+    the share of its scored steps with every |q̇| ≤ REST_JOINT_VEL_RADPS (a hold that taps its feet never
+    lets a soft stop settle). `env` must have len(CHECK_COMMANDS) envs.
     """
     names = list(CHECK_COMMANDS)
     cmds = np.array([CHECK_COMMANDS[n] for n in names])
     obs = env.start_fixed_commands(cmds)
     steps, start = round(hold_s / env.dt_s), round(score_from_s / env.dt_s)
     failed = np.zeros(len(names), dtype=bool)
-    measured = []
+    measured, joint_speed = [], []
     was_training = actor.training
     actor.eval()
     try:
@@ -42,10 +47,11 @@ def run_checks(actor: MLPModel, env: SeatedLocomotionEnv, *, hold_s: float = 10.
                 failed |= (done & ~extras["time_outs"]).numpy()
                 if k >= start:
                     measured.append(env.last_twist.copy())
+                    joint_speed.append(env.last_joint_speed_max.copy())
     finally:
         actor.train(was_training)
         env.pop_metrics()
-    twist = np.array(measured)  # (T, n, 3)
+    twist, speed = np.array(measured), np.array(joint_speed)  # (T, n, 3), (T, n)
     out = {}
     for i, name in enumerate(names):
         axis = int(np.argmax(np.abs(cmds[i]))) if np.any(cmds[i]) else None
@@ -62,6 +68,8 @@ def run_checks(actor: MLPModel, env: SeatedLocomotionEnv, *, hold_s: float = 10.
             "right_direction": right,
             "seated": not bool(failed[i]),
         }
+        if axis is None:
+            out[name]["joints_at_rest"] = round(float(np.mean(speed[:, i] <= REST_JOINT_VEL_RADPS)), 4)
     return out
 
 

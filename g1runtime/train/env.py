@@ -153,6 +153,8 @@ class SeatedLocomotionEnv:
         self._twist_filtered = np.zeros((b, 3))
         self.last_twist = np.zeros((b, 3))
         """(B, 3) pelvis twist [vx, vy, wz] at the last step, before any reset (what g1eval measures)."""
+        self.last_joint_speed_max = np.zeros(b)
+        """(B,) the largest |q̇| of the 29 joints at the last step, before any reset (the soft stop's test)."""
         self.metrics = TrainingMetrics(self.dt_s)
 
         self._reset_envs(np.arange(b))
@@ -221,6 +223,7 @@ class SeatedLocomotionEnv:
             self._twist_filtered, kin["twist"], self.dt_s, self.cfg.rewards.tracking_filter_time_s
         )
         self.last_twist = kin["twist"]
+        self.last_joint_speed_max = np.max(np.abs(snap.dq), axis=1)
         reward, terms = self._reward(snap, kin, diverged)
         terminated, time_out, reasons = self._terminations(kin, diverged)
         reward = np.where(terminated, reward + self.cfg.rewards.termination, reward)

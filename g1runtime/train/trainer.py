@@ -132,7 +132,9 @@ class Trainer:
             self.iteration,
             time.monotonic() - t0,
             "  ".join(
-                f"{k} {v['mean']:+.2f}/{v['rmse']:.2f}{'' if v['seated'] else ' FELL'}" for k, v in result.items()
+                f"{k} {v['mean']:+.2f}/{v['rmse']:.2f}{'' if v['seated'] else ' FELL'}"
+                + (f" joints at rest {v['joints_at_rest']:.0%}" if "joints_at_rest" in v else "")
+                for k, v in result.items()
             ),
         )
         return record
