@@ -243,7 +243,7 @@ def test_both_paths_send_the_same_exit_posture_before_damping(policy):
     (ref, ref_states), (lean, lean_states) = (_orderly_exit_bytes(policy, p) for p in ("reference", "lean"))
     assert ref_states == lean_states and ref_states[-4:] == ["SETTLE", "HOLD", "DAMPING", "EXIT"]
     assert ref == lean
-    # The last stiff command before damping holds the exit posture: both hips leaned forward.
+    # The last stiff command before damping holds the exit posture: both hips 0.15 rad less flexed.
     stiff = [decode_lowcmd(b) for b in lean if decode_lowcmd(b)["motor_cmd"]["kp"][:29].any()]
     q = stiff[-1]["motor_cmd"]["q"][:29]
     default = policy.spec.default_q_motor

@@ -54,7 +54,7 @@ def test_autostart_session_goes_through_every_state_in_order():
     s = loop.summary()
     assert s["final_state"] == "EXIT" and s["faults"] == [] and s["crc_rejected"] == 0
     # The hold policy's action is zero: it drove the seated default, and the hold before damping was
-    # the exit posture (both hips leaned forward, settle.exit_posture), reached with the spec's gains.
+    # the exit posture (both hips less flexed, settle.exit_posture), reached with the spec's gains.
     leaned = exit_posture(loop.spec.default_q_motor, loop.config.settle.exit_lean_rad)
     assert leaned[0] - loop.spec.default_q_motor[0] == pytest.approx(0.15)
     np.testing.assert_allclose(robot.q, leaned, atol=0.05)

@@ -388,3 +388,26 @@ def test_a_blown_up_simulation_is_reset_and_the_robot_keeps_talking(model, tmp_p
     assert rig.sim.driver.accepted_count == 2 and rig.mirror.stats().commands_applied == 16
     assert np.abs(rig.last_state()["motor_state"]["tau_est"][:29]).max() > 1.0
     assert rig.mirror.battery_reading().energy_used_wh >= soc_before  # the battery was not refilled
+
+
+def _pelvis_pitch_deg(truth) -> float:
+    """Pitch of the pelvis (positive: leaning forward, towards the knees; the seated G1 faces +x)."""
+    w, x, y, z = (float(v) for v in truth["pelvis_quat_wxyz"])
+    return float(np.degrees(np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))))
+
+
+def test_the_exit_posture_tips_the_pelvis_back_on_the_seat(model):
+    """Hips less flexed with the thighs on the seat rotate the pelvis *back*: the direction the docs
+    give for the exit posture (`settle.exit_posture`; an earlier text had it forward)."""
+    from g1runtime.runtime.settle import SettleConfig, exit_posture
+
+    pitch = {}
+    for lean in (0.0, SettleConfig().exit_lean_rad):
+        rig = Rig(model)
+        rig.send(hold_cmd(exit_posture(SEATED.joint_array(), lean)), n=75)  # 1.5 s
+        truth = TRUTH.decode(rig.truths[-1])
+        assert int(truth["seat_contact"]) == 1
+        pitch[lean] = _pelvis_pitch_deg(truth)
+    plain, leaned = pitch.values()
+    assert abs(plain) < 1.0, pitch  # the seated default holds upright
+    assert leaned < plain - 2.0, pitch  # the lean: back, by a few degrees

@@ -88,7 +88,7 @@ def test_settle_config_is_validated():
             SettleConfig(exit_lean_rad=lean)
 
 
-def test_the_exit_posture_leans_only_the_hips_forward():
+def test_the_exit_posture_changes_only_the_hips():
     default = np.linspace(-1.0, 1.0, 29)
     q = exit_posture(default, 0.15)
     assert np.flatnonzero(q != default).tolist() == [0, 6]  # left and right hip pitch, motor order
@@ -121,7 +121,7 @@ def test_every_stop_path_from_every_direction_settles_at_rest_and_stays_upright(
 @pytest.mark.parametrize("exit_lean_rad", [0.0, SettleConfig().exit_lean_rad])
 def test_without_the_settle_only_the_exit_posture_keeps_the_robot_up(exit_lean_rad):
     """The counter-example (what every stop did before the settle): hold at once while rolling forward.
-    With the seated default as the hold it tips the robot over; the exit posture's forward lean alone
+    With the seated default as the hold it tips the robot over; the exit posture's lean (the pelvis back) alone
     keeps it up (a second layer under the settle, settle.py)."""
     (spec,) = [
         s for s in protocols.stops(SEATED, None, speed=0.5, drive_s=4.0, paths=("exit",)) if s.label.endswith("+vx")

@@ -7,10 +7,12 @@ Their G1 (`unitree_robots/g1/g1_29dof.xml`, the robot's pelvis mesh and joint fr
 project's chair, as `g1scene --unitree-mujoco` writes it, stepped at their `SIMULATE_DT` (5 ms) with
 their motor law (the PD torque computed once per step from the joint sensors, as their bridge does
 for each LowCmd_). Three phases from the seated start: `--before-s` of a hold whose hips are
-`--before-lean` off the default (negative: the pelvis rolls back, as after some drives), then the
-exit hold (`--lean`, blended in over 0.5 s) for `--hold-s`, then damping (kp 0, `--kd`) for 4 s.
-Prints the pelvis pitch every 0.5 s (positive: leaning back) and the largest |pitch| after the
-first phase. No viewer, no DDS, no real-time question: the physics alone.
+`--before-lean` off the default (negative: more hip flexion, the pelvis starts tipped forward; positive:
+tipped back), then the exit hold (`--lean`, blended in over 0.5 s) for `--hold-s`, then damping (kp 0,
+`--kd`) for 4 s. Prints the pelvis pitch every 0.5 s (positive: leaning *forward*, towards the knees:
+the robot faces +x and the backrest is behind it) and the largest |pitch| after the first phase. The
+joint sensors are computed (mj_forward) before the first torque, as their viewer does before their
+physics starts. No viewer, no DDS, no real-time question: the physics alone.
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ def main() -> int:
     model = seated_scene(g1_dir(args.unitree_mujoco) / G1_XML).compile()
     model.opt.timestep = STEP_S
     data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)  # the sensors of the seated start (zeros would kick every joint once)
     default = load_policy(DEFAULT_POLICY).spec.default_q_motor
     before, leaned = exit_posture(default, 0.0), exit_posture(default, args.lean)
     before[[0, 6]] += args.before_lean

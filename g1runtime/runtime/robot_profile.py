@@ -147,7 +147,7 @@ switcher, and the PD torque computed once per LowCmd_ on state that updates ever
 Its physics starts with its first state and applies no torque until the first LowCmd_: a limp G1
 on the seated scene (sim/unitree_scene.py) tilts 16° in 0.5 s and falls off the chair within 2 s,
 so pre-flight is short (0.05 s of stream check, no switcher: the first command lands within
-~0.1 s of the physics start; after 0.2 s limp their G1 has rolled back ~15° on its pelvis mesh,
+~0.1 s of the physics start; after 0.2 s limp their G1 has rolled ~15° on its pelvis mesh,
 for good) and g1run is best started first. Damping with a
 held torque rings above kd ≈ 1.5 (the wrists, the lightest joints): kd 8 saturates 19 of 29
 motors at up to 31 rad/s, kd 2 still 8 motors at 21 rad/s, kd 1.5 / 1 / 0.5 none, under 1.5 rad/s

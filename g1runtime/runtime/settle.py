@@ -16,13 +16,13 @@ only controller that knows how to take that momentum out, so the policy keeps dr
   rest), and the settle ends after `timeout_s` at the latest, at rest or not (then logged).
 
 At the end of a run the hold before damping is the *exit posture*: the seated default with both
-hip pitch targets raised by `exit_lean_rad`, which tips the pelvis forward on the seat. Why: on
-Unitree's G1 model (the robot's own pelvis mesh, in unitree_mujoco) a stiff hold at the seated
-default is not at rest — the pelvis rolls back on its rounded underside (2.7° after 1 s, 8.7° after
-2 s, 19° after 3 s) and damping from there lays the robot over the backrest (74°). Leaning 0.15 rad
-forward it holds at -6 to -8° and damping lets it sink back onto the backrest at +8°, or stay
-forward (docs/unitree_mujoco.md has the table). On the mirror's chair the lean changes the pelvis
-by 1.5° and damping ends at 0.2° either way.
+hip pitch targets raised by `exit_lean_rad` (less flexion), which, with the thighs on the seat, tips
+the pelvis *back*. Why: on Unitree's G1 model (the robot's own pelvis mesh, in unitree_mujoco) a
+pelvis tipped a little forward (hips 0.03 rad more flexed, as some drives leave them) keeps rolling
+forward in a stiff hold at the seated default (+23° after 1.5 s), and damping from there folds the
+robot forward over its knees (74°). With the 0.15 rad lean it holds at -7 to -9° (back) and damping
+leaves it there (docs/unitree_mujoco.md has the table, `tools/unitree_mujoco_exit.py` measures it).
+On the mirror's chair the lean tips the pelvis 3° back and damping ends at 0.2° either way.
 
 Faults and e-stops never settle (DAMPING at once: the policy's inputs or outputs cannot be
 trusted); see state_machine.py.
@@ -60,7 +60,8 @@ class SettleConfig:
     timeout_s: float = 5.0
     """The settle ends after this long whatever the robot does (the hold comes, and it is logged)."""
     exit_lean_rad: float = 0.15
-    """The exit posture's forward lean: added to both hip pitch targets of the hold before damping."""
+    """The exit posture's lean: added to both hip pitch targets of the hold before damping (less hip
+    flexion: the pelvis tips back on the seat)."""
 
     def __post_init__(self) -> None:
         for name in ("lin_decel_mps2", "yaw_decel_radps2", "rest_joint_vel_radps", "rest_gyro_radps"):
@@ -74,7 +75,7 @@ class SettleConfig:
         if not (math.isfinite(self.exit_lean_rad) and 0.0 <= self.exit_lean_rad <= MAX_EXIT_LEAN_RAD):
             raise ValueError(
                 f"SettleConfig.exit_lean_rad={self.exit_lean_rad}: expected 0 to {MAX_EXIT_LEAN_RAD} rad "
-                "(a forward lean of the pelvis; more would lift the thighs off the seat)"
+                "(the pelvis leans back on the seat; measured up to 0.2 rad)"
             )
 
 
@@ -84,7 +85,7 @@ _HIP_PITCH = np.array([j.index for j in gj.G1_JOINTS if j.name.endswith("_hip_pi
 
 def exit_posture(default_q_motor: np.ndarray, lean_rad: float) -> np.ndarray:
     """The hold before damping at the end of a run (29,): the seated default, both hips `lean_rad`
-    less flexed, so the pelvis leans forward on the seat (module docstring)."""
+    less flexed, so the pelvis leans back on the seat (module docstring)."""
     q = np.array(default_q_motor, dtype=np.float64)
     q[_HIP_PITCH] += lean_rad
     return q

@@ -21,7 +21,7 @@
   fault or an e-stop cuts to DAMPING at once; so does a second stop request during the settle.
 - DAMPING: kp = 0, kd > 0, sent continuously until *exit*; entered on any fault or e-stop, and at
   the end of an orderly exit (… → HOLD toward the exit posture, `settle.exit_posture`; → DAMPING
-  once that hold has lasted `stop_hold_s`: damping starts from a blended, forward-leaning seated
+  once that hold has lasted `stop_hold_s`: damping starts from a blended, back-leaning seated
   posture, never from wherever the legs were). An exit asked in HOLD enters a fresh HOLD for it.
 - EXIT: after *exit* was requested and damping has been sent for at least `damping_exit_s`.
 
@@ -81,7 +81,8 @@ class StateMachineConfig:
     """Duration of the policy blend-in (and blend-out after a settle)."""
     stop_hold_s: float = 2.0
     """At the end of an orderly exit, hold the exit posture this long before damping (`settle.py`:
-    from a pelvis already rolled back, the lean needs 1.5-2 s to bring it forward)."""
+    in lockstep on Unitree's G1 the lean has taken the pelvis back within 1 s; 2 s is what the
+    real-time runs against unitree_mujoco were measured with)."""
     damping_exit_s: float = 1.0
     """Damping is sent at least this long before EXIT."""
 
