@@ -300,6 +300,13 @@ class PpoConfig:
     """SY: take the mirror loss from the means of the update's own forward over the augmented
     minibatch instead of rsl_rl's second actor pass over it — the same loss and gradient (tested),
     a third less arithmetic per update. False: rsl_rl's pass (the `g1bench train` reference)."""
+    still_mean_steps: int = 0
+    """Zero-command smoothness: after the PPO epochs, this many Adam steps (the update's learning rate,
+    actor only) on mean over zero-command transitions t→t+1 of the rollout of |μ(o_t) − μ(o_t+1)|²,
+    the deterministic actor's own step-to-step change (0: off). Why: the DR actors keep tapping at a
+    zero command (ankle pitch |q̇| RMS 1.1 rad/s, never at rest by the soft stop's test), and a reward
+    on joint speed, which the exploration noise pays as much as the mean, taught the actor to move
+    less everywhere (stage H NOTES). This acts on the mean alone, where it is asked for."""
     freeze_normalizer: bool = False
     """Keep the observation normalizers' statistics fixed (staged training from a trained policy: new
     statistics re-scale the inputs the actor was trained on, which changes the policy faster than a

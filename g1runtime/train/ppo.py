@@ -3,14 +3,21 @@
 from __future__ import annotations
 
 import functools
+import math
 
 import torch
 from rsl_rl.algorithms import PPO
 from rsl_rl.storage import RolloutStorage
+from tensordict import TensorDict
 
 from g1runtime.train import symmetry as sym
 from g1runtime.train.checkpoint import build_models
 from g1runtime.train.config import TrainConfig
+
+ACTOR_OBS = "actor"
+COMMAND_WIDTH = 3
+"""The velocity command is the actor observation's last term (the paper's layout, stay_seated_g1.toml),
+noise-free: a zero command reads exactly zero."""
 
 
 class IterationKlPPO(PPO):
@@ -31,6 +38,7 @@ class IterationKlPPO(PPO):
         freeze_normalizer: bool = False,
         mirrored_old_log_prob: bool = False,
         single_pass_mirror_loss: bool = False,
+        still_mean_steps: int = 0,
         **kwargs,
     ) -> None:
         kwargs["schedule"] = "fixed"
@@ -48,6 +56,10 @@ class IterationKlPPO(PPO):
         self.learning_rate_max = learning_rate_max
         self.adaptive = self.desired_kl is not None
         self.last_kl = float("nan")
+        self.still_mean_steps = still_mean_steps
+        self._still_optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.learning_rate)
+        """Its own Adam (actor only): extra steps of the PPO optimizer would also move the critic along
+        its momentum. Its moments are not checkpointed: a resume starts them afresh."""
 
     def _augment(self, repeat_augment, batch, original_batch_size: int) -> None:
         """rsl_rl's augmentation, then each mirrored sample's old log-probability (see
@@ -97,6 +109,42 @@ class IterationKlPPO(PPO):
     def _normalizers(self) -> list[torch.nn.Module]:
         return [m.obs_normalizer for m in (self.actor, self.critic) if m.obs_normalization]
 
+    def zero_command_pairs(self) -> tuple[TensorDict, TensorDict] | None:
+        """The rollout's consecutive observations (o_t, o_t+1) of one env, both under a zero command
+        and not split by a reset (None: there are none)."""
+        st = self.storage
+        obs = st.observations
+        command = obs[ACTOR_OBS][..., -COMMAND_WIDTH:]
+        zero = (command.abs() < 1e-6).all(dim=-1)  # (T, B)
+        pair = zero[:-1] & zero[1:] & (st.dones[:-1, :, 0] == 0)
+        if not bool(pair.any()):
+            return None
+        t, b = torch.nonzero(pair, as_tuple=True)
+        return obs[t, b], obs[t + 1, b]
+
+    def still_mean_loss(self, pairs: tuple[TensorDict, TensorDict]) -> torch.Tensor:
+        """Mean over the pairs of |μ(o_t) − μ(o_t+1)|² (summed over the actions)."""
+        now, after = pairs
+        return torch.square(self.actor(now) - self.actor(after)).sum(dim=-1).mean()
+
+    def _still_mean_update(self) -> float:
+        """`still_mean_steps` Adam steps on `still_mean_loss`; the loss before them (nan: nothing to do)."""
+        pairs = self.zero_command_pairs() if self.still_mean_steps > 0 else None
+        if pairs is None:
+            return float("nan")
+        for group in self._still_optimizer.param_groups:
+            group["lr"] = self.learning_rate
+        first = float("nan")
+        for k in range(self.still_mean_steps):
+            loss = self.still_mean_loss(pairs)
+            if k == 0:
+                first = float(loss.detach())
+            self._still_optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+            self._still_optimizer.step()
+        return first
+
     def rollout_kl(self) -> float:
         """Mean KL(old ‖ current) over the stored rollout."""
         st = self.storage
@@ -122,6 +170,7 @@ class IterationKlPPO(PPO):
             if saved is not None:
                 self.storage.distribution_params = saved
                 self._carrying = False
+            still = self._still_mean_update()
             for n in norms:
                 n.train(True)
         self.last_kl = self.rollout_kl()
@@ -137,6 +186,8 @@ class IterationKlPPO(PPO):
             self.actor.update_normalization(obs)
             self.critic.update_normalization(obs)
         losses["kl"] = self.last_kl
+        if not math.isnan(still):
+            losses["still_mean"] = still
         return losses
 
 
@@ -175,4 +226,5 @@ def build_algorithm(env, cfg: TrainConfig) -> IterationKlPPO:
         freeze_normalizer=ppo.freeze_normalizer,
         mirrored_old_log_prob=ppo.mirrored_old_log_prob,
         single_pass_mirror_loss=ppo.single_pass_mirror_loss,
+        still_mean_steps=ppo.still_mean_steps,
     )
