@@ -123,6 +123,8 @@ def test_seated_policy_against_the_unitree_mujoco_peer_runs_clean_and_does_not_t
             "--imu-source",
             "torso_from_pelvis",
             "--autostart",
+            "--command",
+            "0.3,0,0",
             "--duration",
             "8",
             "--yes",
@@ -136,6 +138,9 @@ def test_seated_policy_against_the_unitree_mujoco_peer_runs_clean_and_does_not_t
         watch.close()
     assert result.returncode == 0, result.stderr[-3000:]
     s = json.loads(summary_path.read_text())
+    # The peer keeps real time (it falls behind only across this VM's stalls): the rate from the joints'
+    # motion says so; a loaded machine's 0.3× would be logged as a warning.
+    assert 0.4 < s["physics_rate"] < 1.3, s["physics_rate"]
     path = [(tr["from"], tr["to"]) for tr in s["transitions"]]
     assert path[:5] == [
         ("PASSIVE", "RAMP"),

@@ -32,6 +32,7 @@ from g1runtime.policy import PolicyError, load_policy
 from g1runtime.runtime.commands import CommandSchedule, CommandSource, KeyboardCommand, RemoteSticks, ZenohCommand
 from g1runtime.runtime.estop import ZenohEstop
 from g1runtime.runtime.loop import ControlLoop, LoopError
+from g1runtime.runtime.physics_rate import SLOW_PHYSICS
 from g1runtime.runtime.state_machine import Event
 from g1runtime.runtime.stop_signals import loop_stop_signals
 from g1runtime.system.process import watch_lifeline
@@ -125,6 +126,13 @@ def _log_outcome(summary: dict) -> None:
         summary["loop"]["missed_deadlines"],
         summary["tick_compute_us"]["p99"],
     )
+    rate = summary.get("physics_rate")
+    if rate is not None and rate < SLOW_PHYSICS:
+        log.warning(
+            "the simulator's physics ran at %.2f× real time (from the joints' motion): the policy drove a "
+            "slowed world, so this run says little about it; free the machine's cores and run again",
+            rate,
+        )
     if summary["faults"]:
         first = summary["faults"][0]
         log.error("run ended by a fault at %.2f s: %s (%s)", first["t"], first["kind"], first["detail"])

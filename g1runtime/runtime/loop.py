@@ -22,6 +22,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from firmware_msgs import g1_joints as gj
 from g1runtime.policy import LoadedPolicy
 from g1runtime.runtime.command_intake import CommandIntake
 from g1runtime.runtime.commands import CommandSource
@@ -34,7 +35,9 @@ from g1runtime.runtime.intake import Measured, StateIntake
 from g1runtime.runtime.loop_types import Fault, LoopConfig, LoopError, TickInputs, TickRecord, tick_record
 from g1runtime.runtime.operator_input import REMOTE_EVENTS, OperatorInput
 from g1runtime.runtime.pacing import Pacer
+from g1runtime.runtime.physics_rate import PhysicsRate
 from g1runtime.runtime.plausibility import StateBounds
+from g1runtime.runtime.robot_profile import Freshness
 from g1runtime.runtime.run_summary import run_summary
 from g1runtime.runtime.safety import peak_abs
 from g1runtime.runtime.settle import Settler, StopLog, exit_posture
@@ -96,6 +99,8 @@ class ControlLoop:
         self._t_last = 0.0
         self._error: BaseException | None = None
         self._abort_reason: str | None = None
+        self.physics_rate = PhysicsRate(gj.NUM_JOINTS) if config.robot_profile.freshness is Freshness.CONTENT else None
+        """A simulator peer without a clock: how fast its physics ran against the wall (`physics_rate.py`)."""
         self.ticks = 0
         self.sends = 0
         self.clamp_counts = {"joint_limit": 0, "effort": 0, "step": 0}
@@ -258,7 +263,10 @@ class ControlLoop:
         self.compute.add(t_end - t_start)
         self._send()
         if fresh:
-            self.latency.add((time.monotonic_ns() - self._measured.t_recv_ns) / 1e9)
+            m = self._measured
+            self.latency.add((time.monotonic_ns() - m.t_recv_ns) / 1e9)
+            if self.physics_rate is not None:
+                self.physics_rate.add(m.q, m.dq, m.t_recv_ns)
         self.ticks += 1
         if self.hooks:
             record = tick_record(

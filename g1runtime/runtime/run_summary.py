@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 import numpy as np
@@ -11,6 +12,7 @@ from g1runtime.runtime.cycle import Stats
 from g1runtime.runtime.intake import StateIntake
 from g1runtime.runtime.loop_types import Fault, LoopConfig
 from g1runtime.runtime.pacing import Pacer
+from g1runtime.runtime.physics_rate import PhysicsRate
 from g1runtime.runtime.state_machine import StateMachine
 
 
@@ -28,6 +30,7 @@ class Ran(Protocol):
     latency: Stats
     clamp_counts: dict[str, int]
     max_abs_action: float
+    physics_rate: PhysicsRate | None
 
     @property
     def faults(self) -> list[Fault]: ...
@@ -68,4 +71,12 @@ def run_summary(loop: Ran, *, pacer: Pacer, commands_clamped_ticks: int, max_til
         "max_abs_action": round(loop.max_abs_action, 4),
         "max_tilt_deg": round(float(np.degrees(max_tilt_rad)), 2),
         "stops": [dict(stop) for stop in loop.stops],
-    }
+    } | _physics(loop.physics_rate)
+
+
+def _physics(rate: PhysicsRate | None) -> dict:
+    """A simulator peer's physics rate against the wall (absent on the robot; None: too little motion)."""
+    if rate is None:
+        return {}
+    value = rate.rate
+    return {"physics_rate": None if math.isnan(value) else round(value, 3)}
