@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from firmware_msgs.codec import Record
+from g1runtime.runtime.state_machine import StateMachineConfig
 
 
 class Freshness(str, enum.Enum):
@@ -113,8 +114,9 @@ class RobotProfile:
             )
         if self.ramp_s is not None:
             out.append(
-                f"ramp {self.ramp_s:g} s by default (robot: 3 s): the simulated G1 is limp until the first command, "
-                "and a slower ramp's gains, rising from zero, let it fall before they hold it"
+                f"ramp {self.ramp_s:g} s by default (robot: {StateMachineConfig().ramp_s:g} s): the simulated G1 is "
+                "limp until the first command, and a slower ramp's gains, rising from zero, let it fall before they "
+                "hold it"
             )
         if self.stale_periods is not None:
             out.append(
