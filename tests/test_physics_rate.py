@@ -33,3 +33,46 @@ def test_a_still_robot_or_a_short_stream_says_nothing():
     est.add(np.zeros(29), np.ones(29), 10)
     est.add(np.ones(29), np.ones(29), 10)  # the same arrival time: no interval
     assert est.wall_s == 0.0
+
+
+def test_a_window_is_the_rate_since_the_last_one():
+    est = PhysicsRate(29)
+    freq = np.linspace(1.0, 2.5, 29) * 2 * np.pi
+    t_sim, walls = 0.0, []
+    for k in range(300):  # 2 s at 1x, then 4 s at 0.25x, sampled every 20 ms of wall
+        wall = k * 0.02
+        t_sim += 0.02 * (1.0 if wall < 2.0 else 0.25)
+        est.add(0.3 * np.sin(freq * t_sim), 0.3 * freq * np.cos(freq * t_sim), int(wall * 1e9))
+        if k in (99, 299):
+            walls.append(est.take_window())
+    assert walls[0] == pytest.approx(1.0, rel=0.05) and walls[1] == pytest.approx(0.25, rel=0.05)
+    assert math.isnan(est.take_window())  # nothing new since
+    assert est.rate == pytest.approx(0.5, rel=0.05)  # the run: 2 + 1 s of physics in 6 s of wall
+
+
+def _loop(profile):
+    from g1runtime.policy import DEFAULT_POLICY, load_policy
+    from g1runtime.runtime.commands import FixedCommand
+    from g1runtime.runtime.loop import ControlLoop, LoopConfig
+    from g1runtime.transport.base import Role
+    from g1runtime.transport.inproc import InprocBus
+
+    return ControlLoop(
+        transport=InprocBus().endpoint(Role.CONTROLLER),
+        policy=load_policy(DEFAULT_POLICY),
+        commands=FixedCommand((0.0, 0.0, 0.0)),
+        config=LoopConfig(lockstep=True, robot_profile=profile),
+    )
+
+
+def test_a_simulator_peer_gets_a_rate_and_one_warning_when_slow_the_robot_neither(caplog):
+    from g1runtime.runtime.robot_profile import ROBOT, UNITREE_MUJOCO
+
+    assert _loop(ROBOT).physics_rate is None and "physics_rate" not in _loop(ROBOT).summary()
+    loop = _loop(UNITREE_MUJOCO)
+    assert loop.summary()["physics_rate"] is None  # no motion yet: no clock
+    with caplog.at_level("WARNING", logger="g1runtime.runtime.loop"):
+        for rate in (math.nan, 0.95, 0.3, 0.2):
+            loop._warn_if_slow(rate)
+    slow = [r for r in caplog.records if "physics runs at" in r.getMessage()]
+    assert len(slow) == 1 and "0.30×" in slow[0].getMessage()

@@ -35,7 +35,7 @@ from g1runtime.runtime.intake import Measured, StateIntake
 from g1runtime.runtime.loop_types import Fault, LoopConfig, LoopError, TickInputs, TickRecord, tick_record
 from g1runtime.runtime.operator_input import REMOTE_EVENTS, OperatorInput
 from g1runtime.runtime.pacing import Pacer
-from g1runtime.runtime.physics_rate import PhysicsRate
+from g1runtime.runtime.physics_rate import SLOW_PHYSICS, PhysicsRate
 from g1runtime.runtime.plausibility import StateBounds
 from g1runtime.runtime.robot_profile import Freshness
 from g1runtime.runtime.run_summary import run_summary
@@ -46,6 +46,9 @@ from g1runtime.runtime.state_machine import DRIVEN, Event, State, StateMachine
 from g1runtime.transport.base import Topic, Transport
 
 log = logging.getLogger(__name__)
+
+PHYSICS_WINDOW_TICKS = 250
+"""A simulator's physics rate is judged every this many control ticks (5 s at 50 Hz)."""
 
 __all__ = ["REMOTE_EVENTS", "ControlLoop", "Fault", "LoopConfig", "LoopError", "TickRecord"]
 
@@ -101,6 +104,7 @@ class ControlLoop:
         self._abort_reason: str | None = None
         self.physics_rate = PhysicsRate(gj.NUM_JOINTS) if config.robot_profile.freshness is Freshness.CONTENT else None
         """A simulator peer without a clock: how fast its physics ran against the wall (`physics_rate.py`)."""
+        self._warned_slow_physics = False
         self.ticks = 0
         self.sends = 0
         self.clamp_counts = {"joint_limit": 0, "effort": 0, "step": 0}
@@ -267,6 +271,8 @@ class ControlLoop:
             self.latency.add((time.monotonic_ns() - m.t_recv_ns) / 1e9)
             if self.physics_rate is not None:
                 self.physics_rate.add(m.q, m.dq, m.t_recv_ns)
+        if self.physics_rate is not None and self.ticks % PHYSICS_WINDOW_TICKS == 0:
+            self._warn_if_slow(self.physics_rate.take_window())
         self.ticks += 1
         if self.hooks:
             record = tick_record(
@@ -284,6 +290,16 @@ class ControlLoop:
             )
             for hook in self.hooks:
                 hook(record)
+
+    def _warn_if_slow(self, rate: float) -> None:
+        """Once per run: the simulator's physics fell behind real time (the policy drives a slowed world)."""
+        if rate < SLOW_PHYSICS and not self._warned_slow_physics:
+            self._warned_slow_physics = True
+            log.warning(
+                "the simulator's physics runs at %.2f× real time (from the joints' motion, last ~5 s): the policy "
+                "drives a slowed world and may fall; free the machine's cores (the summary has the run's rate)",
+                rate,
+            )
 
     # ---------------------------------------------------------------------------------- running
     def start(self) -> None:

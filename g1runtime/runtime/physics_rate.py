@@ -33,6 +33,8 @@ class PhysicsRate:
         """Simulated time over the counted intervals."""
         self.wall_s = 0.0
         """Wall time over the same intervals."""
+        self._window = (0.0, 0.0)
+        """(sim_s, wall_s) when `take_window` was last called."""
 
     def add(self, q: np.ndarray, dq: np.ndarray, t_recv_ns: int) -> None:
         """A fresh state: joint positions and velocities (copied) and its arrival time."""
@@ -47,6 +49,15 @@ class PhysicsRate:
         np.copyto(self._q, q)
         np.copyto(self._dq, dq)
         self._t_ns = t_recv_ns
+
+    def take_window(self) -> float:
+        """The rate since the previous call (nan: under `min_wall_s` of moving intervals; the window then
+        goes on), for a warning while the run goes on."""
+        sim, wall = self.sim_s - self._window[0], self.wall_s - self._window[1]
+        if wall < self.min_wall_s:
+            return math.nan
+        self._window = (self.sim_s, self.wall_s)
+        return sim / wall
 
     @property
     def rate(self) -> float:
