@@ -340,3 +340,21 @@ def test_joint_friction_reaches_every_rollout_and_stalls_the_shipped_policy_at_s
     assert eval_cli.main(["--protocol", "checks", "--joint-friction", "0.2", "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "eval.json").read_text())
     assert summary["joint_friction_nm"] == 0.2 and "joint friction 0.2 N·m" in (tmp_path / "eval.md").read_text()
+
+
+def test_the_random_report_gives_the_pooled_rmse_and_the_mean_of_the_rollouts_rmses():
+    """Two rollouts, one tracked exactly and one 0.4 off: pooled sqrt(0.4²/2) = 0.283, the mean of
+    the rollouts' RMSEs 0.2 (the paper does not say which it reports; the smaller is never the ship
+    number)."""
+    from g1runtime.eval import report
+
+    spec = RolloutSpec(policy="p.onnx", segments=((2.0, (0.5, 0.0, 0.0)),))
+    requested = np.tile([0.5, 0.0, 0.0], (100, 1))
+    exact = _series(n=100, requested=requested, command=requested.copy(), measured=requested.copy())
+    off = _series(n=100, requested=requested, command=requested.copy(), measured=requested + [0.0, 0.4, 0.0])
+    rc = report.random_command([_result(spec, exact, sim_s=2.0), _result(spec, off, sim_s=2.0)])
+    assert rc["tracking_rmse"]["vy"] == pytest.approx(0.4 / np.sqrt(2), abs=1e-4)
+    assert rc["tracking_rmse_rollout_mean"]["vy"] == pytest.approx(0.2, abs=1e-4)
+    assert rc["tracking_rmse_rollout_mean"]["vx"] == pytest.approx(0.0)
+    md = report.markdown({"policy": "p.onnx", "random_command": rc})
+    assert "the mean of the rollouts' own RMSEs (the paper does not say which it reports) is vx 0.0000, vy 0.2000" in md

@@ -22,6 +22,14 @@ def _pooled_rmse(results: list[RolloutResult], warmup_s: float = 0.0, *, against
     return np.sqrt(sq / n) if n else np.full(3, np.nan)
 
 
+def _rollout_mean_rmse(results: list[RolloutResult]) -> np.ndarray:
+    """The mean over rollouts of each rollout's RMSE against the request. The paper's Table V does
+    not say whether it pools its 1,000 rollouts or averages their RMSEs; the mean is the smaller
+    (Jensen), so both are reported, and the ship rules are judged on the pooled one."""
+    per = [m.tracking_rmse(r.series, against="requested") for r in results if len(r.series)]
+    return np.mean(per, axis=0) if per else np.full(3, np.nan)
+
+
 def _clamped_pct(results: list[RolloutResult]) -> float:
     """Share of ticks whose sent command differs from the requested one (the contract clamped it)."""
     clamped = sum(int(np.any(np.abs(r.series.command - r.series.requested) > 1e-9, axis=1).sum()) for r in results)
@@ -76,6 +84,7 @@ def random_command(results: list[RolloutResult]) -> dict:
         "rollouts": len(results),
         "tracking_rmse": {a: round(float(v), 4) for a, v in zip(AXES, rmse)},
         "tracking_rmse_sent": {a: round(float(v), 4) for a, v in zip(AXES, sent)},
+        "tracking_rmse_rollout_mean": {a: round(float(v), 4) for a, v in zip(AXES, _rollout_mean_rmse(results))},
         "clamped_pct": _clamped_pct(results),
         "timeout_success_pct": round(100.0 * np.mean([r.success for r in results]), 2),
         "terminations": {k: sum(r.terminated == k for r in results) for k in {r.terminated for r in results} if k},
@@ -252,6 +261,14 @@ def markdown(summary: dict) -> str:
             f"vy {rc['tracking_rmse_sent']['vy']:.4f}, wz {rc['tracking_rmse_sent']['wz']:.4f}).",
             "",
         ]
+        if "tracking_rmse_rollout_mean" in rc:
+            mean = rc["tracking_rmse_rollout_mean"]
+            lines += [
+                "The RMSEs above pool every tick of every rollout; the mean of the rollouts' own RMSEs "
+                f"(the paper does not say which it reports) is vx {mean['vx']:.4f}, vy {mean['vy']:.4f}, "
+                f"wz {mean['wz']:.4f}.",
+                "",
+            ]
         if rc.get("after_change"):
             lines += [
                 "By time since the command changed (the response to a new command, then tracking):",
