@@ -169,9 +169,9 @@ def parse_args(argv: list[str] | None, doc: str | None) -> RunConfig:
         "--exit-lean",
         type=number(lo=0.0, hi=MAX_EXIT_LEAN_RAD, unit="rad"),
         default=SettleConfig().exit_lean_rad,
-        help="the hold before damping at the end of a run raises both hip pitch targets this much, leaning the "
-        "pelvis forward so damping does not lay the robot back over the chair (default %(default)s; 0: the seated "
-        "default)",
+        help="the hold before damping at the end of a run raises both hip pitch targets this much, tipping the "
+        "pelvis back on the seat so damping does not fold the robot forward over its knees (default %(default)s; "
+        "0: the seated default)",
     )
     p.add_argument(
         "--max-tilt-deg",
