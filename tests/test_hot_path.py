@@ -249,3 +249,54 @@ def test_both_paths_send_the_same_exit_posture_before_damping(policy):
     default = policy.spec.default_q_motor
     np.testing.assert_allclose(q, exit_posture(default, SettleConfig().exit_lean_rad), atol=1e-6)
     assert not np.allclose(q[[0, 6]], default[[0, 6]], atol=0.1)
+
+
+def test_the_hold_after_a_tapping_policy_starts_from_the_mean_of_its_targets(tmp_path):
+    """A policy whose elbow action alternates every tick (a = 0.6 − last action: 0.6, 0, 0.6, …),
+    as the DR actors tap at a zero command. The hold after it starts from the mean of the policy's
+    targets (`HOLD_FROM_MEAN_S`), not from whichever extreme came last: its first target sits in the
+    middle of the swing, on both paths, to the byte."""
+    from firmware_msgs import g1_joints as gj
+    from g1runtime.runtime.hot_path import HOLD_FROM_MEAN_S
+    from tests.support.onnx_factory import linear_actor, mjlab_metadata
+
+    elbow = gj.JOINT_NAMES.index("left_elbow_joint")  # the spec's joint order is the motor order here
+    weights, bias = np.zeros((96, 29)), np.zeros(29)
+    weights[64 + elbow, elbow], bias[elbow] = -1.0, 0.6  # `actions` (the last action) starts at 64
+    tapping = load_policy(linear_actor(tmp_path / "tap.onnx", weights=weights, bias=bias, metadata=mjlab_metadata()))
+
+    def run(hot_path: str) -> tuple[list[str], list[float], list[bytes]]:
+        bus = InprocBus()
+        sent: list[bytes] = []
+        robot = bus.endpoint(Role.ROBOT)
+        robot.add_listener(Topic.LOWCMD, lambda s: sent.append(s.data))
+        mirror = Mirror(SeatedG1Sim.from_config(), robot, MirrorConfig(lockstep=True))
+        loop = ControlLoop(
+            transport=bus.endpoint(Role.CONTROLLER),
+            policy=tapping,
+            commands=FixedCommand((0.0, 0.0, 0.0)),
+            config=dataclasses.replace(
+                _config(1.5, settle=SettleConfig(rest_s=0.1, timeout_s=0.3)),
+                state_machine=dataclasses.replace(MACHINE, stop_hold_s=0.5),
+            ),
+            hot_path=HOT_PATHS[hot_path],
+        )
+        states: list[str] = []
+        targets: list[float] = []
+        loop.hooks = (lambda rec: (states.append(rec.state), targets.append(float(rec.q_target[elbow]))),)
+        mirror.start()
+        loop.run()
+        mirror.close()
+        return states, targets, sent
+
+    (ref_states, ref_q, ref_sent), (states, q, sent) = run("reference"), run("lean")
+    assert ref_sent == sent and ref_states == states and ref_q == q
+    first_hold = next(k for k in range(1, len(states)) if states[k] == "HOLD" and states[k - 1] == "SETTLE")
+    driven = np.array(q[first_hold - 40 : first_hold])  # the last 0.8 s of policy ticks
+    lo, hi = float(driven.min()), float(driven.max())
+    assert hi - lo > 0.1, f"the policy did not tap: targets {lo:.3f}..{hi:.3f}"
+    # The hold's first tick: 20 % of the 0.1 s blend from its start towards the default (the swing's low end).
+    # The EMA of that square wave sits in its middle (± a tenth of the swing at HOLD_FROM_MEAN_S 0.2 s);
+    # the last target is one of its ends.
+    start = (q[first_hold] - 0.2 * lo) / 0.8
+    assert HOLD_FROM_MEAN_S >= 0.1 and 0.35 < (start - lo) / (hi - lo) < 0.65, (lo, hi, q[first_hold], start)

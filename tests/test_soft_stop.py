@@ -120,9 +120,10 @@ def test_every_stop_path_from_every_direction_settles_at_rest_and_stays_upright(
 
 @pytest.mark.parametrize("exit_lean_rad", [0.0, SettleConfig().exit_lean_rad])
 def test_without_the_settle_only_the_exit_posture_keeps_the_robot_up(exit_lean_rad):
-    """The counter-example (what every stop did before the settle): hold at once while rolling forward.
-    With the seated default as the hold it tips the robot over; the exit posture's lean (the pelvis back) alone
-    keeps it up (a second layer under the settle, settle.py)."""
+    """The counter-example (what every stop did before the settle): hold at once while rolling forward
+    at 0.75 m/s. With the seated default as the hold the pelvis tips past the stop's 20° (23°; 117°, fell,
+    while the hold started from the policy's last target rather than the mean of its targets); the exit
+    posture's lean (the pelvis back) alone keeps it within (11°): a second layer under the settle."""
     (spec,) = [
         s for s in protocols.stops(SEATED, None, speed=0.5, drive_s=4.0, paths=("exit",)) if s.label.endswith("+vx")
     ]
@@ -130,9 +131,24 @@ def test_without_the_settle_only_the_exit_posture_keeps_the_robot_up(exit_lean_r
     result = run_rollout(dataclasses.replace(spec, settle=no_settle))
     (row,) = report.stops([result])["rows"]
     if exit_lean_rad == 0.0:
-        assert row["max_pelvis_tilt_deg"] > 45.0 and not row["ok"], row
+        assert row["max_pelvis_tilt_deg"] > 20.0 and not row["ok"], row
     else:
         assert row["max_pelvis_tilt_deg"] <= 20.0 and row["faults"] == [] and row["ok"], row
+
+
+TAPPING = str(POLICIES_DIR / "seated_paper_training" / "stage_h" / "policy_mean3550_3750.onnx")
+"""The DR candidate: at a zero command it taps (hip targets ±0.6 rad at ~2.5 Hz), so its settles time out."""
+
+
+@pytest.mark.parametrize("direction", ["+vx", "-wz"])
+def test_a_policy_that_taps_at_a_zero_command_still_stops_upright(direction):
+    """Its settle runs to the 5 s limit; the hold then starts from the mean of its targets
+    (hot_path.HOLD_FROM_MEAN_S). From its last target the legs were kicked, the waist rolled 22°
+    in the exit hold and damping slumped the torso to 41° (pelvis 8°)."""
+    (spec,) = [s for s in protocols.stops(TAPPING, None, paths=("exit",)) if s.label.endswith(direction)]
+    (row,) = report.stops([run_rollout(spec)])["rows"]
+    assert row["outcome"] == "timed out" and row["faults"] == [] and row["terminated"] is None, row
+    assert row["max_pelvis_tilt_deg"] <= 5.0 and row["max_torso_tilt_deg"] <= 20.0, row
 
 
 # ---------------------------------------------------------------------------------- signals

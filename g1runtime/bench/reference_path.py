@@ -46,11 +46,12 @@ class ReferencePath(PathCommon):
         self.q_target = self._blend_from.copy()
 
     def enter_hold(self, target: np.ndarray) -> None:
-        self._blend_from, self._hold_to = self.q_target.copy(), np.array(target, dtype=np.float64)
+        self._blend_from, self._hold_to = self.hold_start().copy(), np.array(target, dtype=np.float64)
 
     def enter_policy(self) -> None:
         self._obs.reset()
         self.last_action[:] = 0.0
+        self._mean_live = False
 
     def observe(self) -> np.ndarray:
         m, torso = self.intake.measured, self.intake.torso
@@ -72,6 +73,7 @@ class ReferencePath(PathCommon):
 
     def policy_targets(self, action: np.ndarray, blend: float) -> None:
         spec = self.spec
+        self.track_target_mean()
         self.last_action[:] = action
         self._pending, self._gains = spec.motor_targets(action, blend), (spec.kp_motor, spec.kd_motor)
 

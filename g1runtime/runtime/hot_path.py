@@ -71,6 +71,17 @@ def term_context(policy: LoadedPolicy) -> TermContext:
     )
 
 
+HOLD_FROM_MEAN_S = 0.2
+"""A hold after the policy blends from the average of the policy's targets (an EMA with this time
+constant), not from its last target. A gait's targets swing: the DR actors tap at a zero command,
+their hip targets ±0.6 rad at ~2.5 Hz while the hips stay put, so the last target is one extreme of
+that swing, and holding it kicks the legs. Measured in the mirror (`g1eval --protocol stops`,
+stage H's candidate): from the last target the kick rolled the waist 22° sideways in the exit hold
+and damping slumped the torso to the waist's limits (41°, pelvis 8°); from the 0.2 s mean, torso
+≤ 15.4°, pelvis ≤ 2.3°, leaning back on the backrest as `seated.onnx` does. 0.2 s passes 30 % of a
+2.5 Hz swing and keeps the targets' steady part (what holds the waist against gravity)."""
+
+
 def constant(values: np.ndarray) -> np.ndarray:
     values.setflags(write=False)
     return values
@@ -91,10 +102,32 @@ class PathCommon:
         """(29,) float64 rad, motor order: the safe target of the latest tick."""
         self.kp: np.ndarray = self.zeros
         self.kd: np.ndarray = self.passive_kd
+        self.target_mean = np.zeros(n)
+        """(29,) the EMA of the safe targets while the policy drives (`HOLD_FROM_MEAN_S`)."""
+        self._mean_alpha = 1.0 - float(np.exp(-spec.control_period_s / HOLD_FROM_MEAN_S))
+        self._mean_step = np.zeros(n)
+        self._mean_live = False
 
     def constant_frame(self, kd: np.ndarray) -> None:
         """PASSIVE, DAMPING, EXIT: q = kp = 0 and a constant kd (nothing measured reaches the wire)."""
         self.q_target, self.kp, self.kd = self.zeros, self.zeros, kd
+
+    def track_target_mean(self) -> None:
+        """Each policy tick, before its targets: fold the previous tick's safe target into the mean
+        (the first policy tick starts it there: the pose the policy took over from)."""
+        if not self._mean_live:
+            np.copyto(self.target_mean, self.q_target)
+            self._mean_live = True
+            return
+        np.subtract(self.q_target, self.target_mean, out=self._mean_step)
+        np.multiply(self._mean_step, self._mean_alpha, out=self._mean_step)
+        np.add(self.target_mean, self._mean_step, out=self.target_mean)
+
+    def hold_start(self) -> np.ndarray:
+        """Where a hold blends from: after the policy the mean of its targets, else the current target."""
+        start = self.target_mean if self._mean_live else self.q_target
+        self._mean_live = False
+        return start
 
 
 class LeanPath(PathCommon):
@@ -155,13 +188,14 @@ class LeanPath(PathCommon):
         np.subtract(self.spec.default_q_motor, self._blend_from, out=self._span)
 
     def enter_hold(self, target: np.ndarray) -> None:
-        """Blend from the current target to `target` (29,): the seated default, or the exit posture."""
-        np.copyto(self._blend_from, self.q_target)
+        """Blend to `target` (29,), the seated default or the exit posture, from `hold_start`."""
+        np.copyto(self._blend_from, self.hold_start())
         np.subtract(target, self._blend_from, out=self._span)
 
     def enter_policy(self) -> None:
         self._writer.reset()
         self.last_action[:] = 0.0
+        self._mean_live = False
 
     def observe(self) -> np.ndarray:
         return self._writer.write()
@@ -172,6 +206,7 @@ class LeanPath(PathCommon):
     def policy_targets(self, action: np.ndarray, blend: float) -> None:
         """`PolicySpec.motor_targets` in place (default + blend × scale × action at the joints)."""
         spec, delta = self.spec, self._delta
+        self.track_target_mean()
         self.last_action[...] = action  # (`a[...] = b`: the same cast as np.copyto, a third of its cost)
         self._gains = (self._kp_hold, self._kd_hold, self._reach_hold)
         kernel = self._kernel

@@ -17,7 +17,8 @@
   on the command channel). The chair may be rolling: a stiff hold or damping would leave its
   momentum to tip the robot over its planted feet, and only the policy knows how to take it out
   with the legs. So the policy keeps driving while the loop ramps the command to zero and judges
-  when the robot is at rest (`settle.py`); then `settled` → HOLD, blended out over `blend_s`. A
+  when the robot is at rest (`settle.py`); then `settled` → HOLD, blended out over `blend_s` (from the
+  mean of the policy's recent targets, `hot_path.HOLD_FROM_MEAN_S`). A
   fault or an e-stop cuts to DAMPING at once; so does a second stop request during the settle.
 - DAMPING: kp = 0, kd > 0, sent continuously until *exit*; entered on any fault or e-stop, and at
   the end of an orderly exit (… → HOLD toward the exit posture, `settle.exit_posture`; → DAMPING
