@@ -216,7 +216,9 @@ def test_real_time_loop_with_rehearsal_and_spin_reaches_the_policy_without_fault
     assert 0 < summary["loop"]["rehearsals"] <= summary["ticks"]  # at most one per tick; none when late
 
 
-def _orderly_exit_bytes(policy, hot_path: str) -> tuple[list[bytes], list[str]]:
+def _orderly_exit_bytes(
+    policy, hot_path: str, *, command=(0.3, 0.0, 0.0), seconds: float = 1.0, hooks=()
+) -> tuple[list[bytes], list[str]]:
     """A lockstep run against the real mirror that ends in order: settle, the exit hold, damping."""
     bus = InprocBus()
     sent: list[bytes] = []
@@ -226,13 +228,14 @@ def _orderly_exit_bytes(policy, hot_path: str) -> tuple[list[bytes], list[str]]:
     loop = ControlLoop(
         transport=bus.endpoint(Role.CONTROLLER),
         policy=policy,
-        commands=FixedCommand((0.3, 0.0, 0.0)),
+        commands=FixedCommand(command),
         config=dataclasses.replace(
-            _config(1.0, settle=SettleConfig(rest_s=0.1, timeout_s=0.3)),
+            _config(seconds, settle=SettleConfig(rest_s=0.1, timeout_s=0.3)),
             state_machine=dataclasses.replace(MACHINE, stop_hold_s=0.5),  # the blend completes in the hold
         ),
         hot_path=HOT_PATHS[hot_path],
     )
+    loop.hooks = tuple(hooks)
     mirror.start()
     loop.run()
     mirror.close()
@@ -266,27 +269,10 @@ def test_the_hold_after_a_tapping_policy_starts_from_the_mean_of_its_targets(tmp
     tapping = load_policy(linear_actor(tmp_path / "tap.onnx", weights=weights, bias=bias, metadata=mjlab_metadata()))
 
     def run(hot_path: str) -> tuple[list[str], list[float], list[bytes]]:
-        bus = InprocBus()
-        sent: list[bytes] = []
-        robot = bus.endpoint(Role.ROBOT)
-        robot.add_listener(Topic.LOWCMD, lambda s: sent.append(s.data))
-        mirror = Mirror(SeatedG1Sim.from_config(), robot, MirrorConfig(lockstep=True))
-        loop = ControlLoop(
-            transport=bus.endpoint(Role.CONTROLLER),
-            policy=tapping,
-            commands=FixedCommand((0.0, 0.0, 0.0)),
-            config=dataclasses.replace(
-                _config(1.5, settle=SettleConfig(rest_s=0.1, timeout_s=0.3)),
-                state_machine=dataclasses.replace(MACHINE, stop_hold_s=0.5),
-            ),
-            hot_path=HOT_PATHS[hot_path],
-        )
         states: list[str] = []
         targets: list[float] = []
-        loop.hooks = (lambda rec: (states.append(rec.state), targets.append(float(rec.q_target[elbow]))),)
-        mirror.start()
-        loop.run()
-        mirror.close()
+        hook = lambda rec: (states.append(rec.state), targets.append(float(rec.q_target[elbow])))  # noqa: E731
+        sent, _ = _orderly_exit_bytes(tapping, hot_path, command=(0.0, 0.0, 0.0), seconds=1.5, hooks=(hook,))
         return states, targets, sent
 
     (ref_states, ref_q, ref_sent), (states, q, sent) = run("reference"), run("lean")
