@@ -71,8 +71,8 @@ def test_a_simulator_peer_gets_a_rate_and_one_warning_when_slow_the_robot_neithe
     assert _loop(ROBOT).physics_rate is None and "physics_rate" not in _loop(ROBOT).summary()
     loop = _loop(UNITREE_MUJOCO)
     assert loop.summary()["physics_rate"] is None  # no motion yet: no clock
-    with caplog.at_level("WARNING", logger="g1runtime.runtime.loop"):
+    with caplog.at_level("WARNING", logger="g1runtime.runtime.physics_rate"):
         for rate in (math.nan, 0.95, 0.3, 0.2):
-            loop._warn_if_slow(rate)
+            loop.physics_rate.warn_if_slow(rate)
     slow = [r for r in caplog.records if "physics runs at" in r.getMessage()]
     assert len(slow) == 1 and "0.30×" in slow[0].getMessage()

@@ -45,8 +45,9 @@ class ReferencePath(PathCommon):
         self._blend_from = q_measured.astype(np.float64)
         self.q_target = self._blend_from.copy()
 
-    def enter_hold(self, target: np.ndarray) -> None:
-        self._blend_from, self._hold_to = self.hold_start().copy(), np.array(target, dtype=np.float64)
+    def enter_hold(self, target: np.ndarray, *, after_policy: bool) -> None:
+        self._blend_from = self.hold_start(after_policy=after_policy).copy()
+        self._hold_to = np.array(target, dtype=np.float64)
 
     def enter_policy(self) -> None:
         self._obs.reset()

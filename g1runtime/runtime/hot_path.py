@@ -49,7 +49,7 @@ class HotPath(Protocol):
     def constant_frame(self, kd: np.ndarray) -> None: ...
     def set_command(self, command: np.ndarray) -> None: ...
     def enter_ramp(self, q_measured: np.ndarray) -> None: ...
-    def enter_hold(self, target: np.ndarray) -> None: ...
+    def enter_hold(self, target: np.ndarray, *, after_policy: bool) -> None: ...
     def enter_policy(self) -> None: ...
     def observe(self) -> np.ndarray: ...
     def infer(self, obs: np.ndarray) -> np.ndarray: ...
@@ -123,11 +123,10 @@ class PathCommon:
         np.multiply(self._mean_step, self._mean_alpha, out=self._mean_step)
         np.add(self.target_mean, self._mean_step, out=self.target_mean)
 
-    def hold_start(self) -> np.ndarray:
-        """Where a hold blends from: after the policy the mean of its targets, else the current target."""
-        start = self.target_mean if self._mean_live else self.q_target
-        self._mean_live = False
-        return start
+    def hold_start(self, *, after_policy: bool) -> np.ndarray:
+        """Where a hold blends from: right after policy ticks the mean of their targets, else (after the
+        ramp, or a hold entered afresh) the current target."""
+        return self.target_mean if after_policy and self._mean_live else self.q_target
 
 
 class LeanPath(PathCommon):
@@ -187,9 +186,9 @@ class LeanPath(PathCommon):
         self.q_target = target
         np.subtract(self.spec.default_q_motor, self._blend_from, out=self._span)
 
-    def enter_hold(self, target: np.ndarray) -> None:
+    def enter_hold(self, target: np.ndarray, *, after_policy: bool) -> None:
         """Blend to `target` (29,), the seated default or the exit posture, from `hold_start`."""
-        np.copyto(self._blend_from, self.hold_start())
+        np.copyto(self._blend_from, self.hold_start(after_policy=after_policy))
         np.subtract(target, self._blend_from, out=self._span)
 
     def enter_policy(self) -> None:

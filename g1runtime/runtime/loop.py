@@ -22,7 +22,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from firmware_msgs import g1_joints as gj
 from g1runtime.policy import LoadedPolicy
 from g1runtime.runtime.command_intake import CommandIntake
 from g1runtime.runtime.commands import CommandSource
@@ -35,9 +34,8 @@ from g1runtime.runtime.intake import Measured, StateIntake
 from g1runtime.runtime.loop_types import Fault, LoopConfig, LoopError, TickInputs, TickRecord, tick_record
 from g1runtime.runtime.operator_input import REMOTE_EVENTS, OperatorInput
 from g1runtime.runtime.pacing import Pacer
-from g1runtime.runtime.physics_rate import SLOW_PHYSICS, PhysicsRate
+from g1runtime.runtime.physics_rate import physics_watch
 from g1runtime.runtime.plausibility import StateBounds
-from g1runtime.runtime.robot_profile import Freshness
 from g1runtime.runtime.run_summary import run_summary
 from g1runtime.runtime.safety import peak_abs
 from g1runtime.runtime.settle import Settler, StopLog, exit_posture
@@ -46,9 +44,6 @@ from g1runtime.runtime.state_machine import DRIVEN, Event, State, StateMachine
 from g1runtime.transport.base import Topic, Transport
 
 log = logging.getLogger(__name__)
-
-PHYSICS_WINDOW_TICKS = 250
-"""A simulator's physics rate is judged every this many control ticks (5 s at 50 Hz)."""
 
 __all__ = ["REMOTE_EVENTS", "ControlLoop", "Fault", "LoopConfig", "LoopError", "TickRecord"]
 
@@ -102,9 +97,8 @@ class ControlLoop:
         self._t_last = 0.0
         self._error: BaseException | None = None
         self._abort_reason: str | None = None
-        self.physics_rate = PhysicsRate(gj.NUM_JOINTS) if config.robot_profile.freshness is Freshness.CONTENT else None
+        self.physics_rate = physics_watch(config.robot_profile)
         """A simulator peer without a clock: how fast its physics ran against the wall (`physics_rate.py`)."""
-        self._warned_slow_physics = False
         self.ticks = 0
         self.sends = 0
         self.clamp_counts = {"joint_limit": 0, "effort": 0, "step": 0}
@@ -220,7 +214,8 @@ class ControlLoop:
             if sm.state is State.RAMP:
                 path.enter_ramp(self._measured.q)
             elif sm.state is State.HOLD:
-                path.enter_hold(self._exit_posture if sm.exit_requested else self.spec.default_q_motor)
+                target = self._exit_posture if sm.exit_requested else self.spec.default_q_motor
+                path.enter_hold(target, after_policy=sm.transitions[entered_with].source in DRIVEN)
             elif sm.state is State.POLICY:
                 path.enter_policy()
         state, progress = sm.state, sm.progress(t)
@@ -267,12 +262,9 @@ class ControlLoop:
         self.compute.add(t_end - t_start)
         self._send()
         if fresh:
-            m = self._measured
-            self.latency.add((time.monotonic_ns() - m.t_recv_ns) / 1e9)
-            if self.physics_rate is not None:
-                self.physics_rate.add(m.q, m.dq, m.t_recv_ns)
-        if self.physics_rate is not None and self.ticks % PHYSICS_WINDOW_TICKS == 0:
-            self._warn_if_slow(self.physics_rate.take_window())
+            self.latency.add((time.monotonic_ns() - self._measured.t_recv_ns) / 1e9)
+        if self.physics_rate is not None:
+            self.physics_rate.tick(self._measured if fresh else None, self.ticks)
         self.ticks += 1
         if self.hooks:
             record = tick_record(
@@ -290,16 +282,6 @@ class ControlLoop:
             )
             for hook in self.hooks:
                 hook(record)
-
-    def _warn_if_slow(self, rate: float) -> None:
-        """Once per run: the simulator's physics fell behind real time (the policy drives a slowed world)."""
-        if rate < SLOW_PHYSICS and not self._warned_slow_physics:
-            self._warned_slow_physics = True
-            log.warning(
-                "the simulator's physics runs at %.2f× real time (from the joints' motion, last ~5 s): the policy "
-                "drives a slowed world and may fall; free the machine's cores (the summary has the run's rate)",
-                rate,
-            )
 
     # ---------------------------------------------------------------------------------- running
     def start(self) -> None:

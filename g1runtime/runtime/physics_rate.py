@@ -12,12 +12,21 @@ robot says nothing about time.
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
 
+from firmware_msgs import g1_joints as gj
+from g1runtime.runtime.robot_profile import Freshness, RobotProfile
+
+log = logging.getLogger(__name__)
+
 SLOW_PHYSICS = 0.8
 """Below this rate a run against a simulator is not representative of the policy (logged)."""
+
+WINDOW_TICKS = 250
+"""The rate is judged every this many control ticks (5 s at 50 Hz) while the run goes on."""
 
 
 class PhysicsRate:
@@ -63,3 +72,33 @@ class PhysicsRate:
     def rate(self) -> float:
         """Simulated seconds per wall second (nan until `min_wall_s` of moving intervals were seen)."""
         return self.sim_s / self.wall_s if self.wall_s >= self.min_wall_s else math.nan
+
+
+class PhysicsWatch(PhysicsRate):
+    """The loop's physics rate: every fresh state in (`tick`), and a warning once per run when a
+    window of `WINDOW_TICKS` control ticks ran below `SLOW_PHYSICS`."""
+
+    def __init__(self, n_joints: int) -> None:
+        super().__init__(n_joints)
+        self._warned = False
+
+    def tick(self, fresh_state, ticks: int) -> None:
+        """One control tick: `fresh_state` (q, dq, t_recv_ns) if the tick took a new state, else None."""
+        if fresh_state is not None:
+            self.add(fresh_state.q, fresh_state.dq, fresh_state.t_recv_ns)
+        if ticks % WINDOW_TICKS == 0:
+            self.warn_if_slow(self.take_window())
+
+    def warn_if_slow(self, rate: float) -> None:
+        if rate < SLOW_PHYSICS and not self._warned:
+            self._warned = True
+            log.warning(
+                "the simulator's physics runs at %.2f× real time (from the joints' motion, last ~5 s): the policy "
+                "drives a slowed world and may fall; free the machine's cores (the summary has the run's rate)",
+                rate,
+            )
+
+
+def physics_watch(profile: RobotProfile) -> PhysicsWatch | None:
+    """A watch for a peer without a clock (freshness judged by content: a simulator), else None."""
+    return PhysicsWatch(gj.NUM_JOINTS) if profile.freshness is Freshness.CONTENT else None

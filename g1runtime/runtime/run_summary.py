@@ -30,7 +30,9 @@ class Ran(Protocol):
     latency: Stats
     clamp_counts: dict[str, int]
     max_abs_action: float
-    physics_rate: PhysicsRate | None
+
+    @property
+    def physics_rate(self) -> PhysicsRate | None: ...
 
     @property
     def faults(self) -> list[Fault]: ...
