@@ -286,3 +286,17 @@ def test_the_hold_after_a_tapping_policy_starts_from_the_mean_of_its_targets(tmp
     # the last target is one of its ends.
     start = (q[first_hold] - 0.2 * lo) / 0.8
     assert HOLD_FROM_MEAN_S >= 0.1 and 0.35 < (start - lo) / (hi - lo) < 0.65, (lo, hi, q[first_hold], start)
+
+
+def test_a_hold_starts_from_the_policy_mean_only_right_after_policy_ticks(policy):
+    """After policy ticks: the mean of their targets. After the ramp (a fault's re-arm goes through
+    it), or for a hold entered afresh: the current target, never a mean left from an earlier drive."""
+    from g1runtime.runtime.hot_path import PathCommon
+
+    path = PathCommon(policy, SafetyConfig(), intake=None)  # type: ignore[arg-type]
+    for value in (0.0, 1.0, 0.0, 1.0):  # the previous tick's safe target, folded in each policy tick
+        path.q_target = np.full(29, value)
+        path.track_target_mean()
+    mean = path.hold_start(after_policy=True).copy()
+    assert 0.0 < mean[0] < 1.0 and np.all(mean == mean[0])
+    assert path.hold_start(after_policy=False) is path.q_target
