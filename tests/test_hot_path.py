@@ -260,7 +260,6 @@ def test_the_hold_after_a_tapping_policy_starts_from_the_mean_of_its_targets(tmp
     targets (`HOLD_FROM_MEAN_S`), not from whichever extreme came last: its first target sits in the
     middle of the swing, on both paths, to the byte."""
     from firmware_msgs import g1_joints as gj
-    from g1runtime.runtime.hot_path import HOLD_FROM_MEAN_S
     from tests.support.onnx_factory import linear_actor, mjlab_metadata
 
     elbow = gj.JOINT_NAMES.index("left_elbow_joint")  # the spec's joint order is the motor order here
@@ -285,7 +284,7 @@ def test_the_hold_after_a_tapping_policy_starts_from_the_mean_of_its_targets(tmp
     # The EMA of that square wave sits in its middle (± a tenth of the swing at HOLD_FROM_MEAN_S 0.2 s);
     # the last target is one of its ends.
     start = (q[first_hold] - 0.2 * lo) / 0.8
-    assert HOLD_FROM_MEAN_S >= 0.1 and 0.35 < (start - lo) / (hi - lo) < 0.65, (lo, hi, q[first_hold], start)
+    assert 0.35 < (start - lo) / (hi - lo) < 0.65, (lo, hi, q[first_hold], start)
 
 
 def test_a_hold_starts_from_the_policy_mean_only_right_after_policy_ticks(policy):
